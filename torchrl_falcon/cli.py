@@ -1,0 +1,84 @@
+"""The ``torchrl-falcon`` command line.
+
+``torchrl-falcon rollout`` plays masked random trials on the minefield and prints what
+happened to every vehicle: a quick check of an install, and a baseline for learners.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import torch
+
+from .envs.minefield import OUTCOMES, PRESETS, MinefieldEnv, rollout_gif
+
+
+def _rollout(args: argparse.Namespace) -> int:
+    kwargs = dict(num_agents=args.agents, max_steps=args.max_steps, reward_scheme=args.reward,
+                  initial_heading=args.heading, move_order=args.move_order,
+                  batch_size=[args.fields], seed=args.seed)
+    if args.preset:
+        kwargs["preset"] = args.preset
+    else:
+        kwargs.update(size=args.size, num_mines=args.mines)
+    env = MinefieldEnv(**kwargs)
+    start = time.perf_counter()
+    td = env.reset()
+    ret = torch.zeros(args.fields, args.agents)
+    for _ in range(env.max_steps):
+        td = env.step(env.rand_action(td))
+        ret += td["next", "agents", "reward"][..., 0]
+        if td["next", "done"].all():
+            break
+        td = td["next"]
+    elapsed = time.perf_counter() - start
+    final = td["next", "agents"]
+    outcome, steps = final["outcome"][..., 0], final["steps"][..., 0]
+    shortest = final["shortest_path"][..., 0]
+    print(f"MinefieldEnv {env.size}x{env.size}, {env.num_mines} mines, {args.agents} vehicle(s), "
+          f"{args.fields} field(s), random masked policy, seed {args.seed}")
+    print(f"{'field':>5} {'vehicle':>7} {'outcome':>9} {'steps':>5} {'shortest':>8} {'return':>7}")
+    for b in range(args.fields):
+        for k in range(args.agents):
+            print(f"{b:>5} {k:>7} {OUTCOMES[outcome[b, k]]:>9} {int(steps[b, k]):>5} "
+                  f"{int(shortest[b, k]):>8} {float(ret[b, k]):>7.3f}")
+    counts = torch.bincount(outcome.flatten(), minlength=len(OUTCOMES))
+    total = outcome.numel()
+    print("summary: " + ", ".join(f"{OUTCOMES[i]} {int(c)}/{total}" for i, c in enumerate(counts) if i))
+    print(f"{elapsed * 1e3:.1f} ms for {total} vehicle trials")
+    if args.gif:
+        print("gif:", rollout_gif(MinefieldEnv(**kwargs), args.gif))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="torchrl-falcon", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    ro = sub.add_parser("rollout", help="play random trials on the minefield and print per-vehicle outcomes")
+    ro.add_argument("--agents", type=int, default=4, help="vehicles per field (default 4)")
+    ro.add_argument("--fields", type=int, default=2, help="fields played at once (default 2)")
+    ro.add_argument("--size", type=int, default=16, help="field side (default 16)")
+    ro.add_argument("--mines", type=int, default=10, help="mines per field (default 10)")
+    ro.add_argument("--preset", choices=sorted(PRESETS), default=None, help="one of the paper's fields")
+    ro.add_argument("--max-steps", type=int, default=30, help="steps before a time-out (default 30)")
+    ro.add_argument("--reward", choices=("immediate", "delayed"), default="immediate")
+    ro.add_argument("--heading", choices=("random", "target"), default="random", help="initial heading")
+    ro.add_argument("--move-order", choices=("simultaneous", "sequential"), default="simultaneous")
+    ro.add_argument("--seed", type=int, default=0)
+    ro.add_argument("--gif", default=None, help="also write field 0's trial to this GIF")
+    ro.set_defaults(func=_rollout)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as err:
+        print(f"torchrl-falcon: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
