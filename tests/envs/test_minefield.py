@@ -1,0 +1,365 @@
+"""Behaviour of MinefieldEnv, each rule on a hand-built layout where possible."""
+from __future__ import annotations
+
+import itertools
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs import SerialEnv, check_env_specs
+
+from torchrl_falcon.envs import PRESETS, MinefieldEnv, rollout_gif
+from torchrl_falcon.envs._grid import DIRECTIONS, compass_bearing, free_runs
+from torchrl_falcon.envs.minefield import COLLISION, MINE, OUTCOMES, SUCCESS, TIMEOUT
+
+N, NE, E, SE, S, SW, W, NW = range(8)
+LEFT, HALF_LEFT, AHEAD, HALF_RIGHT, RIGHT = range(5)
+
+
+def layout(env, mines, target, positions, headings):
+    """Reset field(s) of ``env`` from plain lists (one field when given un-nested)."""
+    t = lambda x: torch.tensor(x, dtype=torch.long)  # noqa: E731
+    mines = t(mines).reshape(1, -1, 2) if len(mines) else torch.zeros(1, 0, 2, dtype=torch.long)
+    return env.reset_from_layout(mines=mines, target=t([target]), positions=t([positions]),
+                                 headings=t([headings]))
+
+
+def step(env, td, actions):
+    td = td.clone()
+    td["agents", "action"] = torch.tensor([actions])
+    out = env.step(td)
+    return out["next"]
+
+
+@pytest.mark.parametrize("preset", sorted(PRESETS))
+@pytest.mark.parametrize("reward_scheme", ["immediate", "delayed"])
+@pytest.mark.parametrize("K", [1, 4, 8])
+@pytest.mark.parametrize("B", [1, 8])
+def test_check_env_specs(B, K, reward_scheme, preset):
+    env = MinefieldEnv(num_agents=K, preset=preset, reward_scheme=reward_scheme, batch_size=[B], seed=0)
+    check_env_specs(env, seed=0)
+
+
+@pytest.mark.parametrize("options", [dict(move_order="sequential"), dict(swap_collision=True),
+                                     dict(target_range=True), dict(initial_heading="target"),
+                                     dict(bearing_rule="octant"), dict(vehicle_sonar="vehicles_or_boundary")])
+def test_check_env_specs_options(options):
+    env = MinefieldEnv(num_agents=4, batch_size=[8], seed=0, **options)
+    check_env_specs(env, break_when_any_done="both")
+
+
+def test_presets_and_observation_layout():
+    env = MinefieldEnv(preset="64x64", num_agents=2)
+    assert (env.size, env.num_mines) == (64, 40)
+    td = env.reset()
+    parts = td["agents"]
+    cat = torch.cat([parts["mine_sonar"], parts["vehicle_sonar"], parts["target_bearing"]], -1)
+    assert torch.equal(parts["observation"], cat) and cat.shape == (1, 2, 18)
+    env = MinefieldEnv(target_range=True)
+    assert env.reset()["agents", "observation"].shape == (1, 1, 19)
+
+
+def test_random_layout_distinct_and_counted():
+    env = MinefieldEnv(num_agents=8, size=16, num_mines=10, batch_size=[64], seed=3, min_start_distance=4)
+    env.reset()
+    assert (env._mines.flatten(1).sum(-1) == 10).all()
+    S = env.size
+    flat = lambda c: c[..., 0] * S + c[..., 1]  # noqa: E731
+    objects = torch.cat([flat(env._pos), flat(env._target)[:, None]], 1)
+    assert (objects.sort(-1).values.diff(dim=-1) > 0).all()
+    assert not env._mines.flatten(1).gather(1, objects).any()
+    assert (env._shortest >= 4).all()
+    assert torch.equal(env._shortest, (env._pos - env._target[:, None]).abs().amax(-1))
+
+
+def test_free_runs_match_brute_force():
+    g = torch.Generator().manual_seed(0)
+    blocked = torch.rand(6, 9, 9, generator=g) < 0.2
+    runs = free_runs(blocked)
+    for n, d, r, c in itertools.product(range(6), range(8), range(9), range(9)):
+        dr, dc = DIRECTIONS[d].tolist()
+        k, rr, cc = 0, r + dr, c + dc
+        while 0 <= rr < 9 and 0 <= cc < 9 and not blocked[n, rr, cc]:
+            k, rr, cc = k + 1, rr + dr, cc + dc
+        assert runs[n, d, r, c] == k
+
+
+def test_mine_sonar_on_known_layout():
+    env = MinefieldEnv(size=6, num_mines=1)
+    # vehicle at (5, 2) facing north, a mine at (3, 2): one free cell ahead.
+    td = layout(env, [[3, 2]], target=[0, 5], positions=[[5, 2]], headings=[N])
+    sonar = td["agents", "mine_sonar"][0, 0]
+    # left ray W: (5,1),(5,0) free -> 1/3; NW: (4,1),(3,0) -> 1/3; ahead N: (4,2) -> 1/2;
+    # NE: (4,3),(3,4),(2,5) -> 1/4; right ray E: (5,3),(5,4),(5,5) -> 1/4.
+    torch.testing.assert_close(sonar, torch.tensor([1 / 3, 1 / 3, 1 / 2, 1 / 4, 1 / 4]))
+    # facing south at the bottom edge: the cell ahead is off the field, d = 0.
+    td = layout(env, [[3, 2]], target=[0, 5], positions=[[5, 2]], headings=[S])
+    assert td["agents", "mine_sonar"][0, 0, AHEAD] == 1.0
+    # vehicle sonars see no vehicle with a single vehicle.
+    assert (td["agents", "vehicle_sonar"] == 0).all()
+
+
+def test_vehicle_sonar_sees_only_active_vehicles():
+    env = MinefieldEnv(num_agents=3, size=8, num_mines=0)
+    # vehicle 0 at (7, 0) facing north; vehicle 1 three cells ahead; vehicle 2 off every ray.
+    td = layout(env, [], target=[0, 7], positions=[[7, 0], [4, 0], [5, 3]], headings=[N, S, N])
+    vs = td["agents", "vehicle_sonar"]
+    torch.testing.assert_close(vs[0, 0], torch.tensor([0.0, 0.0, 1 / 3, 0.0, 0.0]))
+    # vehicle 1 (facing south) sees vehicle 0 ahead at distance 3.
+    assert vs[0, 1, AHEAD] == pytest.approx(1 / 3)
+    # the mine sonar ignores vehicles: ahead of vehicle 0 is free up to the edge (7 cells).
+    assert td["agents", "mine_sonar"][0, 0, AHEAD] == pytest.approx(1 / 8)
+    boundary = MinefieldEnv(num_agents=3, size=8, num_mines=0, vehicle_sonar="vehicles_or_boundary")
+    td = layout(boundary, [], target=[0, 7], positions=[[7, 0], [4, 0], [5, 3]], headings=[N, S, N])
+    # left of vehicle 0 is the edge (d = 0); its NE and E rays are empty up to the edge (d = 7).
+    torch.testing.assert_close(td["agents", "vehicle_sonar"][0, 0],
+                               torch.tensor([1.0, 1.0, 1 / 3, 1 / 8, 1 / 8]))
+
+
+def test_relative_bearing_and_rules():
+    env = MinefieldEnv(size=8, num_mines=0)
+    cases = [((4, 4), (1, 4), N, 0), ((4, 4), (4, 7), N, 2), ((4, 4), (7, 4), N, 4),
+             ((4, 4), (4, 0), N, 6), ((4, 4), (1, 4), E, 6), ((4, 4), (6, 6), E, 1)]
+    for pos, target, heading, expected in cases:
+        td = layout(env, [], target=list(target), positions=[list(pos)], headings=[heading])
+        bearing = td["agents", "target_bearing"][0, 0]
+        assert bearing.sum() == 1 and bearing.argmax() == expected, (pos, target, heading)
+    offset = torch.tensor([[-3, 1], [-1, 3], [2, -5], [0, 0]])
+    assert compass_bearing(offset, "round").tolist() == [N, E, W, N]
+    assert compass_bearing(offset, "octant").tolist() == [NE, NE, SW, N]
+    with pytest.raises(ValueError, match="bearing_rule"):
+        compass_bearing(offset, "nearest")
+
+
+def test_initial_heading_faces_target():
+    env = MinefieldEnv(num_agents=4, batch_size=[16], initial_heading="target", seed=1)
+    td = env.reset()
+    assert (td["agents", "target_bearing"][..., 0] == 1).all()
+
+
+def test_success_reward_and_flags():
+    env = MinefieldEnv(num_agents=2, size=6, num_mines=0)
+    td = layout(env, [], target=[2, 2], positions=[[3, 2], [5, 5]], headings=[N, W])
+    nxt = step(env, td, [AHEAD, AHEAD])
+    a = nxt["agents"]
+    assert a["outcome"][0, :, 0].tolist() == [SUCCESS, 0]
+    assert a["reward"][0, 0, 0] == 1.0 and a["terminated"][0, 0] and not a["truncated"][0, 0]
+    assert a["success"][0, 0] and not a["mask"][0, 0] and a["mask"][0, 1]
+    # the other vehicle got the immediate utility U = 1/(1 + 3) at (5, 4).
+    assert a["reward"][0, 1, 0] == pytest.approx(1 / 4)
+    assert not nxt["done"].any()
+    assert a["steps"][0, :, 0].tolist() == [1, 1] and a["shortest_path"][0, :, 0].tolist() == [1, 3]
+
+
+def test_mine_is_failure_with_zero_reward():
+    env = MinefieldEnv(size=6, num_mines=1)
+    td = layout(env, [[2, 2]], target=[0, 0], positions=[[3, 2]], headings=[N])
+    nxt = step(env, td, [AHEAD])
+    assert nxt["agents", "outcome"].item() == MINE and nxt["agents", "reward"].item() == 0.0
+    assert nxt["agents", "terminated"].all() and nxt["done"].all() and nxt["terminated"].all()
+    assert not nxt["truncated"].any()
+
+
+def test_collision_fails_both_but_not_on_target():
+    env = MinefieldEnv(num_agents=3, size=7, num_mines=0)
+    # vehicles 0 and 1 meet at (3, 3); vehicle 2 goes elsewhere.
+    td = layout(env, [], target=[0, 6], positions=[[3, 2], [3, 4], [6, 0]], headings=[E, W, N])
+    nxt = step(env, td, [AHEAD, AHEAD, AHEAD])
+    assert nxt["agents", "outcome"][0, :, 0].tolist() == [COLLISION, COLLISION, 0]
+    assert nxt["agents", "reward"][0, :2, 0].tolist() == [0.0, 0.0]
+    # two vehicles arriving on the target together both succeed.
+    td = layout(env, [], target=[3, 3], positions=[[3, 2], [3, 4], [6, 0]], headings=[E, W, N])
+    nxt = step(env, td, [AHEAD, AHEAD, AHEAD])
+    assert nxt["agents", "outcome"][0, :, 0].tolist() == [SUCCESS, SUCCESS, 0]
+    # a vehicle whose move is blocked by the edge still collides with one entering its cell.
+    td = layout(env, [], target=[0, 0], positions=[[6, 3], [5, 3], [0, 6]], headings=[S, S, W])
+    nxt = step(env, td, [AHEAD, AHEAD, AHEAD])
+    assert nxt["agents", "outcome"][0, :, 0].tolist() == [COLLISION, COLLISION, 0]
+
+
+def test_ended_vehicles_are_removed():
+    env = MinefieldEnv(num_agents=3, size=7, num_mines=0)
+    td = layout(env, [], target=[0, 6], positions=[[3, 2], [3, 4], [5, 3]], headings=[E, W, N])
+    td = step(env, td, [AHEAD, AHEAD, AHEAD])  # 0 and 1 collide on (3, 3); 2 moves to (4, 3)
+    assert not td["agents", "mask"][0, :2].any()
+    assert td["agents", "vehicle_sonar"][0, 2].sum() == 0  # the wreck is invisible
+    td = step(env, td, [AHEAD, AHEAD, AHEAD])  # 2 drives through (3, 3)
+    assert td["agents", "outcome"][0, :, 0].tolist() == [COLLISION, COLLISION, 0]
+    assert td["agents", "done"][0, :2].all() and td["agents", "reward"][0, :2].eq(0).all()
+    assert td["agents", "steps"][0, :, 0].tolist() == [1, 1, 2]
+
+
+def test_sequential_and_swap_collisions():
+    pos, heads = [[2, 1], [2, 2], [6, 6]], [E, E, N]
+    for order, expected in (("simultaneous", [0, 0, 0]), ("sequential", [COLLISION, COLLISION, 0])):
+        env = MinefieldEnv(num_agents=3, size=7, num_mines=0, move_order=order)
+        td = layout(env, [], target=[0, 0], positions=pos, headings=heads)
+        assert step(env, td, [AHEAD, AHEAD, AHEAD])["agents", "outcome"][0, :, 0].tolist() == expected
+    pos, heads = [[2, 1], [2, 2], [6, 6]], [E, W, N]  # 0 and 1 swap cells
+    for swap, expected in ((False, [0, 0, 0]), (True, [COLLISION, COLLISION, 0])):
+        env = MinefieldEnv(num_agents=3, size=7, num_mines=0, swap_collision=swap)
+        td = layout(env, [], target=[0, 0], positions=pos, headings=heads)
+        assert step(env, td, [AHEAD, AHEAD, AHEAD])["agents", "outcome"][0, :, 0].tolist() == expected
+
+
+def test_timeout_and_reward_schemes():
+    for scheme in ("immediate", "delayed"):
+        env = MinefieldEnv(size=8, num_mines=0, max_steps=2, reward_scheme=scheme)
+        td = layout(env, [], target=[0, 0], positions=[[7, 7]], headings=[E])
+        td = step(env, td, [RIGHT])  # turn south at the bottom edge: blocked, stays at (7, 7)
+        a = td["agents"]
+        assert a["reward"].item() == pytest.approx(1 / 8 if scheme == "immediate" else 0.0)
+        td = step(env, td, [LEFT])  # heading east again: blocked; t = max_steps
+        a = td["agents"]
+        assert a["outcome"].item() == TIMEOUT and a["truncated"].all() and not a["terminated"].any()
+        assert a["reward"].item() == pytest.approx(1 / 8)  # U at the time-out, both schemes
+        assert td["done"].all() and td["truncated"].all() and not td["terminated"].any()
+        assert td["step_count"].item() == 2
+
+
+def test_action_mask_and_blocked_move():
+    env = MinefieldEnv(size=5, num_mines=0)
+    td = layout(env, [], target=[4, 4], positions=[[0, 0]], headings=[N])
+    assert td["agents", "action_mask"][0, 0].tolist() == [False, False, False, False, True]
+    # facing north-west into the corner: no move stays inside, so every action is allowed
+    td = layout(env, [], target=[4, 4], positions=[[0, 0]], headings=[NW])
+    assert td["agents", "action_mask"].all()
+    td = step(env, td, [AHEAD])  # off the field: the vehicle stays in its cell
+    assert env._pos[0, 0].tolist() == [0, 0] and td["agents", "outcome"].item() == 0
+    td = step(env, td, [RIGHT])  # NW + 90 = NE: still blocked, heading changes
+    assert env._heading[0, 0].item() == NE
+    assert td["agents", "action_mask"][0, 0].tolist() == [False, False, False, True, True]
+
+
+def test_rand_action_respects_mask():
+    env = MinefieldEnv(num_agents=8, batch_size=[32], seed=0)
+    td = env.reset()
+    for _ in range(20):
+        td = env.rand_action(td)
+        chosen = td["agents", "action_mask"].gather(-1, td["agents", "action"][..., None])
+        assert chosen.all()
+        td = env.step_and_maybe_reset(td)[1]
+
+
+def test_field_done_only_when_all_vehicles_done():
+    env = MinefieldEnv(num_agents=2, size=6, num_mines=1)
+    td = layout(env, [[1, 1]], target=[3, 3], positions=[[2, 1], [5, 5]], headings=[N, W])
+    td = step(env, td, [AHEAD, AHEAD])
+    assert td["agents", "done"][0, :, 0].tolist() == [True, False] and not td["done"].any()
+
+
+def test_partial_reset_keeps_other_fields():
+    env = MinefieldEnv(num_agents=2, batch_size=[4], seed=0)
+    td = env.reset()
+    for _ in range(3):
+        td = env.step(env.rand_action(td))["next"]
+    before = (env._pos.clone(), env._steps.clone(), env._mines.clone())
+    which = torch.tensor([[True], [False], [True], [False]])
+    out = env.reset(td.clone().set("_reset", which))
+    assert torch.equal(env._pos[[1, 3]], before[0][[1, 3]]) and torch.equal(env._mines[[1, 3]], before[2][[1, 3]])
+    assert (env._steps[[0, 2]] == 0).all() and torch.equal(env._steps[[1, 3]], before[1][[1, 3]])
+    assert not out["agents", "done"][[0, 2]].any() and (out["step_count"][[0, 2]] == 0).all()
+    # nested agent reset flags work too
+    agent_reset = torch.zeros(4, 2, 1, dtype=torch.bool)
+    agent_reset[3, 1] = True
+    env.reset(TensorDict({"agents": TensorDict({"_reset": agent_reset}, batch_size=[4, 2])}, batch_size=[4]))
+    assert env._steps[3].eq(0).all() and torch.equal(env._steps[1], before[1][1])
+
+
+def test_seed_determinism():
+    def run(seed):
+        env = MinefieldEnv(num_agents=4, batch_size=[8], seed=seed)
+        return env.rollout(60, break_when_any_done=False)
+    a, b, c = run(7), run(7), run(8)
+    assert (a == b).all()
+    assert not torch.equal(a["agents", "observation"], c["agents", "observation"])
+
+
+def test_reset_from_layout_validation():
+    env = MinefieldEnv(num_agents=2, size=6, num_mines=1)
+    ok = dict(mines=torch.tensor([[[1, 1]]]), target=torch.tensor([[3, 3]]),
+              positions=torch.tensor([[[0, 0], [5, 5]]]), headings=torch.tensor([[N, S]]))
+    env.reset_from_layout(**ok)
+    bad = [dict(positions=torch.tensor([[[0, 0], [3, 3]]])), dict(positions=torch.tensor([[[1, 1], [5, 5]]])),
+           dict(positions=torch.tensor([[[0, 0], [6, 5]]])), dict(headings=torch.tensor([[N, 8]])),
+           dict(target=torch.tensor([[3.0, 3.0]])), dict(positions=torch.tensor([[[0, 0]]])),
+           dict(env_ids=[3])]
+    for override in bad:
+        with pytest.raises(ValueError):
+            env.reset_from_layout(**{**ok, **override})
+    grid = torch.zeros(1, 6, 6, dtype=torch.bool)
+    grid[0, 2, 2] = grid[0, 4, 1] = True  # a grid may carry any number of mines
+    env.reset_from_layout(**{**ok, "mines": grid})
+    assert env._mines.sum() == 2
+
+
+@pytest.mark.parametrize("action, match", [
+    (torch.zeros(1, 3, dtype=torch.long), "shape"),
+    (torch.zeros(1, 2), "dtype"),
+    (torch.full((1, 2), 5), r"valid actions are 0\.\.4"),
+    (torch.full((1, 2), -1), r"valid actions are 0\.\.4"),
+])
+def test_bad_action_raises(action, match):
+    env = MinefieldEnv(num_agents=2)
+    env.reset()
+    td = TensorDict({"agents": TensorDict({"action": action}, batch_size=[1])}, batch_size=[1])
+    with pytest.raises(ValueError, match=match):
+        env.step(td)
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    (dict(size=4, num_mines=12, num_agents=4), "num_mines"),
+    (dict(size=1), "size"),
+    (dict(num_agents=0), "num_agents"),
+    (dict(reward_scheme="sparse"), "reward_scheme"),
+    (dict(preset="8x8"), "preset"),
+    (dict(max_steps=0), "max_steps"),
+    (dict(num_mines=-1), "num_mines"),
+    (dict(move_order="random"), "move_order"),
+    (dict(initial_heading="north"), "initial_heading"),
+    (dict(batch_size=[2, 3]), "batch_size"),
+    (dict(min_start_distance=16), "min_start_distance"),
+    (dict(num_agents=2.0), "num_agents"),
+    (dict(target_range="yes"), "target_range"),
+])
+def test_bad_options_raise(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        MinefieldEnv(**kwargs)
+
+
+def test_unknown_option_raises():
+    with pytest.raises(TypeError):
+        MinefieldEnv(num_vehicles=4)
+
+
+def test_render_and_gif(tmp_path):
+    env = MinefieldEnv(num_agents=2, size=6, num_mines=1)
+    layout(env, [[1, 1]], target=[3, 3], positions=[[0, 5], [5, 0]], headings=[S, N])
+    frame = env.render(cell=10)
+    assert frame.shape == (60, 60, 3) and frame.dtype.name == "uint8"
+    assert tuple(frame[35, 35]) == (40, 180, 60)  # target cell centre is green
+    assert tuple(frame[15, 15]) == (30, 30, 30)  # mine
+    path = rollout_gif(MinefieldEnv(num_agents=2, seed=0), str(tmp_path / "t.gif"))
+    from PIL import Image
+    with Image.open(path) as im:
+        assert im.n_frames >= 2
+    with pytest.raises(ValueError, match="env_index"):
+        env.render(env_index=1)
+
+
+def test_outcome_names():
+    assert OUTCOMES[SUCCESS] == "success" and OUTCOMES[MINE] == "mine"
+    assert OUTCOMES[COLLISION] == "collision" and OUTCOMES[TIMEOUT] == "timeout"
+
+
+def test_serial_env_and_collector():
+    from torchrl.collectors import Collector
+
+    env = SerialEnv(2, lambda: MinefieldEnv(num_agents=2, batch_size=[4], seed=0))
+    check_env_specs(env)
+    collector = Collector(MinefieldEnv(num_agents=2, batch_size=[4], seed=0), None,
+                          frames_per_batch=4 * 10, total_frames=80)
+    batches = list(collector)
+    collector.shutdown()
+    assert len(batches) == 2 and batches[0].shape == (4, 10)
+    assert batches[0]["next", "agents", "reward"].shape == (4, 10, 2, 1)
