@@ -1,4 +1,12 @@
 """TorchRL environments of the paper's two tasks."""
 from .minefield import OUTCOMES, PRESETS, MinefieldEnv, rollout_gif
+from .prey import PREY_POLICIES, EscapePrey, PreyPolicy, RandomPrey, StationaryPrey
+from .pursuit import OUTCOMES as PURSUIT_OUTCOMES
+from .pursuit import STATES as PURSUIT_STATES
+from .pursuit import PursuitEnv
 
-__all__ = ["MinefieldEnv", "OUTCOMES", "PRESETS", "rollout_gif"]
+__all__ = [
+    "MinefieldEnv", "OUTCOMES", "PRESETS", "rollout_gif",
+    "PursuitEnv", "PURSUIT_OUTCOMES", "PURSUIT_STATES",
+    "PREY_POLICIES", "PreyPolicy", "EscapePrey", "RandomPrey", "StationaryPrey",
+]

@@ -1,0 +1,505 @@
+"""Multi-predator / prey pursuit (Section VI of Xiao & Tan), batched over fields."""
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite
+from torchrl.envs import EnvBase
+
+from ._grid import BEARING_RULES, chebyshev, compass_bearing
+from .minefield import rollout_gif  # noqa: F401  (the GIF helper is generic; re-exported here)
+from .prey import MOVES, NUM_ACTIONS, PREY_POLICIES, STAY, PreyPolicy
+
+#: values of the team ``outcome`` (root and ``("agents", "outcome")``).
+OUTCOMES = ("active", "success", "collision", "escape", "timeout")
+ACTIVE, SUCCESS, COLLISION, ESCAPE, TIMEOUT = range(5)
+
+#: the state strategies of Table II.
+STATES = ("non_cooperative", "all_bearing", "cat")
+
+_OPTIONS = {
+    "state": STATES,
+    "move_order": ("simultaneous", "predators_first"),
+    "prey_start": ("center", "random"),
+    "predator_start": ("spread", "random"),
+    "bearing_rule": BEARING_RULES,
+    "cat_position": ("rounded", "mean"),
+}
+
+
+class PursuitEnv(EnvBase):
+    """Predators/prey pursuit: ``K`` predators try to surround an escaping prey, ``B`` fields at once.
+
+    On a ``size × size`` field, every step each predator and the prey take one of 9
+    actions: a one-cell move in compass direction ``0..7`` (N, NE, E, …, NW, clockwise)
+    or 8 = stay. Nobody leaves the field. The trial ends for the whole team with
+
+    * **success** when the prey is surrounded: all 8 of its neighbour cells hold a
+      predator, so it cannot move. A prey on an edge cell has already escaped (below),
+      so the walls never help; with ``K < 8`` success is impossible;
+    * **collision** when two predators share a cell after a move (and, with
+      ``swap_collision=True``, when two swap cells);
+    * **escape** when the prey stands on any edge cell of the field;
+    * **timeout** after ``max_steps`` steps. Collision takes precedence over escape,
+      escape over success (they cannot coincide), and all three over the time-out.
+
+    **Moves.** A predator's move is blocked (it stays) when it would leave the field or
+    enter the prey's cell; ``("agents", "action_mask")`` marks exactly those moves for
+    the current state. The prey may enter an in-field cell no predator holds.
+    ``move_order`` [``"simultaneous"``]: the prey chooses from the same positions the
+    predators saw and is moved first, and a predator entering the prey's old *or* new
+    cell is blocked; ``"predators_first"``: predators move, then the prey reacts to
+    where they went. The prey policy is pluggable (``prey_policy``): ``"escape"``
+    (:class:`~torchrl_falcon.envs.prey.EscapePrey`: the legal move maximizing the total
+    Chebyshev distance to the predators, ties uniformly at random from a seeded
+    generator), ``"random"``, ``"stationary"``, or any callable of the
+    :class:`~torchrl_falcon.envs.prey.PreyPolicy` form.
+
+    **Start.** The prey starts on one of the 1 (odd ``size``) or 4 (even ``size``)
+    central cells, uniformly (``prey_start="random"``: any non-edge cell). With
+    ``predator_start="spread"`` the predators stand on the perimeter walked clockwise
+    from the top-left corner (``P = 4(size−1)`` cells), at cells ``(o + ⌊kP/K⌋) mod P``
+    for a random offset ``o``: evenly spread like Fig. 11, rotated per trial;
+    ``"random"``: ``K`` distinct perimeter cells. Needs ``K <= P``.
+
+    **Distances** are Chebyshev (8-way moves; adjacent = 1): ``d^i`` from predator ``i``
+    to the prey, ``d^c`` from the centre of the agent team (CAT) to the prey. The CAT is
+    the mean predator cell, rounded half up to a cell (``cat_position="rounded"``,
+    default) or kept exact (``"mean"``: ``d^c`` real, "on the prey" only when the mean
+    equals the prey cell).
+
+    **Observation** (Table II), ``("agents", "observation")`` ``[B, K, D]`` in ``[0, 1]``,
+    the concatenation of the parts below, each also under its own key:
+
+    * ``prey_distance`` (2, ``"non_cooperative"`` only): ``D = (1/(1+d), 1 − 1/(1+d))``;
+    * ``sonar`` (16): ``S^i``, ``a_j = 1`` when a predator stands on the neighbour cell in
+      direction ``j`` (``d_j = 1``), then the 8 complements ``1 − a_j``. The sonar sees
+      predators only, not the prey nor the walls;
+    * ``prey_bearing`` (8): ``B^i``, one-hot of the compass bearing from the predator to
+      the prey (``bearing_rule`` as in :func:`~torchrl_falcon.envs._grid.compass_bearing`);
+    * ``other_bearings`` (``"all_bearing"``): ``B^o``, the other predators' ``B^j``
+      concatenated, 8 per predator, for the others ``j ≠ i`` in index order, so
+      ``8(K−1)`` = 56 for 8 predators. Table II prints ``B^o = (b_8 … b_31)``, 24 values,
+      i.e. 3 others, and the text speaks of "an 8×8 state space"; neither matches 8
+      predators. ``other_bearings=n`` keeps only the ``n`` predators nearest to ``i``
+      (Chebyshev, ties by index, nearest first): ``n=3`` gives Table II's 24;
+    * ``cat_bearing`` (9, ``"cat"``): ``B^c``, one-hot of the bearing from the CAT to the
+      prey, index 8 when the CAT is on the prey.
+
+    So ``D`` = 26 (non-cooperative), ``24 + 8(K−1)`` (all-bearing) or 33 (CAT).
+
+    **Reward** per predator, after the move: ``1/(1+d^i)`` (non-cooperative) or the
+    hybrid ``1/((1+d^i)(1+d^c))`` (all-bearing, CAT) while the trial runs; 1 to all on
+    success; 0 to all on every failure, the time-out included; 0 after the trial ended.
+    (The paper says the hybrid formula is 1 at a capture; with adjacent = 1 it is 1/2
+    there, so the success reward is set to 1 by rule.)
+
+    **Keys.** Under ``"agents"`` ``[B, K, …]``: ``observation`` and its parts,
+    ``action_mask`` (9), ``mask`` (trial running), ``success``, ``outcome`` (index into
+    :data:`OUTCOMES`), ``reward``, ``done``/``terminated``/``truncated`` (the team's, per
+    predator); at the root ``[B, 1]``: ``outcome``, ``step_count`` and the done keys.
+    Success, collision and escape *terminate*; the time-out *truncates*.
+
+    Args:
+        num_predators: predators per field ``K >= 1`` (``>= 2`` for ``"all_bearing"``).
+        size: side of the square field, ``>= 4``.
+        max_steps: steps per trial before the time-out (paper: 30).
+        state: ``"non_cooperative"``, ``"all_bearing"`` or ``"cat"`` (Table II).
+        prey_policy: a name in :data:`~torchrl_falcon.envs.prey.PREY_POLICIES` or a callable.
+        move_order, prey_start, predator_start, bearing_rule, cat_position,
+            other_bearings, swap_collision: the choices described above.
+        batch_size: ``[B]``, the number of independent fields.
+        device: torch device of every tensor.
+        seed: seeds the layout, prey and ``rand_action`` generators (None: at random).
+
+    Examples:
+        >>> from torchrl.envs import check_env_specs
+        >>> env = PursuitEnv(num_predators=8, state="cat", batch_size=[4], seed=0)
+        >>> check_env_specs(env)  # logs "check_env_specs succeeded!"
+        >>> td = env.rollout(30, break_when_any_done=False)
+        >>> td["next", "agents", "observation"].shape
+        torch.Size([4, 30, 8, 33])
+    """
+
+    def __init__(
+        self,
+        *,
+        num_predators: int = 8,
+        size: int = 16,
+        max_steps: int = 30,
+        state: Literal["non_cooperative", "all_bearing", "cat"] = "non_cooperative",
+        prey_policy: Literal["escape", "random", "stationary"] | PreyPolicy = "escape",
+        move_order: Literal["simultaneous", "predators_first"] = "simultaneous",
+        prey_start: Literal["center", "random"] = "center",
+        predator_start: Literal["spread", "random"] = "spread",
+        bearing_rule: Literal["round", "octant"] = "round",
+        cat_position: Literal["rounded", "mean"] = "rounded",
+        other_bearings: int | None = None,
+        swap_collision: bool = False,
+        batch_size: int | tuple[int] | list[int] | torch.Size = (1,),
+        device: str | torch.device | None = "cpu",
+        seed: int | None = None,
+    ):
+        for name, value in (("num_predators", num_predators), ("size", size), ("max_steps", max_steps)):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f"{name}={value!r} must be an int")
+        if num_predators < 1:
+            raise ValueError(f"num_predators={num_predators} must be >= 1")
+        if size < 4:
+            raise ValueError(f"size={size} must be >= 4")
+        if num_predators > 4 * (size - 1):
+            raise ValueError(f"num_predators={num_predators} predators do not fit on the {4 * (size - 1)} "
+                             f"edge cells of a {size}x{size} field; raise size or lower num_predators")
+        if max_steps < 1:
+            raise ValueError(f"max_steps={max_steps} must be >= 1")
+        for name, value in (("state", state), ("move_order", move_order), ("prey_start", prey_start),
+                            ("predator_start", predator_start), ("bearing_rule", bearing_rule),
+                            ("cat_position", cat_position)):
+            if value not in _OPTIONS[name]:
+                raise ValueError(f"{name}={value!r} is not valid; expected one of {_OPTIONS[name]}")
+        if state == "all_bearing" and num_predators < 2:
+            raise ValueError(f"state='all_bearing' needs num_predators >= 2; got {num_predators}")
+        if other_bearings is not None and (isinstance(other_bearings, bool) or not isinstance(other_bearings, int)
+                                           or not 1 <= other_bearings <= num_predators - 1):
+            raise ValueError(f"other_bearings={other_bearings!r} must be None or an int in "
+                             f"[1, num_predators-1={num_predators - 1}]")
+        if not isinstance(swap_collision, bool):
+            raise ValueError(f"swap_collision={swap_collision!r} must be a bool")
+        if isinstance(prey_policy, str):
+            if prey_policy not in PREY_POLICIES:
+                raise ValueError(f"prey_policy={prey_policy!r} is not valid; expected one of "
+                                 f"{tuple(PREY_POLICIES)} or a callable")
+            prey_policy = PREY_POLICIES[prey_policy]()
+        elif not callable(prey_policy):
+            raise ValueError(f"prey_policy={prey_policy!r} must be one of {tuple(PREY_POLICIES)} or a callable")
+        batch_size = torch.Size([batch_size] if isinstance(batch_size, int) else batch_size)
+        if len(batch_size) != 1 or batch_size[0] < 1:
+            raise ValueError(f"batch_size={list(batch_size)} must be [B] with B >= 1")
+        super().__init__(device=device, batch_size=batch_size)
+        self.num_predators, self.size, self.max_steps, self.state = num_predators, size, max_steps, state
+        self.prey_policy, self.move_order, self.swap_collision = prey_policy, move_order, swap_collision
+        self.prey_start, self.predator_start, self.bearing_rule = prey_start, predator_start, bearing_rule
+        self.cat_position = cat_position
+        self.other_bearings = num_predators - 1 if other_bearings is None else other_bearings
+        self._nearest_others = other_bearings is not None
+        self.agent_names = [f"predator_{i}" for i in range(num_predators)]
+        self.group_map = {"agents": self.agent_names}
+        self.part_dims = {"non_cooperative": dict(prey_distance=2, sonar=16, prey_bearing=8),
+                          "all_bearing": dict(sonar=16, prey_bearing=8, other_bearings=8 * self.other_bearings),
+                          "cat": dict(sonar=16, prey_bearing=8, cat_bearing=9)}[state]
+        self.observation_dim = sum(self.part_dims.values())
+        self._rng, self._prey_rng, self._action_rng = (torch.Generator(device=self.device) for _ in range(3))
+        K, dev = num_predators, self.device
+        self._moves = MOVES.to(dev)
+        idx = torch.arange(K, device=dev)
+        # others[i] = the K-1 predators other than i, in index order
+        self._others = (idx[None, :-1] + (idx[None, :-1] >= idx[:, None]).long()) if K > 1 else idx[:, :0]
+        self._perimeter = self._perimeter_cells(size).to(dev)
+        self._make_specs()
+        B = self.batch_size[0]
+        self._pos = torch.zeros(B, K, 2, dtype=torch.long, device=dev)
+        self._prey = torch.zeros(B, 2, dtype=torch.long, device=dev)
+        self._outcome = torch.zeros(B, dtype=torch.long, device=dev)
+        self._t = torch.zeros(B, dtype=torch.long, device=dev)
+        self._pending_layout: dict | None = None
+        self.set_seed(int(torch.empty((), dtype=torch.int64).random_().item()) if seed is None else seed)
+
+    @staticmethod
+    def _perimeter_cells(S: int) -> torch.Tensor:
+        """Edge cells ``[4(S-1), 2]`` clockwise from the top-left corner."""
+        a, lo, hi = torch.arange(S - 1), torch.zeros(S - 1, dtype=torch.long), torch.full((S - 1,), S - 1)
+        return torch.cat((torch.stack((lo, a), -1), torch.stack((a, hi), -1),
+                          torch.stack((hi, S - 1 - a), -1), torch.stack((S - 1 - a, lo), -1)))
+
+    def _make_specs(self) -> None:
+        K, dev = self.num_predators, self.device
+
+        def unit(*shape):
+            return Bounded(0.0, 1.0, shape=shape, dtype=torch.float32, device=dev)
+
+        def flag(*shape):
+            return Categorical(2, shape=shape, dtype=torch.bool, device=dev)
+
+        def outcome(*shape):
+            return Categorical(len(OUTCOMES), shape=shape, dtype=torch.int64, device=dev)
+
+        parts = {name: unit(K, dim) for name, dim in self.part_dims.items()}
+        agents = Composite(observation=unit(K, self.observation_dim), **parts, action_mask=flag(K, NUM_ACTIONS),
+                           mask=flag(K), success=flag(K, 1), outcome=outcome(K, 1), shape=(K,))
+        self.full_observation_spec_unbatched = Composite(
+            agents=agents, outcome=outcome(1),
+            step_count=Bounded(0, self.max_steps, shape=(1,), dtype=torch.int64, device=dev))
+        self.full_action_spec_unbatched = Composite(
+            agents=Composite(action=Categorical(NUM_ACTIONS, shape=(K,), dtype=torch.int64, device=dev),
+                             shape=(K,)))
+        self.full_reward_spec_unbatched = Composite(agents=Composite(reward=unit(K, 1), shape=(K,)))
+        self.full_done_spec_unbatched = Composite(
+            done=flag(1), terminated=flag(1), truncated=flag(1),
+            agents=Composite(done=flag(K, 1), terminated=flag(K, 1), truncated=flag(K, 1), shape=(K,)))
+
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is None:
+            seed = int(torch.empty((), dtype=torch.int64).random_().item())
+        # three streams: layouts, prey decisions, and rand_action, so that seeding fixes
+        # all three without one consumer shifting the others.
+        self._rng.manual_seed(int(seed))
+        self._prey_rng.manual_seed(int(seed) ^ 0x2545F491)
+        self._action_rng.manual_seed(int(seed) ^ 0x5DEECE66D)
+
+    # ------------------------------------------------------------------ reset
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        B = self.batch_size[0]
+        which = None
+        if tensordict is not None:
+            which = tensordict.get("_reset", None)
+            if which is None and ("agents", "_reset") in tensordict.keys(True):
+                which = tensordict.get(("agents", "_reset")).any(-2)
+        which = torch.ones(B, dtype=torch.bool, device=self.device) if which is None else which.reshape(B)
+        ids = which.nonzero().squeeze(-1)
+        if ids.numel():
+            layout = self._pending_layout or self._random_layout(ids.numel())
+            self._pos[ids], self._prey[ids] = layout["predators"], layout["prey"]
+            self._outcome[ids], self._t[ids] = ACTIVE, 0
+        self._pending_layout = None
+        return self._observe(reward=None)
+
+    def _random_layout(self, n: int) -> dict:
+        S, K, dev = self.size, self.num_predators, self.device
+        if self.prey_start == "center":
+            lo, hi = (S - 1) // 2, S // 2
+            prey = lo + torch.randint(0, hi - lo + 1, (n, 2), generator=self._rng, device=dev)
+        else:
+            prey = torch.randint(1, S - 1, (n, 2), generator=self._rng, device=dev)
+        P = self._perimeter.shape[0]
+        if self.predator_start == "spread":
+            offset = torch.randint(0, P, (n, 1), generator=self._rng, device=dev)
+            idx = (offset + torch.arange(K, device=dev) * P // K) % P
+        else:
+            idx = torch.rand(n, P, generator=self._rng, device=dev).topk(K, dim=-1).indices
+        return dict(predators=self._perimeter[idx], prey=prey)
+
+    def reset_from_layout(self, *, predators: torch.Tensor, prey: torch.Tensor,
+                          env_ids: torch.Tensor | list[int] | None = None) -> TensorDictBase:
+        """Start a trial from given cells in fields ``env_ids`` (all fields by default).
+
+        Args:
+            predators: predator cells ``[n, K, 2]``, distinct, anywhere on the field.
+            prey: prey cell ``[n, 2]``, off the edge and off every predator.
+            env_ids: the ``n`` fields to reset; the others keep running.
+
+        Returns the reset tensordict of the whole batch, as :meth:`reset` does.
+
+        Examples:
+            >>> env = PursuitEnv(num_predators=2, size=6, state="cat")
+            >>> td = env.reset_from_layout(predators=torch.tensor([[[2, 1], [2, 3]]]),
+            ...                            prey=torch.tensor([[2, 2]]))
+            >>> td["agents", "cat_bearing"][0, 0].argmax().item()  # CAT on the prey
+            8
+        """
+        B, K, S, dev = self.batch_size[0], self.num_predators, self.size, self.device
+        ids = torch.arange(B, device=dev) if env_ids is None else torch.as_tensor(env_ids, device=dev).long()
+        if ids.ndim != 1 or ids.numel() == 0 or ids.min() < 0 or ids.max() >= B or ids.unique().numel() != ids.numel():
+            raise ValueError(f"env_ids={env_ids!r} must be distinct field indices in [0, {B})")
+        n = ids.numel()
+        predators, prey = torch.as_tensor(predators, device=dev), torch.as_tensor(prey, device=dev)
+        if predators.shape != (n, K, 2):
+            raise ValueError(f"predators has shape {tuple(predators.shape)}; expected ({n}, {K}, 2)")
+        if prey.shape != (n, 2):
+            raise ValueError(f"prey has shape {tuple(prey.shape)}; expected ({n}, 2)")
+        for name, cells in (("predators", predators), ("prey", prey)):
+            if cells.is_floating_point() or cells.dtype == torch.bool:
+                raise ValueError(f"{name} must hold integer cells; got dtype {cells.dtype}")
+            if cells.min() < 0 or cells.max() >= S:
+                raise ValueError(f"{name} has cells outside [0, {S - 1}]")
+        predators, prey = predators.long(), prey.long()
+        if ((prey == 0) | (prey == S - 1)).any():
+            raise ValueError("prey starts on an edge cell, where the trial is already lost; "
+                             f"use cells in [1, {S - 2}]")
+        cells = torch.cat((predators, prey[:, None]), 1)
+        flat = (cells[..., 0] * S + cells[..., 1]).sort(-1).values
+        if (flat[:, 1:] == flat[:, :-1]).any():
+            raise ValueError("two predators, or a predator and the prey, share a cell")
+        self._pending_layout = dict(predators=predators, prey=prey)
+        which = torch.zeros(B, 1, dtype=torch.bool, device=dev)
+        which[ids] = True
+        return self.reset(TensorDict({"_reset": which}, batch_size=self.batch_size, device=dev))
+
+    # ------------------------------------------------------------------ step
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = self._check_action(tensordict.get(("agents", "action"), None))
+        alive = self._outcome == ACTIVE
+        pos, prey = self._pos, self._prey
+        if self.move_order == "simultaneous":
+            new_prey = self._prey_step(prey, pos)
+            new_pos = self._predator_step(action, pos, prey, new_prey)
+        else:
+            new_pos = self._predator_step(action, pos, prey, prey)
+            new_prey = self._prey_step(prey, new_pos)
+        self._pos = torch.where(alive[:, None, None], new_pos, pos)
+        self._prey = torch.where(alive[:, None], new_prey, prey)
+        self._t += alive.long()
+        S, eye = self.size, torch.eye(self.num_predators, dtype=torch.bool, device=self.device)
+        cell, before = self._pos[..., 0] * S + self._pos[..., 1], pos[..., 0] * S + pos[..., 1]
+        meet = (cell[:, :, None] == cell[:, None, :]) & ~eye
+        if self.swap_collision:
+            meet |= (cell[:, :, None] == before[:, None, :]) & (before[:, :, None] == cell[:, None, :]) & ~eye
+        escaped = ((self._prey == 0) | (self._prey == S - 1)).any(-1)
+        captured = self._neighbours(self._pos - self._prey[:, None]).all(-1)
+        outcome = torch.where(meet.flatten(1).any(-1), COLLISION, torch.where(
+            escaped, ESCAPE, torch.where(captured, SUCCESS, torch.where(self._t >= self.max_steps, TIMEOUT, ACTIVE))))
+        self._outcome = torch.where(alive, outcome, self._outcome)
+        d_i = chebyshev(self._pos, self._prey[:, None]).float()
+        shaped = 1.0 / (1.0 + d_i)
+        if self.state != "non_cooperative":
+            shaped = shaped / (1.0 + self._cat()[1][:, None])
+        running = (alive & (self._outcome == ACTIVE))[:, None]
+        won = (alive & (self._outcome == SUCCESS))[:, None]
+        reward = torch.where(won, 1.0, torch.where(running, shaped, 0.0))
+        return self._observe(reward=reward)
+
+    def _check_action(self, action: torch.Tensor | None) -> torch.Tensor:
+        shape = (*self.batch_size, self.num_predators)
+        if action is None:
+            raise ValueError("the input tensordict has no ('agents', 'action') entry")
+        if action.shape != shape:
+            raise ValueError(f"('agents', 'action') has shape {tuple(action.shape)}; expected {shape}")
+        if action.is_floating_point() or action.dtype == torch.bool or action.is_complex():
+            raise ValueError(f"('agents', 'action') has dtype {action.dtype}; expected an integer dtype")
+        if action.numel() and (action.min() < 0 or action.max() >= NUM_ACTIONS):
+            raise ValueError(f"('agents', 'action') holds values in [{int(action.min())}, {int(action.max())}]; "
+                             f"valid actions are 0..{NUM_ACTIONS - 1} (8 = stay)")
+        return action.to(self.device).long()
+
+    def _predator_step(self, action, pos, prey_old, prey_new) -> torch.Tensor:
+        dest = pos + self._moves[action]
+        inside = ((dest >= 0) & (dest < self.size)).all(-1)
+        free = (dest != prey_old[:, None]).any(-1) & (dest != prey_new[:, None]).any(-1)
+        return torch.where((inside & free)[..., None], dest, pos)
+
+    def _prey_step(self, prey, predators) -> torch.Tensor:
+        dest = prey[:, None] + self._moves  # [B, 9, 2]
+        inside = ((dest >= 0) & (dest < self.size)).all(-1)
+        taken = (dest[:, :, None] == predators[:, None]).all(-1).any(-1)
+        legal = inside & ~taken
+        legal[:, STAY] = True
+        act = torch.as_tensor(self.prey_policy(prey, predators, legal, self._prey_rng), device=self.device)
+        if act.shape != prey.shape[:1] or act.is_floating_point() or act.dtype == torch.bool:
+            raise ValueError(f"prey_policy={self.prey_policy!r} returned {act.dtype} actions of shape "
+                             f"{tuple(act.shape)}; expected integers of shape ({prey.shape[0]},)")
+        act = act.long()
+        if ((act < 0) | (act >= NUM_ACTIONS)).any() or not legal.gather(1, act[:, None]).all():
+            raise ValueError(f"prey_policy={self.prey_policy!r} chose an illegal move (off the field, onto a "
+                             f"predator, or outside 0..{NUM_ACTIONS - 1})")
+        return dest.gather(1, act[:, None, None].expand(-1, 1, 2)).squeeze(1)
+
+    @staticmethod
+    def _neighbours(offset: torch.Tensor) -> torch.Tensor:
+        """``[..., n, 2]`` offsets -> ``[..., 8]``: is an offset the unit step of each direction."""
+        adjacent = offset.abs().amax(-1) == 1
+        hit = F.one_hot(compass_bearing(offset, "octant"), 8).bool() & adjacent[..., None]
+        return hit.any(-2)
+
+    def _cat(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """CAT-to-prey bearing ``[B]`` (8 = on the prey) and distance ``d^c`` ``[B]`` (float)."""
+        K, total = self.num_predators, self._pos.sum(1)  # [B, 2]
+        if self.cat_position == "rounded":
+            cat = torch.div(2 * total + K, 2 * K, rounding_mode="floor")
+            offset, dist = self._prey - cat, chebyshev(self._prey, cat).float()
+        else:  # exact mean: K * (prey - mean) is an integer offset with the same bearing
+            offset = K * self._prey - total
+            dist = offset.abs().amax(-1).float() / K
+        on = (offset == 0).all(-1)
+        return torch.where(on, 8, compass_bearing(offset, self.bearing_rule)), dist
+
+    # ------------------------------------------------------------------ observation
+    def _observe(self, reward: torch.Tensor | None) -> TensorDictBase:
+        B, K, S = self.batch_size[0], self.num_predators, self.size
+        to_prey = self._prey[:, None] - self._pos  # [B, K, 2]
+        bearing = F.one_hot(compass_bearing(to_prey, self.bearing_rule), 8).float()
+        near = self._neighbours(self._pos[:, None, :, :] - self._pos[:, :, None, :]).float()  # [B, K, 8]
+        parts = dict(sonar=torch.cat((near, 1.0 - near), -1), prey_bearing=bearing)
+        if self.state == "non_cooperative":
+            s0 = 1.0 / (1.0 + chebyshev(self._pos, self._prey[:, None]).float()[..., None])
+            parts = dict(prey_distance=torch.cat((s0, 1.0 - s0), -1), **parts)
+        elif self.state == "all_bearing":
+            others = self._others.expand(B, K, K - 1)
+            if self._nearest_others:
+                dist = chebyshev(self._pos[:, :, None], self._pos[:, None]).gather(2, others)
+                order = (dist * K + others).argsort(-1)[..., : self.other_bearings]
+                others = others.gather(2, order)
+            idx = others[..., None].expand(B, K, self.other_bearings, 8)
+            parts["other_bearings"] = bearing[:, None].expand(B, K, K, 8).gather(2, idx).flatten(-2)
+        else:
+            parts["cat_bearing"] = F.one_hot(self._cat()[0], 9).float()[:, None].expand(B, K, 9)
+        dest = self._pos[:, :, None] + self._moves  # [B, K, 9, 2]
+        inside = ((dest >= 0) & (dest < S)).all(-1)
+        action_mask = inside & (dest != self._prey[:, None, None]).any(-1)
+        code = self._outcome[:, None]
+        terminated = (code == SUCCESS) | (code == COLLISION) | (code == ESCAPE)
+        truncated = code == TIMEOUT
+        team = lambda x: x[:, None].expand(B, K, 1).clone()  # noqa: E731
+        agents = dict(
+            observation=torch.cat(list(parts.values()), -1), **parts, action_mask=action_mask,
+            mask=(self._outcome == ACTIVE)[:, None].expand(B, K).clone(), success=team(code == SUCCESS),
+            outcome=team(code), done=team(terminated | truncated), terminated=team(terminated),
+            truncated=team(truncated),
+        )
+        if reward is not None:
+            agents["reward"] = reward[..., None].float()
+        return TensorDict(
+            agents=TensorDict(agents, batch_size=(B, K), device=self.device), outcome=code.clone(),
+            step_count=self._t[:, None].clone(), done=terminated | truncated, terminated=terminated,
+            truncated=truncated, batch_size=self.batch_size, device=self.device,
+        )
+
+    # ------------------------------------------------------------------ helpers
+    def rand_action(self, tensordict: TensorDictBase | None = None) -> TensorDictBase:
+        """Uniform random actions among those ``("agents", "action_mask")`` allows.
+
+        Drawn from the env's own generator, so a seeded env gives the same random rollout.
+        """
+        if tensordict is None:
+            tensordict = TensorDict(batch_size=self.batch_size, device=self.device)
+        mask = tensordict.get(("agents", "action_mask"), None)
+        if mask is None:
+            mask = torch.ones(*self.batch_size, self.num_predators, NUM_ACTIONS, dtype=torch.bool, device=self.device)
+        keys = torch.rand(mask.shape, generator=self._action_rng, device=self.device)
+        tensordict.set(("agents", "action"), torch.where(mask, keys, -1.0).argmax(-1))
+        return tensordict
+
+    def render(self, mode: str = "rgb_array", env_index: int = 0, cell: int = 16) -> np.ndarray:
+        """RGB ``uint8`` frame ``[size*cell, size*cell, 3]`` of field ``env_index``.
+
+        Edge cells (where the prey escapes) are shaded, the prey is red, each predator
+        has its own colour (grey once the trial ended) and a black dot marks the CAT cell.
+        """
+        if mode != "rgb_array":
+            raise ValueError(f"mode={mode!r} is not supported; only 'rgb_array'")
+        if not 0 <= env_index < self.batch_size[0]:
+            raise ValueError(f"env_index={env_index} must lie in [0, {self.batch_size[0]})")
+        if cell < 4:
+            raise ValueError(f"cell={cell} must be >= 4 pixels")
+        S = self.size
+        img = np.full((S * cell, S * cell, 3), 255, dtype=np.uint8)
+        img[:cell], img[-cell:], img[:, :cell], img[:, -cell:] = 235, 235, 235, 235
+        img[::cell, :] = 210
+        img[:, ::cell] = 210
+
+        def paint(r, c, color, inset):
+            img[r * cell + inset:(r + 1) * cell - inset, c * cell + inset:(c + 1) * cell - inset] = color
+
+        active = self._outcome[env_index].item() == ACTIVE
+        palette = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (148, 103, 189),
+                   (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207)]
+        for k, (r, c) in enumerate(self._pos[env_index].tolist()):
+            paint(r, c, palette[k % len(palette)] if active else (160, 160, 160), max(1, cell // 8))
+        pr, pc = self._prey[env_index].tolist()
+        paint(pr, pc, (214, 39, 40), max(1, cell // 6))
+        K, total = self.num_predators, self._pos[env_index].sum(0)
+        cr, cc = torch.div(2 * total + K, 2 * K, rounding_mode="floor").tolist()
+        paint(cr, cc, (0, 0, 0), max(1, cell * 3 // 8))
+        return img
