@@ -76,12 +76,15 @@ def test_free_runs_match_brute_force():
     g = torch.Generator().manual_seed(0)
     blocked = torch.rand(6, 9, 9, generator=g) < 0.2
     runs = free_runs(blocked)
+    for size in (2, 3, 5, 17):  # edge cases of the doubling schedule: an empty field runs to the edge
+        empty = free_runs(torch.zeros(1, size, size, dtype=torch.bool))
+        assert empty.max() == size - 1 and empty[0, 2, 0] == size - 1  # eastward from column 0
     for n, d, r, c in itertools.product(range(6), range(8), range(9), range(9)):
         dr, dc = DIRECTIONS[d].tolist()
         k, rr, cc = 0, r + dr, c + dc
         while 0 <= rr < 9 and 0 <= cc < 9 and not blocked[n, rr, cc]:
             k, rr, cc = k + 1, rr + dr, cc + dc
-        assert runs[n, d, r, c] == k
+        assert runs[n, d, r * 9 + c] == k
 
 
 def test_mine_sonar_on_known_layout():

@@ -78,28 +78,51 @@ def shift(x: torch.Tensor, dr: int, dc: int) -> torch.Tensor:
     return padded[..., p + dr : p + dr + H, p + dc : p + dc + W]
 
 
-def free_runs(blocked: torch.Tensor) -> torch.Tensor:
+def _doubling_steps(size: int) -> list[int]:
+    steps = [1]
+    while steps[-1] * 2 < size - 1:
+        steps.append(steps[-1] * 2)
+    return steps
+
+
+def neighbour_tables(size: int, device=None) -> list[torch.Tensor]:
+    """Flat index of the cell ``s`` steps away in each direction, ``s = 1, 2, 4, ...``.
+
+    Entry ``j`` is ``[8, size*size]`` for ``s = 2^j``; off-grid neighbours point at the
+    sentinel index ``size*size``. They depend only on the size: an env builds them once.
+    """
+    r, c = torch.meshgrid(torch.arange(size), torch.arange(size), indexing="ij")
+    tables = []
+    for step in _doubling_steps(size):
+        rr = r.flatten()[None] + step * DIRECTIONS[:, :1]
+        cc = c.flatten()[None] + step * DIRECTIONS[:, 1:]
+        inside = (rr >= 0) & (rr < size) & (cc >= 0) & (cc < size)
+        tables.append(torch.where(inside, rr * size + cc, size * size).to(device))
+    return tables
+
+
+def free_runs(blocked: torch.Tensor, tables: list[torch.Tensor] | None = None) -> torch.Tensor:
     """Free-run lengths of every cell in every compass direction.
 
-    ``blocked`` is ``[n, S, S]`` (True for an obstacle). The result ``[n, 8, S, S]``
+    ``blocked`` is ``[n, S, S]`` (True for an obstacle). The result ``[n, 8, S*S]``
     (uint8, or int16 for fields wider than 255) holds, for each cell and direction,
     the number of consecutive free cells from the neighbour onwards before an
-    obstacle or the edge. It is computed by pointer doubling: ``log2(S)`` shifted
-    adds per direction, no loop over cells or fields.
+    obstacle or the edge. It is computed by pointer doubling over
+    :func:`neighbour_tables`: about ``log2(S)`` gathers for all 8 directions at once,
+    with no loop over cells, directions or fields.
     """
-    S = blocked.shape[-1]
+    n, S = blocked.shape[0], blocked.shape[-1]
+    tables = neighbour_tables(S, blocked.device) if tables is None else tables
     dtype = torch.uint8 if S <= 255 else torch.int16
-    free = (~blocked).to(dtype)
-    out = []
-    for dr, dc in DIRECTIONS.tolist():
-        run = shift(free, dr, dc)
-        step = 1
-        while step < S - 1:
-            far = shift(run, dr * step, dc * step)
-            run = run + torch.where(run == step, far, torch.zeros_like(far))
-            step *= 2
-        out.append(run)
-    return torch.stack(out, 1)
+    pad = torch.zeros(n, 8, 1, dtype=dtype, device=blocked.device)
+    free = torch.cat(((~blocked).reshape(n, 1, S * S).to(dtype).expand(n, 8, -1), pad), -1)
+    run = free.gather(2, tables[0].expand(n, 8, -1))  # min(run, 1)
+    for step, table in zip(_doubling_steps(S), tables):
+        if step >= S - 1:
+            break
+        far = torch.cat((run, pad), -1).gather(2, table.expand(n, 8, -1))
+        run = run + torch.where(run == step, far, torch.zeros_like(far))  # min(run, 2 * step)
+    return run
 
 
 def edge_runs(cells: torch.Tensor, directions: torch.Tensor, size: int) -> torch.Tensor:

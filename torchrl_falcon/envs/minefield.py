@@ -17,6 +17,7 @@ from ._grid import (
     compass_bearing,
     edge_runs,
     free_runs,
+    neighbour_tables,
     write_gif,
 )
 
@@ -233,7 +234,8 @@ class MinefieldEnv(EnvBase):
     def _init_state(self) -> None:
         B, K, S, dev = self.batch_size[0], self.num_agents, self.size, self.device
         self._mines = torch.zeros(B, S, S, dtype=torch.bool, device=dev)
-        self._runs = free_runs(self._mines).flatten(-2)  # [B, 8, S*S]
+        self._tables = neighbour_tables(S, dev)
+        self._runs = free_runs(self._mines, self._tables)  # [B, 8, S*S]
         self._target = torch.zeros(B, 2, dtype=torch.long, device=dev)
         self._pos = torch.zeros(B, K, 2, dtype=torch.long, device=dev)
         self._heading = torch.zeros(B, K, dtype=torch.long, device=dev)
@@ -241,6 +243,7 @@ class MinefieldEnv(EnvBase):
         self._steps = torch.zeros(B, K, dtype=torch.long, device=dev)
         self._shortest = torch.zeros(B, K, dtype=torch.long, device=dev)
         self._t = torch.zeros(B, dtype=torch.long, device=dev)
+        self._obs_cache: tuple[dict, dict] | None = None
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is None:
@@ -264,7 +267,7 @@ class MinefieldEnv(EnvBase):
             layout = self._pending_layout or self._random_layout(ids.numel())
             self._place(ids, **layout)
         self._pending_layout = None
-        return self._observe(reward=None)
+        return self._observe(reward=None, ids=None if ids.numel() == B else ids)
 
     def _random_layout(self, n: int) -> dict:
         S, M, K, dev = self.size, self.num_mines, self.num_agents, self.device
@@ -293,7 +296,7 @@ class MinefieldEnv(EnvBase):
 
     def _place(self, ids, *, mines, target, positions, headings) -> None:
         self._mines[ids] = mines
-        self._runs[ids] = free_runs(mines).flatten(-2)
+        self._runs[ids] = free_runs(mines, self._tables)
         self._target[ids] = target
         self._pos[ids] = positions
         self._heading[ids] = headings
@@ -450,57 +453,73 @@ class MinefieldEnv(EnvBase):
         return at_target | on_mine | crash
 
     # ------------------------------------------------------------------ observation
-    def _observe(self, reward: torch.Tensor | None) -> TensorDictBase:
-        B, K, S = self.batch_size[0], self.num_agents, self.size
-        active = self._outcome == ACTIVE
-        rays = (self._heading[..., None] + self._turns) % 8  # [B, K, 5] absolute ray directions
-        cell = self._pos[..., 0] * S + self._pos[..., 1]
-        runs = self._runs.gather(2, cell[:, None, :].expand(B, 8, K)).transpose(1, 2)  # [B, K, 8]
-        mine_sonar = 1.0 / (1.0 + runs.gather(2, rays).float())
-        vehicle_sonar = self._vehicle_sonar(rays, active)
-        offset = self._target[:, None] - self._pos
-        bearing = (compass_bearing(offset, self.bearing_rule) - self._heading) % 8
-        target_bearing = torch.nn.functional.one_hot(bearing, 8).float()
-        parts = dict(mine_sonar=mine_sonar, vehicle_sonar=vehicle_sonar, target_bearing=target_bearing)
+    def _observe(self, reward: torch.Tensor | None, ids: torch.Tensor | None = None) -> TensorDictBase:
+        """Pack the current state; with ``ids`` only those fields are recomputed.
+
+        A partial reset changes only the reset fields, so the others are taken from the
+        tensors of the previous call instead of being observed again (half the cost of a
+        step when trials end often).
+        """
+        if ids is None or self._obs_cache is None:
+            agents, root = self._observation(slice(None))
+        else:
+            sub_agents, sub_root = self._observation(ids)
+            agents = {k: v.index_put((ids,), sub_agents[k]) for k, v in self._obs_cache[0].items()}
+            root = {k: v.index_put((ids,), sub_root[k]) for k, v in self._obs_cache[1].items()}
+        self._obs_cache = (agents, root)
+        if reward is not None:
+            agents = dict(agents, reward=reward[..., None].float())
+        return TensorDict(agents=TensorDict(agents, batch_size=(*self.batch_size, self.num_agents),
+                                            device=self.device),
+                          **root, batch_size=self.batch_size, device=self.device)
+
+    def _observation(self, ids) -> tuple[dict, dict]:
+        S = self.size
+        pos, heading, outcome, target = self._pos[ids], self._heading[ids], self._outcome[ids], self._target[ids]
+        n, K = pos.shape[:2]
+        active = outcome == ACTIVE
+        rays = (heading[..., None] + self._turns) % 8  # [n, K, 5] absolute ray directions
+        cell = pos[..., 0] * S + pos[..., 1]
+        runs = self._runs[ids].gather(2, cell[:, None, :].expand(n, 8, K)).transpose(1, 2)  # [n, K, 8]
+        parts = dict(mine_sonar=1.0 / (1.0 + runs.gather(2, rays).float()),
+                     vehicle_sonar=self._vehicle_sonar(pos, rays, active))
+        offset = target[:, None] - pos
+        bearing = (compass_bearing(offset, self.bearing_rule) - heading) % 8
+        parts["target_bearing"] = torch.nn.functional.one_hot(bearing, 8).float()
         if self.target_range:
-            parts["target_range"] = 1.0 / (1.0 + chebyshev(self._pos, self._target[:, None]).float()[..., None])
-        dest = self._pos[:, :, None] + self._dirs[rays]
+            parts["target_range"] = 1.0 / (1.0 + chebyshev(pos, target[:, None]).float()[..., None])
+        dest = pos[:, :, None] + self._dirs[rays]
         action_mask = ((dest >= 0) & (dest < S)).all(-1)
         action_mask = action_mask | ~action_mask.any(-1, keepdim=True)
-        terminated = ((self._outcome != ACTIVE) & (self._outcome != TIMEOUT))[..., None]
-        truncated = (self._outcome == TIMEOUT)[..., None]
+        terminated = ((outcome != ACTIVE) & (outcome != TIMEOUT))[..., None]
+        truncated = (outcome == TIMEOUT)[..., None]
         done = terminated | truncated
         agents = dict(
             observation=torch.cat(list(parts.values()), -1), **parts, action_mask=action_mask,
-            mask=active, success=(self._outcome == SUCCESS)[..., None], outcome=self._outcome[..., None].clone(),
-            shortest_path=self._shortest[..., None].clone(), steps=self._steps[..., None].clone(),
+            mask=active, success=(outcome == SUCCESS)[..., None], outcome=outcome[..., None],
+            shortest_path=self._shortest[ids][..., None], steps=self._steps[ids][..., None],
             done=done, terminated=terminated, truncated=truncated,
         )
-        if reward is not None:
-            agents["reward"] = reward[..., None].float()
         all_done = done.all(-2)
         root_trunc = all_done & truncated.any(-2)
-        return TensorDict(
-            agents=TensorDict(agents, batch_size=(B, K), device=self.device),
-            step_count=self._t[:, None].clone(), done=all_done, terminated=all_done & ~root_trunc,
-            truncated=root_trunc, batch_size=self.batch_size, device=self.device,
-        )
+        root = dict(step_count=self._t[ids][:, None], done=all_done, terminated=all_done & ~root_trunc,
+                    truncated=root_trunc)
+        # fresh tensors: state buffers are updated in place later.
+        return {k: v.clone() for k, v in agents.items()}, {k: v.clone() for k, v in root.items()}
 
-    def _vehicle_sonar(self, rays: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
+    def _vehicle_sonar(self, pos: torch.Tensor, rays: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
         K = self.num_agents
-        offset = self._pos[:, None, :, :] - self._pos[:, :, None, :]  # [B, i, j, 2]: j seen from i
+        offset = pos[:, None, :, :] - pos[:, :, None, :]  # [n, i, j, 2]: j seen from i
         aligned, direction = aligned_direction(offset)
         visible = aligned & active[:, None, :]
-        reach = offset.abs().amax(-1)  # Chebyshev steps to j
-        on_ray = visible[:, :, None, :] & (direction[:, :, None, :] == rays[..., None])  # [B, i, 5, j]
-        big = self.size * 2
-        nearest = torch.where(on_ray, reach[:, :, None, :], big).amin(-1)  # [B, K, 5]
-        free = (nearest - 1).float()
+        # float on purpose: int64 min-reductions over a short last dim are ~60x slower on CPU.
+        reach = torch.maximum(offset[..., 0].abs(), offset[..., 1].abs()).float()  # Chebyshev steps to j
+        on_ray = visible[:, :, None, :] & (direction[:, :, None, :] == rays[..., None])  # [n, i, 5, j]
+        nearest = torch.where(on_ray, reach[:, :, None, :], float("inf")).amin(-1)  # [n, K, 5]
         if self.vehicle_sonar == "vehicles_or_boundary":
-            edge = edge_runs(self._pos[:, :, None].expand(-1, K, 5, 2), rays, self.size).float()
-            free = torch.minimum(free, edge)
-            return 1.0 / (1.0 + free)
-        return torch.where(nearest < big, 1.0 / (1.0 + free), 0.0)
+            edge = edge_runs(pos[:, :, None].expand(-1, K, 5, 2), rays, self.size).float()
+            return 1.0 / (1.0 + torch.minimum(nearest - 1.0, edge))
+        return 1.0 / nearest  # 1 / (1 + d) with d = nearest - 1 free cells; 0 when none is seen
 
     # ------------------------------------------------------------------ helpers
     def rand_action(self, tensordict: TensorDictBase | None = None) -> TensorDictBase:
