@@ -1,0 +1,270 @@
+"""FusionART: equations (1)-(5) by hand, paper mode against a per-network loop, the switches."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torchrl_falcon.modules import FusionART
+
+T = torch.tensor
+
+
+def cc(*s):
+    """Complement-code a state vector."""
+    s = T([list(s)])
+    return torch.cat((s, 1 - s), -1)
+
+
+def two_channel_net(**kw):
+    args = dict(alpha=0.1, beta=1.0, gamma=(0.5, 0.5), rho=(0.5, 0.5), num_networks=1)
+    args.update(kw)
+    return FusionART((4, 2), **args)
+
+
+# ---------------------------------------------------------------------- hand-computed eqs (1)-(5)
+def test_hand_computed_choice_match_learning():
+    net = two_channel_net()
+    a0, a1 = T([[1.0, 0.0]]), T([[0.0, 1.0]])
+    # first input: the uncommitted node (row 0) wins and becomes committed with w = x (β = 1).
+    assert net.learn([cc(0.2, 0.6), a0]).tolist() == [0]
+    assert net.num_committed.tolist() == [1]
+    torch.testing.assert_close(net.weights[0][0, 0], cc(0.2, 0.6)[0])
+    x2 = [cc(0.3, 0.6), a0]
+    # eq (1): node 0: 0.5 * 1.9 / (0.1 + 2.0) + 0.5 * 1 / (0.1 + 1); uncommitted: 0.5 * 2/4.1 + 0.5 * 1/2.1
+    expected = T([[0.5 * 1.9 / 2.1 + 0.5 / 1.1, 0.5 * 2.0 / 4.1 + 0.5 * 1.0 / 2.1]])
+    torch.testing.assert_close(net.activation(x2), expected)
+    # eq (4): m_state = 1.9 / 2, m_action = 1, uncommitted matches 1.
+    m_state, m_action = net.match(x2)
+    torch.testing.assert_close(m_state, T([[0.95, 1.0]]))
+    torch.testing.assert_close(m_action, T([[1.0, 1.0]]))
+    assert net.predict(x2).tolist() == [0]  # eq (2)
+    # eq (5) with β = 1: w <- x ∧ w.
+    assert net.learn(x2).tolist() == [0]
+    torch.testing.assert_close(net.weights[0][0, 0], T([0.2, 0.6, 0.7, 0.4]))
+    assert net.num_committed.tolist() == [1]
+    # a different action: node 0's action term is 0, so T_0 = 0.5 * 1.9/2.0 = 0.475 < T_u = 0.482.
+    assert net.learn([cc(0.2, 0.6), a1]).tolist() == [1]
+    assert net.num_committed.tolist() == [2]
+    # reset and search: node 0 ranks first (T = 0.6545) but m_state = 0.8 / 2 = 0.4 < 0.5.
+    x4 = [cc(0.9, 0.1), a0]
+    torch.testing.assert_close(net.activation(x4)[0, 0], T(0.5 * 0.8 / 2.0 + 0.5 / 1.1))
+    assert net.learn(x4).tolist() == [2]
+    assert net.num_committed.tolist() == [3]
+    # eq (3): readout x ∧ w_J; a channel presented as N reads the template itself.
+    torch.testing.assert_close(net.readout(T([0]), 0), T([[0.2, 0.6, 0.7, 0.4]]))
+    torch.testing.assert_close(net.readout(T([0]), 0, [cc(0.5, 0.5), None]), T([[0.2, 0.5, 0.5, 0.4]]))
+
+
+def test_slow_learning_rule():
+    net = two_channel_net(beta=(0.5, 0.5))
+    a0 = T([[1.0, 0.0]])
+    net.learn([cc(0.2, 0.6), a0])  # uncommitted node: β = 1 regardless
+    torch.testing.assert_close(net.weights[0][0, 0], cc(0.2, 0.6)[0])
+    net.learn([cc(0.3, 0.6), a0])  # 0.5 * w + 0.5 * (x ∧ w)
+    torch.testing.assert_close(net.weights[0][0, 0], T([0.2, 0.6, 0.75, 0.4]))
+
+
+def _search_net(**kw):
+    """State channel (γ = 1) and reward channel; nodes A and B inserted directly."""
+    net = FusionART((2, 2), alpha=0.1, beta=1.0, gamma=(1.0, 0.0), rho=(0.5, 0.5), **kw)
+    return net
+
+
+def _insert(net, rows):
+    for j, (ws, wr) in enumerate(rows):
+        net.weights[0][0, j] = T(ws)
+        net.weights[1][0, j] = T(wr)
+    net.num_committed[0] = len(rows)
+
+
+def test_match_tracking_and_overwrite_hand_computed():
+    x = [T([[0.5, 0.5]]), T([[1.0, 0.0]])]
+    # A: m_s = 0.9, T = 0.9, reward mismatch; B: m_s = 0.8, T = 0.889, reward match; T_u = 0.476.
+    rows = [([0.5, 0.4], [0.0, 1.0]), ([0.3, 0.5], [1.0, 0.0])]
+    plain = _search_net()
+    _insert(plain, rows)
+    torch.testing.assert_close(plain.activation(x), T([[0.9, 0.8 / 0.9, 1 / 2.1]]))
+    assert plain.learn(x).tolist() == [1]  # paper mode: B resonates
+    assert plain.num_committed.tolist() == [2]
+    mt = _search_net(match_tracking=True)
+    _insert(mt, rows)
+    assert mt.learn(x).tolist() == [2]  # ρ_state raised to 0.901 > 0.8: B is reset too
+    assert mt.num_committed.tolist() == [3]
+    low_step = _search_net(match_tracking=True, match_tracking_step=0.0)
+    _insert(low_step, [([0.5, 0.4], [0.0, 1.0]), ([0.45, 0.45], [1.0, 0.0])])  # B: m_s = 0.9 >= 0.9
+    assert low_step.learn(x).tolist() == [1]
+    # overwrite: A matches the state perfectly but fails the reward test.
+    rows_perfect = [([0.5, 0.5], [0.0, 1.0]), ([0.3, 0.5], [1.0, 0.0])]
+    ow = _search_net(overwrite_on_state_match=True)
+    _insert(ow, rows_perfect)
+    assert ow.learn(x).tolist() == [0]
+    torch.testing.assert_close(ow.weights[1][0, 0], T([1.0, 0.0]))
+    assert ow.num_committed.tolist() == [2]
+    no_ow = _search_net()
+    _insert(no_ow, rows_perfect)
+    assert no_ow.learn(x).tolist() == [1]
+
+
+def test_q_values_one_shot_equals_per_action_prediction():
+    torch.manual_seed(0)
+    G, A = 3, 4
+    net = FusionART((6, A, 2), alpha=0.01, beta=1.0, gamma=(0.5, 0.5, 0.0), rho=(0.7, 0.5, 0.5),
+                    num_networks=G, uncommitted_value=0.25)
+    for _ in range(40):
+        s, q = torch.rand(G, 3), torch.rand(G, 1)
+        a = torch.nn.functional.one_hot(torch.randint(0, A, (G,)), A).float()
+        net.learn([torch.cat((s, 1 - s), -1), a, torch.cat((q, 1 - q), -1)])
+    s = torch.rand(G, 3)
+    xs = torch.cat((s, 1 - s), -1)
+    q = net.q_values([xs, None, None])
+    for a in range(A):
+        onehot = torch.nn.functional.one_hot(torch.full((G,), a), A).float()
+        J = net.predict([xs, onehot, None])
+        expect = net.readout(J, 2)[:, 0]
+        expect = torch.where(J == net.num_committed, 0.25, expect)
+        torch.testing.assert_close(q[:, a], expect)
+    # several queries per network in one pass
+    q2 = net.q_values([torch.stack((xs, xs.flip(0)), 1), None, None])
+    torch.testing.assert_close(q2[:, 0], q)
+    # an empty network reads the uncommitted value, or its all-ones template verbatim.
+    assert FusionART((2, 3, 2), 0.1, 1.0, (0.5, 0.5, 0.0), 0.5).q_values([T([[0.2, 0.8]]), None, None]).tolist() == [[1.0] * 3]
+
+
+# ---------------------------------------------------------------------- paper mode vs a plain loop
+def reference_learn(W, n, x, alpha, beta, gamma, rho):
+    """Straightforward fusion ART for one network: lists of float64 templates per channel."""
+    C = len(x)
+    cands = list(range(n + 1))  # committed nodes and the uncommitted one (row n)
+    ones = [torch.ones_like(xk) for xk in x]
+    tmpl = lambda j, k: W[k][j] if j < n else ones[k]  # noqa: E731
+    Tj = {j: sum(gamma[k] * torch.minimum(x[k], tmpl(j, k)).sum() / (alpha[k] + tmpl(j, k).sum())
+                 for k in range(C)) for j in cands}
+    while True:
+        J = max(cands, key=lambda j: (Tj[j], -j))  # eq (2), lowest index among ties
+        ok = all(torch.minimum(x[k], tmpl(J, k)).sum() / x[k].sum() >= rho[k] for k in range(C))
+        if ok:
+            break
+        Tj[J] = -1.0  # mismatch reset
+    b = [1.0 if J == n else beta[k] for k in range(C)]
+    new = [(1 - b[k]) * tmpl(J, k) + b[k] * torch.minimum(x[k], tmpl(J, k)) for k in range(C)]
+    if J == n:
+        for k in range(C):
+            W[k].append(new[k])
+        n += 1
+    else:
+        for k in range(C):
+            W[k][J] = new[k]
+    return J, n
+
+
+@pytest.mark.parametrize("beta", [1.0, 0.4])
+def test_paper_mode_equals_per_network_loop(beta):
+    gen = torch.Generator().manual_seed(1)
+    G, dims = 4, (6, 3, 2)
+    alpha, gamma, rho = (0.01, 0.01, 0.01), (0.5, 0.5, 0.0), (0.75, 0.2, 0.6)
+    net = FusionART(dims, alpha, beta, gamma, rho, num_networks=G, initial_capacity=2, dtype=torch.float64)
+    ref = [([[] for _ in dims], 0) for _ in range(G)]
+    for _ in range(120):
+        s = torch.rand(G, 3, generator=gen, dtype=torch.float64)
+        q = torch.rand(G, 1, generator=gen, dtype=torch.float64)
+        a = torch.nn.functional.one_hot(torch.randint(0, 3, (G,), generator=gen), 3).double()
+        x = [torch.cat((s, 1 - s), -1), a, torch.cat((q, 1 - q), -1)]
+        winners = net.learn(x)
+        for g in range(G):
+            W, n = ref[g]
+            J, n = reference_learn(W, n, [xk[g] for xk in x], alpha, (beta,) * 3, gamma, rho)
+            ref[g] = (W, n)
+            assert winners[g].item() == J
+    for g in range(G):
+        W, n = ref[g]
+        assert net.num_committed[g].item() == n
+        for k in range(len(dims)):
+            torch.testing.assert_close(net.weights[k][g, :n], torch.stack(W[k]), rtol=0, atol=1e-12)
+            assert (net.weights[k][g, n:] == 1).all()
+    assert net.num_committed.min() > 5  # the stream really exercised the search
+
+
+# ---------------------------------------------------------------------- storage, caps, devices
+def test_capacity_grows_and_state_dict_round_trips():
+    net = FusionART((2, 2), 0.1, 1.0, (0.5, 0.5), 0.99, num_networks=2, initial_capacity=2)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(20):
+        net.learn([torch.rand(2, 2, generator=gen), torch.rand(2, 2, generator=gen)])
+    assert net.capacity > int(net.num_committed.max()) >= 10
+    fresh = FusionART((2, 2), 0.1, 1.0, (0.5, 0.5), 0.99, num_networks=2, initial_capacity=2)
+    fresh.load_state_dict(net.state_dict())
+    assert fresh.capacity == net.capacity and torch.equal(fresh.num_committed, net.num_committed)
+    for a, b in zip(fresh.weights, net.weights):
+        assert torch.equal(a, b)
+
+
+def test_max_nodes_error_and_skip():
+    x = lambda v: [T([[v, 1 - v]]), T([[1.0, 0.0]])]  # noqa: E731
+    strict = FusionART((2, 2), 0.1, 1.0, (0.5, 0.5), 0.99, max_nodes=2)
+    strict.learn(x(0.1))
+    strict.learn(x(0.5))
+    with pytest.raises(RuntimeError, match="max_nodes=2"):
+        strict.learn(x(0.9))
+    skip = FusionART((2, 2), 0.1, 1.0, (0.5, 0.5), (0.5, 0.5), max_nodes=1, on_full="skip")
+    skip.learn(x(0.1))
+    assert skip.learn(x(0.3)).tolist() == [0]  # resonates with the committed node
+    assert skip.learn(x(0.95)).tolist() == [-1]  # needs a new node: not learned
+    assert skip.num_committed.tolist() == [1] and skip.capacity == 2
+
+
+def test_learn_mask_leaves_networks_unchanged():
+    net = FusionART((2,), 0.1, 1.0, (1.0,), 0.5, num_networks=3)
+    net.learn([T([[0.2, 0.8]] * 3)], mask=T([True, False, True]))
+    assert net.num_committed.tolist() == [1, 0, 1]
+    assert (net.weights[0][1] == 1).all()
+
+
+@pytest.mark.gpu
+def test_cuda_matches_cpu():
+    gen = torch.Generator().manual_seed(0)
+    nets = [FusionART((4, 2), 0.1, 1.0, (0.5, 0.5), 0.8, num_networks=5, device=d) for d in ("cpu", "cuda")]
+    for _ in range(30):
+        x = [torch.rand(5, 4, generator=gen), torch.rand(5, 2, generator=gen)]
+        w = [net.learn([xk.to(net.num_committed.device) for xk in x]).cpu() for net in nets]
+        assert torch.equal(*w)
+    assert torch.equal(nets[0].num_committed, nets[1].num_committed.cpu())
+
+
+# ---------------------------------------------------------------------- bad input
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(alpha=0.0), "alpha"), (dict(alpha=(0.1,)), "one per channel"), (dict(beta=1.5), "beta"),
+    (dict(gamma=(0.5, 0.6)), "sum"), (dict(gamma=(-0.5, 1.5)), "gamma"), (dict(rho=float("nan")), "rho"),
+    (dict(num_networks=0), "num_networks"), (dict(on_full="wrap"), "on_full"), (dict(max_nodes=0), "max_nodes"),
+    (dict(uncommitted_value=2.0), "uncommitted_value"), (dict(initial_capacity=1), "initial_capacity"),
+])
+def test_bad_parameters(kwargs, match):
+    args = dict(alpha=0.1, beta=1.0, gamma=(0.5, 0.5), rho=0.5)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        FusionART((2, 2), **args)
+
+
+def test_bad_channel_dims():
+    with pytest.raises(ValueError, match="channel_dims"):
+        FusionART((2, 0), 0.1, 1.0, (0.5, 0.5), 0.5)
+
+
+@pytest.mark.parametrize("inputs, match", [
+    ([T([[0.1, 0.2]])], "list of 2"),
+    ([T([[0.1, 0.2, 0.3]]), T([[0.1, 0.2]])], r"inputs\[0\] has shape"),
+    ([T([[0.1, 0.2]] * 2), T([[0.1, 0.2]])], r"inputs\[0\] has shape"),
+    ([T([[0.1, 1.2]]), T([[0.1, 0.2]])], "outside"),
+    ([T([[0.1, float("nan")]]), T([[0.1, 0.2]])], "NaN"),
+    ([T([[1, 0]]), T([[0.1, 0.2]])], "floating"),
+    ([T([[0.1, 0.2]]), None], "None"),
+])
+def test_bad_inputs(inputs, match):
+    net = FusionART((2, 2), 0.1, 1.0, (0.5, 0.5), 0.5)
+    with pytest.raises(ValueError, match=match):
+        net.learn(inputs)
+
+
+def test_bad_mask():
+    net = FusionART((2,), 0.1, 1.0, (1.0,), 0.5, num_networks=2)
+    with pytest.raises(ValueError, match="mask"):
+        net.learn([T([[0.1, 0.2]] * 2)], mask=T([1, 0]))

@@ -1,0 +1,378 @@
+"""Multi-channel fuzzy ART (fusion ART, Section III of Xiao & Tan) for G networks at once."""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Literal
+
+import torch
+from torch import nn
+
+Inputs = Sequence["torch.Tensor | None"]
+
+
+def _per_channel(name: str, value, n: int, low: float, high: float, open_low: bool = False) -> tuple[float, ...]:
+    values = tuple(float(v) for v in value) if isinstance(value, (list, tuple)) else (float(value),) * n
+    if len(values) != n:
+        raise ValueError(f"{name}={value!r} has {len(values)} values; expected one per channel ({n})")
+    for v in values:
+        bad = v != v or v > high or (v <= low if open_low else v < low)
+        if bad:
+            rng = f"({low}, {high}]" if open_low else f"[{low}, {high}]"
+            raise ValueError(f"{name}={value!r} holds {v}; every value must lie in {rng}")
+    return values
+
+
+class FusionART(nn.Module):
+    """``G`` independent fusion-ART networks with ``C`` input channels, as one module.
+
+    Implements equations (1)-(5) of the paper, batched: code activation
+    ``T_j = Σ_k γ_k |x_k ∧ w_jk| / (α_k + |w_jk|)`` (1), competition ``J = argmax_j T_j`` (2),
+    readout ``x_k ∧ w_Jk`` (3), template matching ``m_Jk = |x_k ∧ w_Jk| / |x_k| ≥ ρ_k`` (4)
+    with reset and search, and template learning
+    ``w_Jk ← (1 - β_k) w_Jk + β_k (x_k ∧ w_Jk)`` (5), with ``β = 1`` for an uncommitted node.
+    One uncommitted node (all ones) is kept per network, and it competes in (2) like any
+    other node; when it wins a learn it becomes committed.
+
+    ``weights[k]`` is a ``[G, capacity, D_k]`` buffer; rows at or beyond
+    ``num_committed[g]`` hold the uncommitted template. The capacity doubles when needed
+    (buffers are replaced, so ``state_dict`` / ``load_state_dict`` round-trip a grown
+    network, and ``.to(device)`` moves it). Nothing loops over networks or nodes: the
+    search sorts the candidates by ``T`` once and finds the first resonant one with a
+    cumulative maximum (for match tracking) and an ``argmax``.
+
+    A channel whose input is ``None`` is presented as ``N`` (all ones), as the paper's
+    predicting mode does for the reward field. An input with ``|x_k| = 0`` has match 1.
+
+    **Switches** (all off is "paper mode", equations (1)-(5) verbatim):
+
+    * ``match_tracking`` [False]: when a candidate fails any vigilance test, the state
+      vigilance is raised to ``min(m_state + match_tracking_step, 1)`` (if higher) for the
+      rest of the search, and falls back to ``ρ`` for the next input (the public
+      reimplementation's rule; the paper's "baseline vigilance" hints at it).
+    * ``overwrite_on_state_match`` [False]: a committed candidate whose state template
+      matches perfectly (``m_state ≥ 1 - 1e-6``) but fails another test is overwritten with
+      the input, instead of being reset (the lab code's rule).
+    * ``uncommitted_value`` [None]: the value :meth:`q_values` reads when the uncommitted
+      node wins; None reads its template verbatim (eq. 3), which gives 1.0.
+
+    Args:
+        channel_dims: ``D_k`` of each channel, e.g. ``(28, 5, 2)`` for state, action, reward.
+        alpha: choice parameters ``α_k > 0`` (a scalar is used for every channel).
+        beta: learning rates ``β_k ∈ [0, 1]`` for committed nodes.
+        gamma: contributions ``γ_k ∈ [0, 1]``, summing to 1.
+        rho: (baseline) vigilances ``ρ_k ∈ [0, 1]``.
+        num_networks: ``G``, the number of independent networks.
+        initial_capacity: rows allocated at first (committed nodes + the uncommitted one).
+        max_nodes: hard cap on committed nodes per network, or None for no cap.
+        on_full: at the cap, ``"error"`` raises; ``"skip"`` removes the uncommitted node
+            from the search, so the input either resonates with a committed node or is not
+            learned (winner ``-1``).
+        match_tracking, match_tracking_step, overwrite_on_state_match, uncommitted_value:
+            the switches above.
+        state_channel: the channel that match tracking and the overwrite rule look at.
+        dtype, device: of the weights (float32 by default).
+
+    Examples:
+        >>> net = FusionART((4, 3), alpha=0.001, beta=1.0, gamma=(0.5, 0.5), rho=(0.5, 0.5), num_networks=2)
+        >>> x = [torch.tensor([[0.2, 0.6, 0.8, 0.4]] * 2), torch.tensor([[0.0, 1.0, 0.0]] * 2)]
+        >>> net.learn(x).tolist(), net.num_committed.tolist()
+        ([0, 0], [1, 1])
+        >>> net.predict(x).tolist()
+        [0, 0]
+    """
+
+    def __init__(
+        self,
+        channel_dims: Sequence[int],
+        alpha: float | Sequence[float],
+        beta: float | Sequence[float],
+        gamma: Sequence[float],
+        rho: float | Sequence[float],
+        *,
+        num_networks: int = 1,
+        initial_capacity: int = 16,
+        max_nodes: int | None = None,
+        on_full: Literal["error", "skip"] = "error",
+        match_tracking: bool = False,
+        match_tracking_step: float = 0.001,
+        overwrite_on_state_match: bool = False,
+        uncommitted_value: float | None = None,
+        state_channel: int = 0,
+        dtype: torch.dtype = torch.float32,
+        device: str | torch.device | None = None,
+    ):
+        super().__init__()
+        dims = tuple(channel_dims)
+        if not dims or any(isinstance(d, bool) or not isinstance(d, int) or d < 1 for d in dims):
+            raise ValueError(f"channel_dims={channel_dims!r} must be a non-empty sequence of ints >= 1")
+        C = len(dims)
+        self.channel_dims = dims
+        self.alpha = _per_channel("alpha", alpha, C, 0.0, float("inf"), open_low=True)
+        self.beta = _per_channel("beta", beta, C, 0.0, 1.0)
+        self.gamma = _per_channel("gamma", gamma, C, 0.0, 1.0)
+        if abs(sum(self.gamma) - 1.0) > 1e-6:
+            raise ValueError(f"gamma={gamma!r} sums to {sum(self.gamma)}; the contributions must sum to 1")
+        self.rho = _per_channel("rho", rho, C, 0.0, 1.0)
+        for name, v, lo in (("num_networks", num_networks, 1), ("initial_capacity", initial_capacity, 2)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise ValueError(f"{name}={v!r} must be an int >= {lo}")
+        if max_nodes is not None and (isinstance(max_nodes, bool) or not isinstance(max_nodes, int) or max_nodes < 1):
+            raise ValueError(f"max_nodes={max_nodes!r} must be None or an int >= 1")
+        if on_full not in ("error", "skip"):
+            raise ValueError(f"on_full={on_full!r} is not valid; expected 'error' or 'skip'")
+        if not 0.0 <= float(match_tracking_step) <= 1.0:
+            raise ValueError(f"match_tracking_step={match_tracking_step!r} must lie in [0, 1]")
+        if uncommitted_value is not None and not 0.0 <= float(uncommitted_value) <= 1.0:
+            raise ValueError(f"uncommitted_value={uncommitted_value!r} must be None or lie in [0, 1]")
+        if not -C <= state_channel < C:
+            raise ValueError(f"state_channel={state_channel} must index one of the {C} channels")
+        if not dtype.is_floating_point:
+            raise ValueError(f"dtype={dtype} must be a floating dtype")
+        self.num_networks, self.max_nodes, self.on_full = num_networks, max_nodes, on_full
+        self.match_tracking, self.match_tracking_step = bool(match_tracking), float(match_tracking_step)
+        self.overwrite_on_state_match = bool(overwrite_on_state_match)
+        self.uncommitted_value = None if uncommitted_value is None else float(uncommitted_value)
+        self.state_channel = state_channel % C
+        cap = initial_capacity if max_nodes is None else min(initial_capacity, max_nodes + 1)
+        for k, d in enumerate(dims):
+            self.register_buffer(f"weights_{k}", torch.ones(num_networks, cap, d, dtype=dtype, device=device))
+        self.register_buffer("num_committed", torch.zeros(num_networks, dtype=torch.long, device=device))
+
+    # ------------------------------------------------------------------ storage
+    @property
+    def num_channels(self) -> int:
+        return len(self.channel_dims)
+
+    @property
+    def weights(self) -> list[torch.Tensor]:
+        """The per-channel ``[G, capacity, D_k]`` weight buffers."""
+        return [getattr(self, f"weights_{k}") for k in range(self.num_channels)]
+
+    @property
+    def capacity(self) -> int:
+        return self.weights_0.shape[1]
+
+    def _resize(self, capacity: int) -> None:
+        for k, w in enumerate(self.weights):
+            new = torch.ones(w.shape[0], capacity, w.shape[2], dtype=w.dtype, device=w.device)
+            keep = min(capacity, w.shape[1])
+            new[:, :keep] = w[:, :keep]
+            setattr(self, f"weights_{k}", new)
+
+    def _ensure_capacity(self, rows: int) -> None:
+        if rows > self.capacity:
+            limit = float("inf") if self.max_nodes is None else self.max_nodes + 1
+            self._resize(int(min(max(2 * self.capacity, rows), limit)))
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # a grown network has more rows than a fresh one: take the stored capacity first.
+        stored = state_dict.get(prefix + "weights_0")
+        if stored is not None and stored.ndim == 3 and stored.shape[1] != self.capacity:
+            self._resize(stored.shape[1])
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    # ------------------------------------------------------------------ checks
+    def _check(self, inputs: Inputs, allow_none: bool, name: str = "inputs") -> tuple[list, tuple[int, ...]]:
+        if not isinstance(inputs, (list, tuple)) or len(inputs) != self.num_channels:
+            got = len(inputs) if isinstance(inputs, (list, tuple)) else type(inputs).__name__
+            raise ValueError(f"{name} must be a list of {self.num_channels} per-channel tensors; got {got}")
+        lead = None
+        for k, x in enumerate(inputs):
+            if x is None:
+                if not allow_none:
+                    raise ValueError(f"{name}[{k}] is None; learning needs every channel")
+                continue
+            if not isinstance(x, torch.Tensor) or not x.is_floating_point():
+                raise ValueError(f"{name}[{k}] must be a floating tensor; got {getattr(x, 'dtype', type(x))}")
+            if x.ndim not in (2, 3) or x.shape[0] != self.num_networks or x.shape[-1] != self.channel_dims[k]:
+                raise ValueError(f"{name}[{k}] has shape {tuple(x.shape)}; expected [G={self.num_networks}, "
+                                 f"D={self.channel_dims[k]}] or [G, M, D]")
+            if lead is None:
+                lead = tuple(x.shape[:-1])
+            elif tuple(x.shape[:-1]) != lead:
+                raise ValueError(f"{name}[{k}] has leading shape {tuple(x.shape[:-1])}; other channels have {lead}")
+            if torch.isnan(x).any() or (x < 0).any() or (x > 1).any():
+                raise ValueError(f"{name}[{k}] holds values outside [0, 1] or NaN; inputs must lie in [0, 1]")
+        if lead is None:
+            raise ValueError(f"{name} has no channel with data")
+        if not allow_none and len(lead) != 1:
+            raise ValueError(f"learn takes one input per network, shape [G, D]; got leading shape {lead}")
+        return [None if x is None else x.to(self.weights_0.dtype) for x in inputs], lead
+
+    # ------------------------------------------------------------------ prediction
+    def _rows(self, extra: int = 1) -> int:
+        return min(int(self.num_committed.max()) + extra, self.capacity)
+
+    def _terms(self, inputs: list, rows: int, need_match: bool, skip: int | None = None):
+        """Per-node choice ``T`` (eq. 1) and, optionally, per-channel matches (eq. 4)."""
+        T, matches = None, []
+        queries = next(x.shape[1] for x in inputs if x is not None) if any(
+            x is not None and x.ndim == 3 for x in inputs) else None
+        for k, (x, w) in enumerate(zip(inputs, self.weights)):
+            if k == skip:
+                continue
+            w = w[:, :rows]
+            norm_w = w.sum(-1)  # [G, N]
+            if x is None:  # N ∧ w = w
+                if self.gamma[k] == 0:
+                    continue
+                overlap = norm_w = norm_w[:, None] if queries is not None else norm_w
+            else:
+                xv = x if x.ndim == 3 else x[:, None]
+                overlap = torch.minimum(xv[:, :, None, :], w[:, None]).sum(-1)  # [G, M, N]
+                if x.ndim == 2:
+                    overlap = overlap[:, 0]
+                else:
+                    norm_w = norm_w[:, None]
+            if self.gamma[k] > 0:
+                term = self.gamma[k] * overlap / (self.alpha[k] + norm_w)
+                T = term if T is None else T + term
+            if need_match:
+                norm_x = x.sum(-1, keepdim=True)
+                matches.append(torch.where(norm_x > 0, overlap / norm_x.clamp_min(1e-30), 1.0))
+        if T is None:  # every γ_k is 0 on these channels: no node is preferred
+            w = self.weights_0
+            shape = (w.shape[0], rows) if queries is None else (w.shape[0], queries, rows)
+            T = torch.zeros(shape, dtype=w.dtype, device=w.device)
+        return T, matches
+
+    def _valid_rows(self, rows: int, ndim: int, include_uncommitted: bool = True) -> torch.Tensor:
+        j = torch.arange(rows, device=self.num_committed.device)
+        n = self.num_committed[:, None]
+        valid = j <= n if include_uncommitted else j < n
+        if include_uncommitted and self.max_nodes is not None and self.on_full == "skip":
+            valid = valid & ~((j == n) & (n >= self.max_nodes))
+        return valid if ndim == 2 else valid[:, None]
+
+    def activation(self, inputs: Inputs) -> torch.Tensor:
+        """Choice values ``T`` (eq. 1) ``[G, (M,) N]`` of rows ``0..max_g n_g``; ``-inf`` beyond ``n_g``."""
+        inputs, _ = self._check(inputs, allow_none=True)
+        rows = self._rows()
+        T, _ = self._terms(inputs, rows, need_match=False)
+        return T.masked_fill(~self._valid_rows(rows, T.ndim), float("-inf"))
+
+    def match(self, inputs: Inputs) -> list[torch.Tensor]:
+        """Match values ``m_k`` (eq. 4), one ``[G, N]`` tensor per channel, for rows ``0..max_g n_g``."""
+        inputs, _ = self._check(inputs, allow_none=False)
+        return self._terms(inputs, self._rows(), need_match=True)[1]
+
+    def predict(self, inputs: Inputs) -> torch.Tensor:
+        """Winner ``J`` (eq. 2) per network (and query), ``[G]`` or ``[G, M]``; ``n_g`` is the uncommitted node."""
+        return self.activation(inputs).argmax(-1)
+
+    def readout(self, winners: torch.Tensor, channel: int, inputs: Inputs | None = None) -> torch.Tensor:
+        """Readout ``x_k ∧ w_Jk`` (eq. 3) of ``channel`` for ``winners`` ``[G]`` / ``[G, M]``."""
+        w = self.weights[channel]
+        idx = winners if winners.ndim == 2 else winners[:, None]
+        out = w.gather(1, idx[..., None].expand(-1, -1, w.shape[-1]))
+        out = out if winners.ndim == 2 else out[:, 0]
+        x = None if inputs is None else inputs[channel]
+        return out if x is None else torch.minimum(out, x)
+
+    def q_values(self, inputs: Inputs, action_channel: int = 1, value_channel: int = 2,
+                 num_actions: int | None = None, check: bool = True) -> torch.Tensor:
+        """One-shot value readout for every action of a one-hot action channel.
+
+        With ``x_a = e_a``, ``|e_a ∧ w_j^a| = w_j^a[a]``, so the choice for action ``a`` is
+        the other channels' terms plus ``γ_a w_j^a[a] / (α_a + |w_j^a|)``: a ``[G, N, A]``
+        tensor, one ``argmax`` over nodes, no loop over actions. The value is the first
+        component of the winner's ``value_channel`` template (``uncommitted_value`` when
+        the uncommitted node wins, if set). Channels ``action_channel`` and ``value_channel``
+        of ``inputs`` must be None (presented as ``N``).
+
+        Returns:
+            ``[G, A]`` (or ``[G, M, A]`` for inputs ``[G, M, D]``) values.
+        """
+        if inputs[action_channel] is not None or inputs[value_channel] is not None:
+            raise ValueError(f"inputs[{action_channel}] (action) and inputs[{value_channel}] (value) must be None")
+        if check:
+            inputs, _ = self._check(inputs, allow_none=True)
+        rows = self._rows()
+        base, _ = self._terms(inputs, rows, need_match=False, skip=action_channel)
+        wa = self.weights[action_channel][:, :rows]  # [G, N, A]
+        scale = self.gamma[action_channel] / (self.alpha[action_channel] + wa.sum(-1, keepdim=True))
+        if base.ndim == 3:  # [G, M, N] -> [G, M, N, A]
+            Ta = base[..., None] + (scale * wa)[:, None]
+        else:
+            Ta = base[..., None] + scale * wa
+        valid = self._valid_rows(rows, base.ndim)[..., None]
+        Ta = Ta.masked_fill(~valid, float("-inf"))
+        if num_actions is not None and num_actions != wa.shape[-1]:
+            raise ValueError(f"num_actions={num_actions} differs from the action channel's {wa.shape[-1]} dims")
+        J = Ta.argmax(-2)  # [G, (M,) A]
+        value = self.weights[value_channel][:, :rows, 0]  # [G, N]
+        flat = J.reshape(J.shape[0], -1)
+        q = value.gather(1, flat).view_as(J)
+        if self.uncommitted_value is not None:
+            n = self.num_committed.view(-1, *([1] * (J.ndim - 1)))
+            q = torch.where(J >= n, torch.as_tensor(self.uncommitted_value, dtype=q.dtype, device=q.device), q)
+        return q
+
+    # ------------------------------------------------------------------ learning
+    @torch.no_grad()
+    def learn(self, inputs: Inputs, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """Present one input per network and learn it (resonance search + eq. 5).
+
+        Args:
+            inputs: ``C`` tensors ``[G, D_k]`` with values in ``[0, 1]``.
+            mask: optional ``[G]`` bool; networks where it is False are left unchanged.
+
+        Returns:
+            ``[G]`` long: the node each network learned into (``-1`` where masked, or
+            skipped at the cap with ``on_full="skip"``). A winner equal to the old
+            ``num_committed[g]`` is a new node.
+        """
+        inputs, _ = self._check(inputs, allow_none=False)
+        G, dev = self.num_networks, self.num_committed.device
+        if mask is None:
+            mask = torch.ones(G, dtype=torch.bool, device=dev)
+        elif not isinstance(mask, torch.Tensor) or mask.dtype != torch.bool or mask.shape != (G,):
+            raise ValueError(f"mask must be a bool tensor of shape [G={G}]; got "
+                             f"{getattr(mask, 'dtype', type(mask))} {tuple(getattr(mask, 'shape', ()))}")
+        mask = mask.to(dev)
+        # one row beyond the largest committed count, so the uncommitted node always exists.
+        self._ensure_capacity(int(self.num_committed.max()) + 2)
+        rows = self._rows()
+        T, m = self._terms(inputs, rows, need_match=True)
+        n = self.num_committed
+        T = T.masked_fill(~self._valid_rows(rows, 2), float("-inf"))
+        # stable descending sort: equal T keeps the lower index first, like argmax (eq. 2).
+        Ts, order = T.sort(dim=-1, descending=True, stable=True)
+        ms = [mk.gather(1, order) for mk in m]
+        s = self.state_channel
+        ok = Ts > float("-inf")
+        for k, mk in enumerate(ms):
+            if k != s:
+                ok = ok & (mk >= self.rho[k])
+        if self.match_tracking:
+            raised = (ms[s] + self.match_tracking_step).clamp(max=1.0)
+            # vigilance at position i: baseline, raised by every earlier (rejected) candidate.
+            prev = torch.cat((torch.full_like(raised[:, :1], self.rho[s]), raised[:, :-1]), 1).cummax(1).values
+            state_ok = ms[s] >= torch.clamp(prev, min=self.rho[s])
+        else:
+            state_ok = ms[s] >= self.rho[s]
+        accept = ok & state_ok
+        stop = accept
+        if self.overwrite_on_state_match:
+            perfect = (ms[s] >= 1.0 - 1e-6) & (order < n[:, None]) & (Ts > float("-inf"))
+            stop = accept | perfect
+        first = stop.int().argmax(1)
+        found = stop.gather(1, first[:, None])[:, 0] & mask
+        J = order.gather(1, first[:, None])[:, 0]
+        overwrite = ~accept.gather(1, first[:, None])[:, 0]  # stopped by the overwrite rule only
+        new = found & (J == n)
+        if self.max_nodes is not None and self.on_full == "error" and bool((new & (n >= self.max_nodes)).any()):
+            raise RuntimeError(f"a network reached max_nodes={self.max_nodes} committed nodes and needs another; "
+                               f"raise max_nodes or use on_full='skip'")
+        idx = J.clamp(max=self.capacity - 1)
+        for k, (x, w) in enumerate(zip(inputs, self.weights)):
+            old = w.gather(1, idx[:, None, None].expand(-1, 1, w.shape[-1]))[:, 0]
+            fuzzy = torch.minimum(x, old)
+            beta = torch.where(new, torch.ones((), dtype=w.dtype, device=w.device),
+                               torch.tensor(self.beta[k], dtype=w.dtype, device=w.device))[:, None]
+            upd = (1 - beta) * old + beta * fuzzy
+            upd = torch.where(overwrite[:, None], x, upd)
+            upd = torch.where(found[:, None], upd, old)
+            w.scatter_(1, idx[:, None, None].expand(-1, 1, w.shape[-1]), upd[:, None])
+        self.num_committed += new.long()
+        return torch.where(found, J, -1)

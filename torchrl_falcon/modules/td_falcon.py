@@ -1,0 +1,270 @@
+"""TD-FALCON (Section IV of Xiao & Tan): a non-gradient TensorDict policy and its update hook."""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs.utils import ExplorationType, exploration_type
+
+from .encoding import ComplementCoder, minefield_complement_dims
+from .fusion_art import FusionART
+from .td_falcon_config import TDFalconConfig, make_config
+
+
+class TDFalconPolicy(TensorDictModuleBase):
+    """TD-FALCON agents, one fusion-ART network per agent and per parallel run.
+
+    ``G = B · K`` networks (``B`` fields, ``K`` agents each; network ``b·K + k``) share one
+    :class:`FusionART` with channels state (complement-coded observation), action (plain
+    one-hot, ``A`` dims) and reward ``(Q, 1 - Q)`` (eq. 10).
+
+    **Acting** (:meth:`forward`, which never learns) reads ``(group, "observation")``
+    ``[B, K, D]`` and, if present, ``(group, "action_mask")`` ``[B, K, A]``. It predicts
+    ``Q(s, a)`` for every action in one shot (Table I step 2), writes it to
+    ``(group, "action_value")`` and picks ``(group, "action")`` ε-greedily: with
+    probability ε a uniformly random allowed action, otherwise an allowed action of
+    highest Q with ties broken at random (so the greedy action is taken with probability
+    ``1 - ε + ε/|A|``, as in the lab code). Masked actions are never chosen. Under
+    ``set_exploration_type(DETERMINISTIC | MODE | MEAN)`` it acts greedily.
+    TorchRL's ``EGreedyModule`` is not used: it holds a single ε annealed per frame by
+    ``step()``, while here each of the ``G`` networks decays its own ε at the end of each
+    of its trials (fields end trials at different steps), and ``QValueModule``'s argmax
+    breaks ties by index, which biases an untrained network (all Q equal) to action 0.
+
+    **Learning** (:meth:`update`, usable as a collector's ``post_collect_hook``) consumes
+    a transition TensorDict ``[B]`` or ``[B, T]``: root observation / action / mask and
+    ``("next", ...)`` reward / observation / action mask / terminated / truncated / done.
+    For each step and each agent active at its root it computes the bounded target
+    ``Q_new = clip(Q + α·TD_err·(1 - Q), 0, 1)`` with ``TD_err = r + γ·max_a' Q(s', a') -
+    Q(s, a)`` (eqs. 6-9; no bootstrap at a terminal step, nor at a time-out unless
+    ``bootstrap_truncated``), and lets FusionART learn ``(S, A, (Q_new, 1 - Q_new))``.
+    With ``td_rule="sarsa"`` the target uses ``Q(s', a')`` of the next action in the batch
+    when the batch holds it, and otherwise of an action drawn from the ε-greedy policy at
+    ``s'``. Every network whose field ends a trial (root ``("next", "done")``) decays ε.
+
+    **State encoding.** ``complement_dims="minefield"`` complement-codes the sonar dims
+    (and target range) of a minefield observation and leaves the bearing one-hot as it
+    is (see :class:`ComplementCoder`); pass indices for other tasks, or ``()`` for none.
+
+    Args:
+        observation_dim: ``D`` of ``(group, "observation")``.
+        num_actions: ``A``.
+        num_networks: ``G = B · K``.
+        config: a name in :data:`FALCON_CONFIGS` (``"paper"``, ``"pursuit"``, ``"lab"``) or a
+            :class:`TDFalconConfig`; ``**overrides`` replace any of its fields.
+        group: the TensorDict group key (``"agents"``).
+        complement_dims: ``"minefield"`` or the observation dims to complement-code.
+        initial_capacity: node rows allocated per network at first (grows by doubling).
+        seed: seed of the policy's own random generator (None: drawn at random).
+        dtype, device: of the weights.
+
+    Examples:
+        >>> from torchrl.collectors import Collector
+        >>> from torchrl_falcon.envs import MinefieldEnv
+        >>> env = MinefieldEnv(num_agents=2, batch_size=[4], seed=0)
+        >>> policy = TDFalconPolicy.for_env(env, "lab", seed=0)
+        >>> collector = Collector(env, policy, frames_per_batch=4, total_frames=40,
+        ...                       post_collect_hook=policy.update)  # online: one step per batch
+        >>> for batch in collector:
+        ...     pass
+        >>> collector.shutdown()
+        >>> metrics = policy.update(env.rollout(5, policy, break_when_any_done=False))
+        >>> metrics["nodes"].shape, sorted(metrics.keys())[:2]
+        (torch.Size([4, 2]), ['epsilon', 'learned'])
+    """
+
+    def __init__(
+        self,
+        observation_dim: int,
+        num_actions: int,
+        num_networks: int,
+        config: str | TDFalconConfig = "paper",
+        *,
+        group: str = "agents",
+        complement_dims: Literal["minefield"] | Sequence[int] = "minefield",
+        initial_capacity: int = 64,
+        seed: int | None = None,
+        dtype: torch.dtype = torch.float32,
+        device: str | torch.device | None = None,
+        **overrides,
+    ):
+        super().__init__()
+        cfg = make_config(config, **overrides)
+        for name, v in (("num_actions", num_actions), ("num_networks", num_networks)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name}={v!r} must be an int >= 1")
+        if complement_dims == "minefield":
+            complement_dims = minefield_complement_dims(observation_dim)
+        self.config, self.group, self.num_actions, self.num_networks = cfg, group, num_actions, num_networks
+        self.encoder = ComplementCoder(observation_dim, complement_dims)
+        self.net = FusionART(
+            (self.encoder.output_dim, num_actions, 2), cfg.alpha, cfg.beta, cfg.gamma, cfg.rho,
+            num_networks=num_networks, initial_capacity=initial_capacity, max_nodes=cfg.max_nodes,
+            on_full=cfg.on_full, match_tracking=cfg.match_tracking, match_tracking_step=cfg.match_tracking_step,
+            overwrite_on_state_match=cfg.overwrite_on_state_match, uncommitted_value=cfg.initial_q,
+            dtype=dtype, device=device)
+        self.register_buffer("epsilon", torch.full((num_networks,), float(cfg.epsilon), device=device))
+        self.register_buffer("trials", torch.zeros(num_networks, dtype=torch.long, device=device))
+        self.seed = int(torch.empty((), dtype=torch.int64).random_().item()) if seed is None else int(seed)
+        self._generators: dict[str, torch.Generator] = {}
+        self.in_keys = [(group, "observation"), (group, "action_mask")]
+        self.out_keys = [(group, "action_value"), (group, "action")]
+
+    @classmethod
+    def for_env(cls, env, config: str | TDFalconConfig = "paper", group: str = "agents", **kwargs) -> TDFalconPolicy:
+        """A policy sized for ``env`` (``G`` = fields × agents), reading its specs."""
+        obs_spec = env.full_observation_spec[group, "observation"]
+        act_spec = env.full_action_spec[group, "action"]
+        num_networks = obs_spec.shape[:-1].numel()
+        return cls(obs_spec.shape[-1], int(act_spec.n), num_networks, config, group=group, **kwargs)
+
+    # ------------------------------------------------------------------ helpers
+    def _generator(self, device: torch.device) -> torch.Generator:
+        key = str(device)
+        if key not in self._generators:
+            self._generators[key] = torch.Generator(device=device).manual_seed(self.seed)
+        return self._generators[key]
+
+    def _get(self, td: TensorDictBase, key, default=KeyError):
+        value = td.get(key, None)
+        if value is None:
+            if default is KeyError:
+                raise KeyError(f"{type(self).__name__} needs the key {key!r}, absent from the input tensordict")
+            return default
+        return value
+
+    def _flat(self, value: torch.Tensor, name, trailing: int) -> torch.Tensor:
+        lead = value.shape[: value.ndim - trailing]
+        if lead.numel() != self.num_networks:
+            raise ValueError(f"{name!r} has shape {tuple(value.shape)}: its leading dims hold {lead.numel()} agents, "
+                             f"but the policy has num_networks={self.num_networks}")
+        return value.reshape(self.num_networks, *value.shape[value.ndim - trailing:])
+
+    def q_values(self, observation: torch.Tensor) -> torch.Tensor:
+        """``Q(s, ·)`` ``[G, (M,) A]`` for raw observations ``[G, (M,) D]``."""
+        return self.net.q_values([self.encoder(observation), None, None], action_channel=1, value_channel=2)
+
+    def select(self, q: torch.Tensor, mask: torch.Tensor | None, explore: bool = True) -> torch.Tensor:
+        """ε-greedy choice ``[G]`` from ``q`` ``[G, A]``; masked actions are never chosen."""
+        gen = self._generator(q.device)
+        if mask is None:
+            mask = torch.ones_like(q, dtype=torch.bool)
+        mask = mask | ~mask.any(-1, keepdim=True)  # no allowed action: allow all, as the env does
+        qm = q.masked_fill(~mask, float("-inf"))
+        best = (qm == qm.amax(-1, keepdim=True)) & mask
+        action = torch.where(best, torch.rand(q.shape, generator=gen, device=q.device), -1.0).argmax(-1)
+        if explore:
+            rand_a = torch.where(mask, torch.rand(q.shape, generator=gen, device=q.device), -1.0).argmax(-1)
+            coin = torch.rand(q.shape[0], generator=gen, device=q.device) < self.epsilon.to(q.dtype)
+            action = torch.where(coin, rand_a, action)
+        return action
+
+    # ------------------------------------------------------------------ acting
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        g = self.group
+        obs = self._get(tensordict, (g, "observation"))
+        lead = obs.shape[:-1]
+        q = self.q_values(self._flat(obs, (g, "observation"), 1))
+        mask = tensordict.get((g, "action_mask"), None)
+        mask = None if mask is None else self._flat(mask, (g, "action_mask"), 1).bool()
+        explore = exploration_type() not in (ExplorationType.DETERMINISTIC, ExplorationType.MODE,
+                                             ExplorationType.MEAN)
+        action = self.select(q, mask, explore)
+        tensordict.set((g, "action_value"), q.reshape(*lead, self.num_actions))
+        tensordict.set((g, "action"), action.reshape(lead))
+        return tensordict
+
+    # ------------------------------------------------------------------ learning
+    @torch.no_grad()
+    def decay_epsilon(self, ended: torch.Tensor) -> None:
+        """End a trial for the networks in ``ended`` ``[G]`` bool: ε -= decay, floored; count it."""
+        cfg = self.config
+        self.epsilon.copy_(torch.where(ended, (self.epsilon - cfg.epsilon_decay).clamp(min=cfg.epsilon_min),
+                                       self.epsilon))
+        self.trials += ended.long()
+
+    @torch.no_grad()
+    def update(self, batch: TensorDictBase) -> TensorDictBase:
+        """The resonance update: learn every transition of ``batch`` (``[B]`` or ``[B, T]``) in time order.
+
+        Returns:
+            TensorDict of metrics: ``nodes`` ``[B, K]`` committed nodes per agent,
+            ``td_error`` mean ``|TD_err|`` and ``new_node_fraction`` over the learned
+            transitions, ``learned`` their count, ``epsilon`` mean ε.
+        """
+        g, K = self.group, None
+        agents = self._get(batch, g)
+        K = agents.batch_size[-1]
+        env_batch = batch.batch_size
+        if env_batch.numel() * K == self.num_networks:
+            steps = [batch]
+        elif len(env_batch) >= 2 and env_batch[:-1].numel() * K == self.num_networks:
+            env_batch = env_batch[:-1]
+            steps = batch.unbind(-1)
+        else:
+            raise ValueError(f"batch has batch_size {list(batch.batch_size)} with {K} agents; expected [B] or [B, T] "
+                             f"with B * agents = num_networks={self.num_networks}")
+        abs_td, learned, new_nodes = 0.0, 0, 0
+        for t, step in enumerate(steps):
+            nxt = step.get(("next", g)) if step.get("next", None) is not None else None
+            if nxt is None:
+                raise KeyError(f"{type(self).__name__}.update needs ('next', {g!r}, ...) transition entries")
+            following = steps[t + 1] if t + 1 < len(steps) else None
+            stats = self._learn_step(step, following)
+            abs_td, learned, new_nodes = abs_td + stats[0], learned + stats[1], new_nodes + stats[2]
+        n = max(learned, 1)
+        return TensorDict(
+            nodes=self.net.num_committed.reshape(*env_batch, K).clone(),
+            td_error=torch.tensor(abs_td / n), new_node_fraction=torch.tensor(new_nodes / n),
+            learned=torch.tensor(learned), epsilon=self.epsilon.mean().cpu(), batch_size=[])
+
+    def _learn_step(self, step: TensorDictBase, following: TensorDictBase | None) -> tuple[float, int, int]:
+        g, cfg, G = self.group, self.config, self.num_networks
+        obs = self._flat(self._get(step, (g, "observation")), (g, "observation"), 1)
+        nobs = self._flat(self._get(step, ("next", g, "observation")), ("next", g, "observation"), 1)
+        action = self._flat(self._get(step, (g, "action")), (g, "action"), 0).long()
+        reward = self._flat(self._get(step, ("next", g, "reward")), ("next", g, "reward"), 1)[:, 0]
+        active = step.get((g, "mask"), None)
+        active = torch.ones(G, dtype=torch.bool, device=obs.device) if active is None else \
+            self._flat(active, (g, "mask"), 0).bool()
+        done = self._flat(self._get(step, ("next", g, "done")), ("next", g, "done"), 1)[:, 0].bool()
+        term = step.get(("next", g, "terminated"), None)
+        term = done if term is None else self._flat(term, ("next", g, "terminated"), 1)[:, 0].bool()
+        no_boot = term if cfg.bootstrap_truncated else done
+        if action.numel() and (action.min() < 0 or action.max() >= self.num_actions):
+            raise ValueError(f"{(g, 'action')!r} holds values outside [0, {self.num_actions - 1}]")
+        q = self.q_values(torch.stack((obs, nobs), 1))  # [G, 2, A], one pass over the weights
+        q_sa = q[:, 0].gather(1, action[:, None])[:, 0]
+        nmask = step.get(("next", g, "action_mask"), None)
+        nmask = None if nmask is None else self._flat(nmask, ("next", g, "action_mask"), 1).bool()
+        if cfg.td_rule == "q_learning":
+            q_next = q[:, 1] if nmask is None else q[:, 1].masked_fill(~(nmask | ~nmask.any(-1, True)), -1.0)
+            q_next = q_next.amax(-1)
+        else:
+            a_next = self.select(q[:, 1], nmask)
+            root_done = step.get(("next", "done"), None)
+            if following is not None and root_done is not None:
+                same_trial = ~self._expand_fields(root_done)
+                a_next = torch.where(same_trial, self._flat(following.get((g, "action")), (g, "action"), 0), a_next)
+            q_next = q[:, 1].gather(1, a_next[:, None].long())[:, 0]
+        td_err = reward + cfg.td_discount * q_next * (~no_boot).to(q.dtype) - q_sa
+        q_new = (q_sa + cfg.td_learning_rate * td_err * (1.0 - q_sa)).clamp(0.0, 1.0)
+        before = self.net.num_committed.clone()
+        inputs = [self.encoder(obs), F.one_hot(action, self.num_actions).to(q.dtype),
+                  torch.stack((q_new, 1.0 - q_new), -1)]
+        self.net.learn(inputs, mask=active)
+        root_done = step.get(("next", "done"), None)
+        if root_done is not None:
+            self.decay_epsilon(self._expand_fields(root_done))
+        n_act = int(active.sum())
+        return (float(td_err.abs()[active].sum()), n_act, int((self.net.num_committed - before).sum()))
+
+    def _expand_fields(self, root: torch.Tensor) -> torch.Tensor:
+        """A per-field flag ``[B, 1]`` as a per-network ``[G]`` flag (network ``b·K + k``)."""
+        per_field = root.reshape(-1).bool()
+        return per_field.repeat_interleave(self.num_networks // per_field.numel())

@@ -1,0 +1,112 @@
+"""TD-FALCON parameter sets ("paper", "pursuit", "lab") and their registry."""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Literal
+
+Triple = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class TDFalconConfig:
+    """All parameters of a TD-FALCON learner; the defaults are the paper's minefield set (V-C).
+
+    Channel parameters are ``(state, action, reward)`` triples.
+
+    Args:
+        alpha: choice parameters ``α^ck`` of eq. (1).
+        beta: learning rates ``β^ck`` of eq. (5) (1 = fast learning).
+        gamma: contributions ``γ^ck`` of eq. (1), summing to 1.
+        rho: baseline vigilances ``ρ̄^ck`` of eq. (4).
+        td_learning_rate: ``α`` of eqs. (6)/(8).
+        td_discount: ``γ`` of eq. (7).
+        initial_q: Q read when the uncommitted node wins ("initial Q values are set to 0").
+        epsilon, epsilon_decay, epsilon_min: decayed ε-greedy; ε drops by
+            ``epsilon_decay`` at the end of every trial, down to ``epsilon_min``.
+        match_tracking, match_tracking_step, overwrite_on_state_match: FusionART switches
+            (off in the paper's sets; see :class:`~torchrl_falcon.modules.FusionART`).
+        td_rule: ``"q_learning"`` (eq. 7) or ``"sarsa"`` (``Q(s', a')`` of the next action).
+        bootstrap_truncated: bootstrap ``γ max Q(s')`` at a time-out. False: the paper gives
+            a final reward at a time-out (Section V-B), so the trial is over.
+        max_nodes, on_full: optional hard cap on nodes per agent and what happens at it.
+
+    Examples:
+        >>> make_config("lab").rho
+        (0.2, 0.2, 0.5)
+        >>> make_config("paper", td_discount=0.9).td_discount
+        0.9
+    """
+
+    alpha: Triple = (0.001, 0.001, 0.001)
+    beta: Triple = (1.0, 1.0, 1.0)
+    gamma: Triple = (0.5, 0.5, 0.0)
+    rho: Triple = (0.5, 0.2, 0.5)
+    td_learning_rate: float = 0.5
+    td_discount: float = 0.95
+    initial_q: float = 0.0
+    epsilon: float = 0.6
+    epsilon_decay: float = 0.002
+    epsilon_min: float = 0.0
+    match_tracking: bool = False
+    match_tracking_step: float = 0.001
+    overwrite_on_state_match: bool = False
+    td_rule: Literal["q_learning", "sarsa"] = "q_learning"
+    bootstrap_truncated: bool = False
+    max_nodes: int | None = None
+    on_full: Literal["error", "skip"] = "error"
+
+    def __post_init__(self):
+        for name in ("td_learning_rate", "td_discount", "initial_q", "epsilon", "epsilon_decay", "epsilon_min",
+                     "match_tracking_step"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
+                raise ValueError(f"{name}={v!r} must be a number in [0, 1]")
+        if self.epsilon_min > self.epsilon:
+            raise ValueError(f"epsilon_min={self.epsilon_min} must not exceed epsilon={self.epsilon}")
+        if self.td_rule not in ("q_learning", "sarsa"):
+            raise ValueError(f"td_rule={self.td_rule!r} is not valid; expected 'q_learning' or 'sarsa'")
+        for name in ("match_tracking", "overwrite_on_state_match", "bootstrap_truncated"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name}={getattr(self, name)!r} must be a bool")
+        for name in ("alpha", "beta", "gamma", "rho"):
+            v = getattr(self, name)
+            if not isinstance(v, (tuple, list)) or len(v) != 3:
+                raise ValueError(f"{name}={v!r} must be a (state, action, reward) triple")
+
+
+FALCON_CONFIGS: dict[str, TDFalconConfig] = {
+    # Section V-C, minefield.
+    "paper": TDFalconConfig(),
+    # Section VI-C, pursuit; γ^ck is not printed there, so the minefield contributions stay.
+    "pursuit": TDFalconConfig(rho=(0.9, 0.9, 0.9), epsilon_decay=0.0004, td_discount=0.01),
+    # The authors' own Java code (see docs/FALCON_NOTES.md): choice on state and action only
+    # (γ = 1 each there; (0.5, 0.5, 0) ranks nodes identically), immediate-reward discount
+    # 0.5 (0.9 for delayed rewards: override td_discount), initial Q 0.5, ε 0.5 decaying by
+    # 0.0005 to 0.005, match tracking and the overwrite rule. Its TD learning rate is not
+    # recorded in the notes; the paper's 0.5 is kept.
+    "lab": TDFalconConfig(alpha=(0.1, 0.1, 0.1), rho=(0.2, 0.2, 0.5), td_discount=0.5, initial_q=0.5,
+                          epsilon=0.5, epsilon_decay=0.0005, epsilon_min=0.005, match_tracking=True,
+                          overwrite_on_state_match=True),
+}
+FALCON_CONFIGS["minefield"] = FALCON_CONFIGS["paper"]
+
+
+def make_config(config: str | TDFalconConfig = "paper", **overrides) -> TDFalconConfig:
+    """A named (or given) configuration with ``overrides`` applied; unknown names are rejected.
+
+    >>> make_config("pursuit").rho
+    (0.9, 0.9, 0.9)
+    """
+    if isinstance(config, str):
+        if config not in FALCON_CONFIGS:
+            raise ValueError(f"config={config!r} is not a known TD-FALCON configuration; "
+                             f"expected one of {sorted(FALCON_CONFIGS)}")
+        config = FALCON_CONFIGS[config]
+    elif not isinstance(config, TDFalconConfig):
+        raise ValueError(f"config must be a name or a TDFalconConfig; got {type(config).__name__}")
+    fields = {f.name for f in dataclasses.fields(TDFalconConfig)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise ValueError(f"unknown TD-FALCON parameter(s) {unknown}; valid ones are {sorted(fields)}")
+    return dataclasses.replace(config, **overrides)
