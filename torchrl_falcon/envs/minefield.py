@@ -121,8 +121,7 @@ class MinefieldEnv(EnvBase):
     Examples:
         >>> from torchrl.envs import check_env_specs
         >>> env = MinefieldEnv(num_agents=4, batch_size=[8], seed=0)
-        >>> check_env_specs(env)
-        check_env_specs succeeded!
+        >>> check_env_specs(env)  # logs "check_env_specs succeeded!"
         >>> td = env.rollout(30, break_when_any_done=False)
         >>> td["next", "agents", "reward"].shape
         torch.Size([8, 30, 4, 1])
@@ -540,8 +539,8 @@ class MinefieldEnv(EnvBase):
     def render(self, mode: str = "rgb_array", env_index: int = 0, cell: int = 16) -> np.ndarray:
         """RGB ``uint8`` frame ``[size*cell, size*cell, 3]`` of field ``env_index``.
 
-        Mines are black, the target green, each active vehicle has its own colour with a
-        dark notch on the side of its heading, and ended vehicles are grey.
+        Mines are black squares, the target is green, each active vehicle has its own
+        colour with a white spoke pointing along its heading, and ended vehicles are grey.
         """
         if mode != "rgb_array":
             raise ValueError(f"mode={mode!r} is not supported; only 'rgb_array'")
@@ -568,10 +567,12 @@ class MinefieldEnv(EnvBase):
         for k, ((r, c), h, o) in enumerate(zip(pos, heading, outcome)):
             color = palette[k % len(palette)] if o == ACTIVE else (160, 160, 160)
             paint(r, c, color, inset=max(2, cell // 8))
+            # heading: a white spoke from the centre towards the edge of the cell
             dr, dc = DIRECTIONS[h].tolist()
-            cy, cx = r * cell + cell // 2 + dr * cell // 3, c * cell + cell // 2 + dc * cell // 3
-            q = max(1, cell // 8)
-            img[cy - q:cy + q + 1, cx - q:cx + q + 1] = (0, 0, 0) if o == ACTIVE else (90, 90, 90)
+            cy, cx = r * cell + cell // 2, c * cell + cell // 2
+            for t in range(cell // 2 - max(2, cell // 8)):
+                y, x = cy + dr * t, cx + dc * t
+                img[y - 1:y + 1, x - 1:x + 1] = 255
         return img
 
 
