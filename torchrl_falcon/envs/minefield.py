@@ -193,6 +193,7 @@ class MinefieldEnv(EnvBase):
         self._action_rng = torch.Generator(device=self.device)
         self._dirs = DIRECTIONS.to(self.device)
         self._turns = torch.tensor(TURNS, device=self.device)
+        self._eye = torch.eye(num_agents, dtype=torch.bool, device=self.device)
         self._make_specs()
         self._init_state()
         self._pending_layout: dict | None = None
@@ -387,7 +388,7 @@ class MinefieldEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = self._check_action(tensordict.get(("agents", "action"), None))
         alive = self._outcome == ACTIVE
-        pos_before = self._pos.clone()
+        pos_before = self._pos.clone() if self.swap_collision else self._pos
         self._t += (alive.any(-1)).long()
         if self.move_order == "simultaneous":
             self._move(action, alive)
@@ -439,7 +440,7 @@ class MinefieldEnv(EnvBase):
         cell = self._pos[..., 0] * S + self._pos[..., 1]
         on_mine = mover & self._mines.flatten(1).gather(1, cell) & ~at_target
         # pairs (i, j) of distinct vehicles, i moving, j still on the field, on one cell.
-        eye = torch.eye(self.num_agents, dtype=torch.bool, device=self.device)
+        eye = self._eye
         meet = (cell[:, :, None] == cell[:, None, :]) & ~eye
         if self.swap_collision:
             before = pos_before[..., 0] * S + pos_before[..., 1]
@@ -495,16 +496,16 @@ class MinefieldEnv(EnvBase):
         done = terminated | truncated
         agents = dict(
             observation=torch.cat(list(parts.values()), -1), **parts, action_mask=action_mask,
-            mask=active, success=(outcome == SUCCESS)[..., None], outcome=outcome[..., None],
-            shortest_path=self._shortest[ids][..., None], steps=self._steps[ids][..., None],
+            # clones: these would otherwise be views of state buffers that change in place.
+            mask=active, success=(outcome == SUCCESS)[..., None], outcome=outcome[..., None].clone(),
+            shortest_path=self._shortest[ids][..., None].clone(), steps=self._steps[ids][..., None].clone(),
             done=done, terminated=terminated, truncated=truncated,
         )
         all_done = done.all(-2)
         root_trunc = all_done & truncated.any(-2)
-        root = dict(step_count=self._t[ids][:, None], done=all_done, terminated=all_done & ~root_trunc,
-                    truncated=root_trunc)
-        # fresh tensors: state buffers are updated in place later.
-        return {k: v.clone() for k, v in agents.items()}, {k: v.clone() for k, v in root.items()}
+        root = dict(step_count=self._t[ids][:, None].clone(), done=all_done,
+                    terminated=all_done & ~root_trunc, truncated=root_trunc)
+        return agents, root
 
     def _vehicle_sonar(self, pos: torch.Tensor, rays: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
         K = self.num_agents
