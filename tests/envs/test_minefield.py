@@ -366,3 +366,24 @@ def test_serial_env_and_collector():
     collector.shutdown()
     assert len(batches) == 2 and batches[0].shape == (4, 10)
     assert batches[0]["next", "agents", "reward"].shape == (4, 10, 2, 1)
+
+
+def test_state_dict_resumes_mid_trial_bit_exactly():
+    def make():
+        return MinefieldEnv(num_agents=3, batch_size=[6], seed=11)
+    ref = make()
+    td = ref.reset()
+    for _ in range(7):
+        _, td = ref.step_and_maybe_reset(ref.rand_action(td))
+    saved = ref.state_dict()
+    tail_ref = ref.rollout(40, auto_reset=False, tensordict=td, break_when_any_done=False)
+    other = make()
+    other.rollout(3)  # different state, to be overwritten
+    other.load_state_dict(saved)
+    td2 = other.reset()  # the first full reset after loading resumes instead of starting anew
+    assert (td2.exclude("agents") == td.select(*td2.exclude("agents").keys()).exclude("agents")).all()
+    assert torch.equal(td2["agents", "observation"], td["agents", "observation"])
+    tail = other.rollout(40, auto_reset=False, tensordict=td2, break_when_any_done=False)
+    assert (tail == tail_ref).all()
+    with pytest.raises(ValueError, match="_pos"):
+        MinefieldEnv(num_agents=2, batch_size=[6]).load_state_dict(saved)

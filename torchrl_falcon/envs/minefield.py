@@ -244,6 +244,7 @@ class MinefieldEnv(EnvBase):
         self._shortest = torch.zeros(B, K, dtype=torch.long, device=dev)
         self._t = torch.zeros(B, dtype=torch.long, device=dev)
         self._obs_cache: tuple[dict, dict] | None = None
+        self._resume = False
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is None:
@@ -253,9 +254,42 @@ class MinefieldEnv(EnvBase):
         # fixes random rollouts too, without coupling them to the layout stream.
         self._action_rng.manual_seed(int(seed) ^ 0x5DEECE66D)
 
+    # ------------------------------------------------------------------ checkpoints
+    _STATE = ("_mines", "_runs", "_target", "_pos", "_heading", "_outcome", "_steps", "_shortest", "_t")
+
+    def get_extra_state(self) -> dict:
+        """The whole simulation state and both generators, for ``state_dict()``."""
+        return {"state": {name: getattr(self, name).clone() for name in self._STATE},
+                "rng": self._rng.get_state(), "action_rng": self._action_rng.get_state()}
+
+    def set_extra_state(self, state: dict) -> None:
+        """Restore :meth:`get_extra_state`; the next full ``reset()`` then resumes.
+
+        After ``env.load_state_dict(sd)`` the env holds exactly the saved fields
+        mid-trial. The next ``reset()`` without a ``"_reset"`` mask returns their
+        current observation instead of starting new trials, so that a collector built
+        on a restored env (collectors reset their env once) continues the interrupted
+        trials bit for bit.
+        """
+        for name in self._STATE:
+            value = state["state"][name]
+            current = getattr(self, name)
+            if value.shape != current.shape:
+                raise ValueError(f"saved env state {name} has shape {tuple(value.shape)}; this env has "
+                                 f"{tuple(current.shape)} (batch_size, num_agents or size differ)")
+            current.copy_(value)
+        self._rng.set_state(state["rng"])
+        self._action_rng.set_state(state["action_rng"])
+        self._obs_cache = None
+        self._resume = True
+
     # ------------------------------------------------------------------ reset
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         B = self.batch_size[0]
+        if self._resume and (tensordict is None or "_reset" not in tensordict.keys()):
+            self._resume = False
+            return self._observe(reward=None)
+        self._resume = False
         which = None
         if tensordict is not None:
             which = tensordict.get("_reset", None)
