@@ -5,7 +5,6 @@ from typing import Literal
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite
 from torchrl.envs import EnvBase
@@ -195,6 +194,18 @@ class PursuitEnv(EnvBase):
         self._rng, self._prey_rng, self._action_rng = (torch.Generator(device=self.device) for _ in range(3))
         K, dev = num_predators, self.device
         self._moves = MOVES.to(dev)
+        # cells live on a grid padded by one wall cell on each side, flattened, so that
+        # occupancy, walls and neighbours are single gathers instead of pairwise tests.
+        W = self._width = size + 2
+        self._flat_moves = self._moves[:, 0] * W + self._moves[:, 1]  # [9]
+        wall = torch.ones(W, W, dtype=torch.bool, device=dev)
+        wall[1:-1, 1:-1] = False
+        self._wall = wall.flatten()
+        # compass bearing of every in-field offset, looked up instead of an atan2 per step
+        span = torch.arange(-(size - 1), size, device=dev)
+        grid = torch.stack(torch.meshgrid(span, span, indexing="ij"), -1)
+        self._bearing_table = compass_bearing(grid, bearing_rule).flatten()
+        self._eye = torch.eye(9, device=dev)
         idx = torch.arange(K, device=dev)
         # others[i] = the K-1 predators other than i, in index order
         self._others = (idx[None, :-1] + (idx[None, :-1] >= idx[:, None]).long()) if K > 1 else idx[:, :0]
@@ -202,10 +213,12 @@ class PursuitEnv(EnvBase):
         self._make_specs()
         B = self.batch_size[0]
         self._pos = torch.zeros(B, K, 2, dtype=torch.long, device=dev)
+        self._occ = torch.zeros(B, self._width ** 2, dtype=torch.int32, device=dev)  # predators per cell
         self._prey = torch.zeros(B, 2, dtype=torch.long, device=dev)
         self._outcome = torch.zeros(B, dtype=torch.long, device=dev)
         self._t = torch.zeros(B, dtype=torch.long, device=dev)
         self._pending_layout: dict | None = None
+        self._obs_cache: tuple[dict, dict] | None = None
         self.set_seed(int(torch.empty((), dtype=torch.int64).random_().item()) if seed is None else seed)
 
     @staticmethod
@@ -264,8 +277,9 @@ class PursuitEnv(EnvBase):
             layout = self._pending_layout or self._random_layout(ids.numel())
             self._pos[ids], self._prey[ids] = layout["predators"], layout["prey"]
             self._outcome[ids], self._t[ids] = ACTIVE, 0
+            self._occ[ids] = self._occupancy(self._pos[ids])
         self._pending_layout = None
-        return self._observe(reward=None)
+        return self._observe(reward=None, ids=None if ids.numel() == B else ids)
 
     def _random_layout(self, n: int) -> dict:
         S, K, dev = self.size, self.num_predators, self.device
@@ -332,30 +346,33 @@ class PursuitEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = self._check_action(tensordict.get(("agents", "action"), None))
         alive = self._outcome == ACTIVE
-        pos, prey = self._pos, self._prey
+        pos, prey, keep = self._pos, self._prey, alive[:, None, None]
         if self.move_order == "simultaneous":
-            new_prey = self._prey_step(prey, pos)
-            new_pos = self._predator_step(action, pos, prey, new_prey)
+            new_prey = self._prey_step(prey, pos, self._occ)
+            self._pos = torch.where(keep, self._predator_step(action, pos, prey, new_prey), pos)
         else:
-            new_pos = self._predator_step(action, pos, prey, prey)
-            new_prey = self._prey_step(prey, new_pos)
-        self._pos = torch.where(alive[:, None, None], new_pos, pos)
+            self._pos = torch.where(keep, self._predator_step(action, pos, prey, prey), pos)
+            new_prey = self._prey_step(prey, self._pos, self._occupancy(self._pos))
         self._prey = torch.where(alive[:, None], new_prey, prey)
+        self._occ = occ = self._occupancy(self._pos)
         self._t += alive.long()
-        S, eye = self.size, torch.eye(self.num_predators, dtype=torch.bool, device=self.device)
-        cell, before = self._pos[..., 0] * S + self._pos[..., 1], pos[..., 0] * S + pos[..., 1]
-        meet = (cell[:, :, None] == cell[:, None, :]) & ~eye
+        S, flat = self.size, self._flat(self._pos)
+        crash = (occ.gather(1, flat) > 1).any(-1)
         if self.swap_collision:
-            meet |= (cell[:, :, None] == before[:, None, :]) & (before[:, :, None] == cell[:, None, :]) & ~eye
+            eye = torch.eye(self.num_predators, dtype=torch.bool, device=self.device)
+            before = self._flat(pos)
+            swap = (flat[:, :, None] == before[:, None, :]) & (before[:, :, None] == flat[:, None, :]) & ~eye
+            crash |= swap.flatten(1).any(-1)
         escaped = ((self._prey == 0) | (self._prey == S - 1)).any(-1)
-        captured = self._neighbours(self._pos - self._prey[:, None]).all(-1)
-        outcome = torch.where(meet.flatten(1).any(-1), COLLISION, torch.where(
+        around = self._flat(self._prey)[:, None] + self._flat_moves[:STAY]
+        captured = (occ.gather(1, around) > 0).all(-1)
+        outcome = torch.where(crash, COLLISION, torch.where(
             escaped, ESCAPE, torch.where(captured, SUCCESS, torch.where(self._t >= self.max_steps, TIMEOUT, ACTIVE))))
         self._outcome = torch.where(alive, outcome, self._outcome)
         d_i = chebyshev(self._pos, self._prey[:, None]).float()
         shaped = 1.0 / (1.0 + d_i)
         if self.state != "non_cooperative":
-            shaped = shaped / (1.0 + self._cat()[1][:, None])
+            shaped = shaped / (1.0 + self._cat(self._pos, self._prey)[1][:, None])
         running = (alive & (self._outcome == ACTIVE))[:, None]
         won = (alive & (self._outcome == SUCCESS))[:, None]
         reward = torch.where(won, 1.0, torch.where(running, shaped, 0.0))
@@ -380,11 +397,10 @@ class PursuitEnv(EnvBase):
         free = (dest != prey_old[:, None]).any(-1) & (dest != prey_new[:, None]).any(-1)
         return torch.where((inside & free)[..., None], dest, pos)
 
-    def _prey_step(self, prey, predators) -> torch.Tensor:
+    def _prey_step(self, prey, predators, occ) -> torch.Tensor:
         dest = prey[:, None] + self._moves  # [B, 9, 2]
-        inside = ((dest >= 0) & (dest < self.size)).all(-1)
-        taken = (dest[:, :, None] == predators[:, None]).all(-1).any(-1)
-        legal = inside & ~taken
+        around = self._flat(prey)[:, None] + self._flat_moves
+        legal = ~self._wall[around] & (occ.gather(1, around) == 0)
         legal[:, STAY] = True
         act = torch.as_tensor(self.prey_policy(prey, predators, legal, self._prey_rng), device=self.device)
         if act.shape != prey.shape[:1] or act.is_floating_point() or act.dtype == torch.bool:
@@ -396,65 +412,94 @@ class PursuitEnv(EnvBase):
                              f"predator, or outside 0..{NUM_ACTIONS - 1})")
         return dest.gather(1, act[:, None, None].expand(-1, 1, 2)).squeeze(1)
 
-    @staticmethod
-    def _neighbours(offset: torch.Tensor) -> torch.Tensor:
-        """``[..., n, 2]`` offsets -> ``[..., 8]``: is an offset the unit step of each direction."""
-        adjacent = offset.abs().amax(-1) == 1
-        hit = F.one_hot(compass_bearing(offset, "octant"), 8).bool() & adjacent[..., None]
-        return hit.any(-2)
+    def _flat(self, cells: torch.Tensor) -> torch.Tensor:
+        """Cells ``[..., 2]`` -> indices ``[...]`` into the flattened padded grid."""
+        return (cells[..., 0] + 1) * self._width + cells[..., 1] + 1
 
-    def _cat(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """CAT-to-prey bearing ``[B]`` (8 = on the prey) and distance ``d^c`` ``[B]`` (float)."""
-        K, total = self.num_predators, self._pos.sum(1)  # [B, 2]
+    def _occupancy(self, pos: torch.Tensor) -> torch.Tensor:
+        """Number of predators on each padded-grid cell, ``[B, (size+2)^2]``."""
+        occ = torch.zeros(pos.shape[0], self._width ** 2, dtype=torch.int32, device=self.device)
+        return occ.scatter_add_(1, self._flat(pos), torch.ones(pos.shape[:2], dtype=torch.int32, device=self.device))
+
+    def _bearing(self, offset: torch.Tensor) -> torch.Tensor:
+        """Compass bearing (``bearing_rule``) of in-field offsets ``[..., 2]``."""
+        span = 2 * self.size - 1
+        return self._bearing_table[(offset[..., 0] + self.size - 1) * span + offset[..., 1] + self.size - 1]
+
+    def _cat(self, pos: torch.Tensor | None = None, prey: torch.Tensor | None = None):
+        """CAT-to-prey bearing ``[n]`` (8 = on the prey) and distance ``d^c`` ``[n]`` (float)."""
+        pos, prey = (self._pos, self._prey) if pos is None else (pos, prey)
+        K, total = self.num_predators, pos.sum(1)  # [n, 2]
         if self.cat_position == "rounded":
             cat = torch.div(2 * total + K, 2 * K, rounding_mode="floor")
-            offset, dist = self._prey - cat, chebyshev(self._prey, cat).float()
+            offset, dist = prey - cat, chebyshev(prey, cat).float()
+            bearing = self._bearing(offset)
         else:  # exact mean: K * (prey - mean) is an integer offset with the same bearing
-            offset = K * self._prey - total
+            offset = K * prey - total
             dist = offset.abs().amax(-1).float() / K
-        on = (offset == 0).all(-1)
-        return torch.where(on, 8, compass_bearing(offset, self.bearing_rule)), dist
+            bearing = compass_bearing(offset, self.bearing_rule)
+        return torch.where((offset == 0).all(-1), 8, bearing), dist
 
     # ------------------------------------------------------------------ observation
-    def _observe(self, reward: torch.Tensor | None) -> TensorDictBase:
-        B, K, S = self.batch_size[0], self.num_predators, self.size
-        to_prey = self._prey[:, None] - self._pos  # [B, K, 2]
-        bearing = F.one_hot(compass_bearing(to_prey, self.bearing_rule), 8).float()
-        near = self._neighbours(self._pos[:, None, :, :] - self._pos[:, :, None, :]).float()  # [B, K, 8]
-        parts = dict(sonar=torch.cat((near, 1.0 - near), -1), prey_bearing=bearing)
+    def _observe(self, reward: torch.Tensor | None, ids: torch.Tensor | None = None) -> TensorDictBase:
+        """Pack the current state; with ``ids`` only those fields are observed again.
+
+        A partial reset changes only the reset fields, so the others are taken from the
+        previous call's tensors (as MinefieldEnv does).
+        """
+        if ids is None or self._obs_cache is None:
+            agents, root = self._observation(slice(None))
+        else:
+            sub_agents, sub_root = self._observation(ids)
+            agents = {k: v.index_put((ids,), sub_agents[k]) for k, v in self._obs_cache[0].items()}
+            root = {k: v.index_put((ids,), sub_root[k]) for k, v in self._obs_cache[1].items()}
+        self._obs_cache = (agents, root)
+        if reward is not None:
+            agents = dict(agents, reward=reward[..., None].float())
+        return TensorDict(agents=TensorDict(agents, batch_size=(*self.batch_size, self.num_predators),
+                                            device=self.device),
+                          **root, batch_size=self.batch_size, device=self.device)
+
+    def _observation(self, ids) -> tuple[dict, dict]:
+        pos, prey, outcome, occ = self._pos[ids], self._prey[ids], self._outcome[ids], self._occ[ids]
+        n, K = pos.shape[:2]
+        flat, prey_flat = self._flat(pos), self._flat(prey)
+        b_idx = self._bearing(prey[:, None] - pos)  # [n, K]
+        dest = flat[..., None] + self._flat_moves  # [n, K, 9]
+        # the parts are written into slices of one buffer rather than concatenated
+        obs = torch.empty(n, K, self.observation_dim, device=self.device)
+        parts, start = {}, 0
+        for name, dim in self.part_dims.items():
+            parts[name], start = obs[..., start:start + dim], start + dim
+        near = occ.gather(1, dest[..., :STAY].flatten(1)).view(n, K, STAY) > 0
+        parts["sonar"][..., :STAY], parts["sonar"][..., STAY:] = near, ~near
+        parts["prey_bearing"].copy_(self._eye[b_idx, :8])
         if self.state == "non_cooperative":
-            s0 = 1.0 / (1.0 + chebyshev(self._pos, self._prey[:, None]).float()[..., None])
-            parts = dict(prey_distance=torch.cat((s0, 1.0 - s0), -1), **parts)
+            s0 = 1.0 / (1.0 + chebyshev(pos, prey[:, None]).float())
+            parts["prey_distance"][..., 0], parts["prey_distance"][..., 1] = s0, 1.0 - s0
         elif self.state == "all_bearing":
-            others = self._others.expand(B, K, K - 1)
+            others = self._others.expand(n, K, K - 1)
             if self._nearest_others:
-                dist = chebyshev(self._pos[:, :, None], self._pos[:, None]).gather(2, others)
+                dist = chebyshev(pos[:, :, None], pos[:, None]).gather(2, others)
                 order = (dist * K + others).argsort(-1)[..., : self.other_bearings]
                 others = others.gather(2, order)
-            idx = others[..., None].expand(B, K, self.other_bearings, 8)
-            parts["other_bearings"] = bearing[:, None].expand(B, K, K, 8).gather(2, idx).flatten(-2)
+            theirs = b_idx[:, None].expand(n, K, K).gather(2, others)
+            parts["other_bearings"].copy_(self._eye[theirs, :8].flatten(-2))
         else:
-            parts["cat_bearing"] = F.one_hot(self._cat()[0], 9).float()[:, None].expand(B, K, 9)
-        dest = self._pos[:, :, None] + self._moves  # [B, K, 9, 2]
-        inside = ((dest >= 0) & (dest < S)).all(-1)
-        action_mask = inside & (dest != self._prey[:, None, None]).any(-1)
-        code = self._outcome[:, None]
+            parts["cat_bearing"].copy_(self._eye[self._cat(pos, prey)[0]][:, None])
+        code = outcome[:, None]
         terminated = (code == SUCCESS) | (code == COLLISION) | (code == ESCAPE)
         truncated = code == TIMEOUT
-        team = lambda x: x[:, None].expand(B, K, 1).clone()  # noqa: E731
+        team = lambda x: x[:, None].expand(n, K, 1).clone()  # noqa: E731
         agents = dict(
-            observation=torch.cat(list(parts.values()), -1), **parts, action_mask=action_mask,
-            mask=(self._outcome == ACTIVE)[:, None].expand(B, K).clone(), success=team(code == SUCCESS),
+            observation=obs, **parts, action_mask=~self._wall[dest] & (dest != prey_flat[:, None, None]),
+            mask=(outcome == ACTIVE)[:, None].expand(n, K).clone(), success=team(code == SUCCESS),
             outcome=team(code), done=team(terminated | truncated), terminated=team(terminated),
             truncated=team(truncated),
         )
-        if reward is not None:
-            agents["reward"] = reward[..., None].float()
-        return TensorDict(
-            agents=TensorDict(agents, batch_size=(B, K), device=self.device), outcome=code.clone(),
-            step_count=self._t[:, None].clone(), done=terminated | truncated, terminated=terminated,
-            truncated=truncated, batch_size=self.batch_size, device=self.device,
-        )
+        root = dict(outcome=code.clone(), step_count=self._t[ids][:, None].clone(), done=terminated | truncated,
+                    terminated=terminated, truncated=truncated)
+        return agents, root
 
     # ------------------------------------------------------------------ helpers
     def rand_action(self, tensordict: TensorDictBase | None = None) -> TensorDictBase:

@@ -1,0 +1,437 @@
+"""Behaviour of PursuitEnv, each rule on a hand-built layout where possible."""
+from __future__ import annotations
+
+import doctest
+import itertools
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs import SerialEnv, check_env_specs
+
+import torchrl_falcon.envs.prey as prey_module
+import torchrl_falcon.envs.pursuit as pursuit_module
+from torchrl_falcon.envs import PREY_POLICIES, EscapePrey, PursuitEnv, rollout_gif
+from torchrl_falcon.envs.prey import MOVES, STAY
+from torchrl_falcon.envs.pursuit import ACTIVE, COLLISION, ESCAPE, OUTCOMES, STATES, SUCCESS, TIMEOUT
+
+N, NE, E, SE, S, SW, W, NW = range(8)
+# a ring of 8 predators two cells around (3, 3), and the move that takes each next to it
+RING = [[1, 1], [1, 3], [1, 5], [3, 5], [5, 5], [5, 3], [5, 1], [3, 1]]
+CLOSE_IN = [SE, S, SW, W, NW, N, NE, E]
+
+
+def layout(env, predators, prey):
+    """Reset the one field of ``env`` from plain lists."""
+    return env.reset_from_layout(predators=torch.tensor([predators]), prey=torch.tensor([prey]))
+
+
+def step(env, td, actions):
+    td = td.clone()
+    td["agents", "action"] = torch.tensor([actions])
+    return env.step(td)["next"]
+
+
+def onehot(i, n=8):
+    return torch.nn.functional.one_hot(torch.tensor(i), n).float()
+
+
+@pytest.mark.parametrize("state", STATES)
+@pytest.mark.parametrize("K", [2, 8])
+@pytest.mark.parametrize("B", [1, 8])
+def test_check_env_specs(B, K, state):
+    env = PursuitEnv(num_predators=K, state=state, batch_size=[B], seed=0)
+    check_env_specs(env, seed=0, break_when_any_done="both")
+
+
+@pytest.mark.parametrize("options", [
+    dict(prey_policy="random"), dict(prey_policy="stationary"), dict(move_order="predators_first"),
+    dict(swap_collision=True), dict(bearing_rule="octant"), dict(cat_position="mean", state="cat"),
+    dict(other_bearings=3, state="all_bearing"), dict(predator_start="random", prey_start="random"),
+])
+def test_check_env_specs_options(options):
+    check_env_specs(PursuitEnv(batch_size=[8], seed=0, **options), break_when_any_done="both")
+
+
+def test_observation_layout():
+    dims = {"non_cooperative": 26, "all_bearing": 16 + 8 + 56, "cat": 33}
+    for state, parts in (("non_cooperative", ["prey_distance", "sonar", "prey_bearing"]),
+                         ("all_bearing", ["sonar", "prey_bearing", "other_bearings"]),
+                         ("cat", ["sonar", "prey_bearing", "cat_bearing"])):
+        td = PursuitEnv(state=state, batch_size=[2], seed=0).reset()["agents"]
+        assert torch.equal(td["observation"], torch.cat([td[p] for p in parts], -1))
+        assert td["observation"].shape == (2, 8, dims[state])
+    env = PursuitEnv(state="all_bearing", other_bearings=3)
+    assert env.reset()["agents", "observation"].shape == (1, 8, 48)  # Table II's 24 + 24
+
+
+def test_start_layout():
+    env = PursuitEnv(batch_size=[256], seed=1)
+    env.reset()
+    assert ((env._prey >= 7) & (env._prey <= 8)).all()  # the 4 central cells of a 16x16 field
+    assert len({tuple(c) for c in env._prey.tolist()}) == 4
+    on_edge = ((env._pos == 0) | (env._pos == 15)).any(-1)
+    assert on_edge.all()
+    # spread: consecutive predators 7 or 8 perimeter cells apart (60 cells / 8)
+    where = (env._pos[:, :, None] == env._perimeter[None, None]).all(-1).float().argmax(-1)
+    assert set(((where.roll(-1, 1) - where) % 60).flatten().tolist()) == {7, 8}
+    assert env._perimeter.unique(dim=0).shape[0] == 60
+    odd = PursuitEnv(size=9, num_predators=4, batch_size=[16], seed=0)
+    odd.reset()
+    assert (odd._prey == 4).all()
+    rnd = PursuitEnv(predator_start="random", prey_start="random", batch_size=[128], seed=0)
+    rnd.reset()
+    assert ((rnd._pos == 0) | (rnd._pos == 15)).any(-1).all()
+    flat = rnd._pos[..., 0] * 16 + rnd._pos[..., 1]
+    assert (flat.sort(-1).values.diff(dim=-1) > 0).all()
+    assert ((rnd._prey >= 1) & (rnd._prey <= 14)).all() and len({tuple(c) for c in rnd._prey.tolist()}) > 20
+
+
+def test_capture_when_surrounded():
+    env = PursuitEnv(num_predators=8, size=7, state="cat", prey_policy="stationary")
+    td = layout(env, RING, [3, 3])
+    out = step(env, td, CLOSE_IN)
+    assert out["outcome"].item() == SUCCESS and out["terminated"].item() and not out["truncated"].item()
+    assert (out["agents", "reward"] == 1.0).all() and out["agents", "success"].all()
+    assert (out["agents", "outcome"] == SUCCESS).all() and not out["agents", "mask"].any()
+    assert out["agents", "cat_bearing"][0, 0].argmax().item() == 8  # the CAT is on the prey
+    # an escaping prey that reacts to the predators has nowhere to go: still a capture
+    env = PursuitEnv(num_predators=8, size=7, move_order="predators_first")
+    out = step(env, layout(env, RING, [3, 3]), CLOSE_IN)
+    assert out["outcome"].item() == SUCCESS and env._prey[0].tolist() == [3, 3]
+
+
+def test_no_capture_with_one_free_neighbour():
+    env = PursuitEnv(num_predators=8, size=7, prey_policy="stationary")
+    out = step(env, layout(env, RING, [3, 3]), [STAY] + CLOSE_IN[1:])
+    assert out["outcome"].item() == ACTIVE and not out["done"].any() and out["agents", "mask"].all()
+    d = torch.tensor([2.0] + [1.0] * 7)
+    assert torch.allclose(out["agents", "reward"][0, :, 0], 1 / (1 + d))
+    # the escaping prey slips out through the gap at (2, 2)
+    env = PursuitEnv(num_predators=8, size=7, move_order="predators_first")
+    out = step(env, layout(env, RING, [3, 3]), [STAY] + CLOSE_IN[1:])
+    assert env._prey[0].tolist() == [2, 2] and out["outcome"].item() == ACTIVE
+
+
+@pytest.mark.parametrize("state", STATES)
+def test_collision_fails_the_team(state):
+    env = PursuitEnv(num_predators=3, size=7, state=state, prey_policy="stationary")
+    td = layout(env, [[0, 0], [0, 2], [5, 5]], [3, 3])
+    out = step(env, td, [E, W, STAY])  # both step onto (0, 1)
+    assert out["outcome"].item() == COLLISION and out["terminated"].item()
+    assert (out["agents", "reward"] == 0).all() and out["agents", "done"].all()
+    # stepping onto a predator that stays put collides too
+    out = step(env, layout(env, [[0, 0], [0, 1], [5, 5]], [3, 3]), [E, STAY, STAY])
+    assert out["outcome"].item() == COLLISION
+
+
+def test_swap_collision_option():
+    pair = ([[0, 0], [0, 1], [5, 5]], [3, 3])
+    for swap, expected in ((False, ACTIVE), (True, COLLISION)):
+        env = PursuitEnv(num_predators=3, size=7, prey_policy="stationary", swap_collision=swap)
+        out = step(env, layout(env, *pair), [E, W, STAY])
+        assert out["outcome"].item() == expected
+
+
+def test_escape_to_the_edge_fails():
+    env = PursuitEnv(num_predators=2, size=7)
+    out = step(env, layout(env, [[5, 1], [5, 5]], [1, 3]), [STAY, STAY])
+    assert env._prey[0, 0].item() == 0  # N, NE and NW tie at a total distance of 10, all on the edge
+    assert out["outcome"].item() == ESCAPE and out["terminated"].item()
+    assert (out["agents", "reward"] == 0).all() and (out["agents", "outcome"] == ESCAPE).all()
+
+
+def test_timeout_truncates_with_zero_reward():
+    env = PursuitEnv(num_predators=2, size=7, max_steps=3, prey_policy="stationary")
+    td = layout(env, [[0, 0], [6, 6]], [3, 3])
+    for t in range(1, 4):
+        td = step(env, td, [STAY, STAY])
+        assert td["step_count"].item() == t
+    assert td["outcome"].item() == TIMEOUT and td["truncated"].item() and not td["terminated"].item()
+    assert (td["agents", "reward"] == 0).all() and td["agents", "truncated"].all()
+
+
+def test_escape_move_maximizes_total_distance():
+    env = PursuitEnv(num_predators=3, size=8)
+    step(env, layout(env, [[2, 2], [2, 3], [3, 2]], [3, 3]), [STAY] * 3)
+    assert env._prey[0].tolist() == [4, 4]  # SE: total 6, the unique maximum
+    # brute force over random layouts: the chosen cell is legal and has the best total
+    env = PursuitEnv(num_predators=4, size=10, predator_start="random", prey_start="random",
+                     batch_size=[64], seed=3)
+    td = env.reset()
+    before_prey, before_pos = env._prey.clone(), env._pos.clone()
+    env.step(td.set(("agents", "action"), torch.full((64, 4), STAY)))
+    for b in range(64):
+        preds = [tuple(p) for p in before_pos[b].tolist()]
+        totals = {}
+        for dr, dc in MOVES.tolist():
+            cell = (before_prey[b, 0].item() + dr, before_prey[b, 1].item() + dc)
+            if 0 <= cell[0] < 10 and 0 <= cell[1] < 10 and cell not in preds:
+                totals[cell] = sum(max(abs(cell[0] - r), abs(cell[1] - c)) for r, c in preds)
+        assert totals[tuple(env._prey[b].tolist())] == max(totals.values())
+
+
+def test_escape_tie_breaks():
+    prey, preds = torch.tensor([[5, 5]] * 200), torch.tensor([[[5, 3]]] * 200)
+    legal = torch.ones(200, 9, dtype=torch.bool)
+    assert (EscapePrey("first")(prey, preds, legal, torch.Generator()) == NE).all()  # NE, E, SE tie at 3
+    g = torch.Generator().manual_seed(0)
+    picks = EscapePrey("random")(prey, preds, legal, g)
+    assert set(picks.tolist()) == {NE, E, SE}
+    legal[:, E] = False
+    assert E not in EscapePrey("random")(prey, preds, legal, g).tolist()
+
+
+def test_prey_never_enters_a_predator_or_leaves_the_field():
+    for name in PREY_POLICIES:
+        env = PursuitEnv(num_predators=8, size=6, prey_policy=name, batch_size=[32], seed=0)
+        td = env.reset()
+        for _ in range(10):
+            td = env.step_and_maybe_reset(env.rand_action(td))[1]
+            assert ((env._prey >= 0) & (env._prey < 6)).all()
+            assert not (env._pos == env._prey[:, None]).all(-1).any()
+            assert torch.equal(td["agents", "mask"][:, 0], td["outcome"][:, 0] == ACTIVE)
+
+
+def test_cat_bearing_and_distance():
+    env = PursuitEnv(num_predators=2, size=6, state="cat", prey_policy="stationary")
+    td = layout(env, [[1, 1], [1, 3]], [3, 2])  # CAT (1, 2), prey due south, d^c = 2
+    assert torch.equal(td["agents", "cat_bearing"][0], onehot(S, 9).expand(2, 9))
+    out = step(env, td, [STAY, STAY])
+    assert torch.allclose(out["agents", "reward"][0, :, 0], torch.full((2,), 1 / (3 * 3)))
+    td = layout(env, [[2, 1], [2, 3]], [2, 2])
+    assert td["agents", "cat_bearing"][0, 1].argmax().item() == 8
+    # mean (1, 1.5): rounded half up to (1, 2) -> S; exact -> offset (1, 0.5) -> SE
+    td = layout(env, [[1, 1], [1, 2]], [2, 2])
+    assert td["agents", "cat_bearing"][0, 0].argmax().item() == S
+    exact = PursuitEnv(num_predators=2, size=6, state="cat", cat_position="mean", prey_policy="stationary")
+    td = layout(exact, [[1, 1], [1, 2]], [2, 2])
+    assert td["agents", "cat_bearing"][0, 0].argmax().item() == SE
+    assert exact._cat()[1].item() == 1.0
+    td = layout(exact, [[1, 1], [1, 4]], [3, 2])  # mean (1, 2.5): d^c = 2 either way, never "on"
+    assert exact._cat()[1].item() == 2.0 and td["agents", "cat_bearing"][0, 0].argmax().item() != 8
+
+
+def test_sonar_complement_coding():
+    env = PursuitEnv(num_predators=3, size=6)
+    td = layout(env, [[2, 2], [1, 2], [3, 3]], [2, 3])  # the prey east of predator 0 is not seen
+    sonar = td["agents", "sonar"][0]
+    expected = torch.zeros(3, 8)
+    expected[0, N] = expected[0, SE] = expected[1, S] = expected[2, NW] = 1
+    assert torch.equal(sonar[:, :8], expected) and torch.equal(sonar[:, 8:], 1 - expected)
+
+
+def test_prey_and_other_bearings():
+    env = PursuitEnv(num_predators=3, size=7, state="all_bearing")
+    td = layout(env, [[1, 1], [1, 5], [5, 3]], [3, 3])
+    b = {0: onehot(SE), 1: onehot(SW), 2: onehot(N)}
+    assert torch.equal(td["agents", "prey_bearing"][0], torch.stack([b[0], b[1], b[2]]))
+    others = td["agents", "other_bearings"][0]
+    for i, js in ((0, (1, 2)), (1, (0, 2)), (2, (0, 1))):
+        assert torch.equal(others[i], torch.cat([b[j] for j in js]))
+    near = PursuitEnv(num_predators=3, size=7, state="all_bearing", other_bearings=1)
+    td = layout(near, [[1, 1], [1, 5], [4, 1]], [3, 3])
+    # 0 -> 2 is 3 away, 0 -> 1 is 4; 1 -> 0 and 1 -> 2 are both 4 (tie: lower index 0); 2 -> 0 is 3
+    bear = td["agents", "prey_bearing"][0]
+    assert torch.equal(td["agents", "other_bearings"][0], bear[[2, 0, 0]])
+
+
+def test_noncooperative_distance_and_rewards():
+    layout_args = ([[1, 1], [5, 4]], [3, 3])  # d = 2 and 2; CAT (3, 3) when rounded: on the prey
+    rewards = {}
+    for state in STATES:
+        env = PursuitEnv(num_predators=2, size=7, state=state, prey_policy="stationary")
+        td = layout(env, *layout_args)
+        if state == "non_cooperative":
+            assert torch.allclose(td["agents", "prey_distance"][0], torch.tensor([[1 / 3, 2 / 3]] * 2))
+        rewards[state] = step(env, td, [SE, STAY])["agents", "reward"][0, :, 0]  # now d = 1, 2
+        assert env._cat()[1].item() == 1.0  # CAT: the mean (3.5, 3) rounds half up to (4, 3)
+    assert torch.allclose(rewards["non_cooperative"], torch.tensor([1 / 2, 1 / 3]))
+    for state in ("all_bearing", "cat"):
+        assert torch.allclose(rewards[state], torch.tensor([1 / (2 * 2), 1 / (3 * 2)]))
+
+
+def test_no_reward_after_the_trial_ended():
+    env = PursuitEnv(num_predators=2, size=7, prey_policy="stationary")
+    td = step(env, layout(env, [[0, 0], [0, 2]], [3, 3]), [E, W])
+    assert td["outcome"].item() == COLLISION
+    pos = env._pos.clone()
+    td = step(env, td, [S, S])
+    assert (td["agents", "reward"] == 0).all() and td["outcome"].item() == COLLISION
+    assert torch.equal(env._pos, pos) and td["step_count"].item() == 1
+
+
+def test_action_mask_and_blocked_moves():
+    env = PursuitEnv(num_predators=2, size=6, prey_policy="stationary")
+    td = layout(env, [[0, 0], [2, 3]], [2, 2])
+    mask = td["agents", "action_mask"][0]
+    assert mask[0].tolist() == [False, False, True, True, True, False, False, False, True]
+    assert mask[1].tolist() == [True] * 6 + [False, True, True]  # W is the prey's cell
+    step(env, td, [N, W])  # off the field / into the prey: both stay
+    assert env._pos[0].tolist() == [[0, 0], [2, 3]]
+
+
+def test_simultaneous_moves_block_the_prey_s_new_cell():
+    def east(prey, predators, legal, generator):
+        return torch.full(prey.shape[:1], E)
+
+    env = PursuitEnv(num_predators=2, size=8, prey_policy=east)
+    out = step(env, layout(env, [[0, 0], [3, 5]], [3, 3]), [STAY, W])
+    assert env._prey[0].tolist() == [3, 4] and env._pos[0, 1].tolist() == [3, 5]
+    assert out["outcome"].item() == ACTIVE
+    # when predators move first, the prey sees (3, 4) taken, and a prey policy that moves there is rejected
+    env = PursuitEnv(num_predators=2, size=8, prey_policy=east, move_order="predators_first")
+    with pytest.raises(ValueError, match="prey_policy"):
+        step(env, layout(env, [[0, 0], [3, 5]], [3, 3]), [STAY, W])
+
+
+def test_rand_action_respects_mask():
+    env = PursuitEnv(num_predators=8, size=5, batch_size=[16], seed=0)
+    td = env.reset()
+    for _ in range(20):
+        td = env.rand_action(td)
+        chosen = td["agents", "action_mask"].gather(-1, td["agents", "action"][..., None])
+        assert chosen.all()
+        td = env.step_and_maybe_reset(td)[1]
+
+
+def test_partial_reset_keeps_other_fields():
+    env = PursuitEnv(num_predators=4, size=10, prey_policy="stationary", batch_size=[4], seed=0)
+    td = env.reset()
+    td = env.step(td.set(("agents", "action"), torch.full((4, 4), STAY)))["next"]
+    before = (env._pos.clone(), env._prey.clone())
+    out = env.reset(td.clone().set("_reset", torch.tensor([[True], [False], [True], [False]])))
+    assert torch.equal(env._pos[[1, 3]], before[0][[1, 3]]) and (env._t[[1, 3]] == 1).all()
+    assert (out["step_count"][[0, 2]] == 0).all() and not out["done"].any()
+    agent_reset = torch.zeros(4, 4, 1, dtype=torch.bool)
+    agent_reset[3, 2] = True
+    env.reset(TensorDict({"agents": TensorDict({"_reset": agent_reset}, batch_size=[4, 4])}, batch_size=[4]))
+    assert env._t.tolist() == [0, 1, 0, 0]
+    # a layout for some fields only
+    env.reset_from_layout(predators=torch.tensor([[[0, 0], [0, 9], [9, 0], [9, 9]]]),
+                          prey=torch.tensor([[4, 4]]), env_ids=[1])
+    assert env._prey[1].tolist() == [4, 4] and env._t.tolist() == [0, 0, 0, 0]
+
+
+def test_seed_determinism():
+    def run(seed):
+        env = PursuitEnv(state="cat", batch_size=[8], seed=seed)
+        return env.rollout(60, break_when_any_done=False)
+    a, b, c = run(7), run(7), run(8)
+    assert (a == b).all()
+    assert not torch.equal(a["agents", "observation"], c["agents", "observation"])
+    assert (a["next", "done"].sum() > 0)  # trials ended and were auto-reset inside the rollout
+
+
+def test_reset_from_layout_validation():
+    env = PursuitEnv(num_predators=2, size=6)
+    ok = dict(predators=torch.tensor([[[0, 0], [5, 5]]]), prey=torch.tensor([[2, 2]]))
+    env.reset_from_layout(**ok)
+    bad = [(dict(prey=torch.tensor([[0, 2]])), "edge"), (dict(prey=torch.tensor([[5, 5]])), "edge"),
+           (dict(predators=torch.tensor([[[2, 2], [5, 5]]])), "share"),
+           (dict(predators=torch.tensor([[[1, 1], [1, 1]]])), "share"),
+           (dict(predators=torch.tensor([[[0, 0], [6, 5]]])), "outside"),
+           (dict(predators=torch.tensor([[[0, 0]]])), "shape"), (dict(prey=torch.tensor([[2.0, 2.0]])), "dtype"),
+           (dict(env_ids=[3]), "env_ids")]
+    for override, match in bad:
+        with pytest.raises(ValueError, match=match):
+            env.reset_from_layout(**{**ok, **override})
+
+
+@pytest.mark.parametrize("action, match", [
+    (torch.zeros(1, 3, dtype=torch.long), "shape"),
+    (torch.zeros(1, 2), "dtype"),
+    (torch.full((1, 2), 9), r"valid actions are 0\.\.8"),
+    (torch.full((1, 2), -1), r"valid actions are 0\.\.8"),
+])
+def test_bad_action_raises(action, match):
+    env = PursuitEnv(num_predators=2)
+    env.reset()
+    td = TensorDict({"agents": TensorDict({"action": action}, batch_size=[1])}, batch_size=[1])
+    with pytest.raises(ValueError, match=match):
+        env.step(td)
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    (dict(state="centralized"), "state"),
+    (dict(size=4, num_predators=13), "num_predators"),  # 12 edge cells
+    (dict(size=3, num_predators=2), "size"),
+    (dict(num_predators=0), "num_predators"),
+    (dict(num_predators=1, state="all_bearing"), "all_bearing"),
+    (dict(max_steps=0), "max_steps"),
+    (dict(num_predators=8.0), "num_predators"),
+    (dict(prey_policy="smart"), "prey_policy"),
+    (dict(prey_policy=3), "prey_policy"),
+    (dict(move_order="random"), "move_order"),
+    (dict(prey_start="corner"), "prey_start"),
+    (dict(predator_start="corners"), "predator_start"),
+    (dict(bearing_rule="exact"), "bearing_rule"),
+    (dict(cat_position="median"), "cat_position"),
+    (dict(other_bearings=8), "other_bearings"),
+    (dict(other_bearings=0), "other_bearings"),
+    (dict(swap_collision="yes"), "swap_collision"),
+    (dict(batch_size=[2, 3]), "batch_size"),
+])
+def test_bad_options_raise(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        PursuitEnv(**kwargs)
+
+
+def test_unknown_option_raises():
+    with pytest.raises(TypeError):
+        PursuitEnv(num_agents=4)
+    with pytest.raises(ValueError, match="tie_break"):
+        EscapePrey("last")
+
+
+def test_render_and_gif(tmp_path):
+    env = PursuitEnv(num_predators=2, size=6, state="cat")
+    layout(env, [[0, 0], [4, 4]], [2, 2])
+    frame = env.render(cell=10)
+    assert frame.shape == (60, 60, 3) and frame.dtype.name == "uint8"
+    assert tuple(frame[25, 25]) == (0, 0, 0)  # CAT (2, 2) dot over the prey
+    assert tuple(frame[22, 22]) == (214, 39, 40)  # the prey
+    assert tuple(frame[5, 5]) == (31, 119, 180)  # predator 0
+    path = rollout_gif(PursuitEnv(batch_size=[2], seed=0), str(tmp_path / "t.gif"), env_index=1)
+    assert pursuit_module.rollout_gif is rollout_gif
+    from PIL import Image
+    with Image.open(path) as im:
+        assert im.n_frames >= 2
+    with pytest.raises(ValueError, match="env_index"):
+        env.render(env_index=1)
+
+
+def test_outcome_names_and_keys():
+    assert [OUTCOMES[i] for i in (SUCCESS, COLLISION, ESCAPE, TIMEOUT)] == ["success", "collision", "escape",
+                                                                          "timeout"]
+    env = PursuitEnv(batch_size=[16], seed=0)
+    td = env.rollout(40, break_when_any_done=False)["next"]
+    assert torch.equal(td["agents", "outcome"], td["outcome"][..., None, :].expand_as(td["agents", "outcome"]))
+    assert torch.equal(td["done"], td["outcome"] != ACTIVE)
+    assert set(td["outcome"][td["done"]].tolist()) <= {SUCCESS, COLLISION, ESCAPE, TIMEOUT}
+
+
+def test_serial_env_and_collector():
+    from torchrl.collectors import Collector
+
+    check_env_specs(SerialEnv(2, lambda: PursuitEnv(num_predators=2, batch_size=[4], seed=0)))
+    collector = Collector(PursuitEnv(state="all_bearing", batch_size=[4], seed=0), None,
+                          frames_per_batch=4 * 10, total_frames=80)
+    batches = list(collector)
+    collector.shutdown()
+    assert len(batches) == 2 and batches[0]["next", "agents", "reward"].shape == (4, 10, 8, 1)
+
+
+@pytest.mark.parametrize("module", [pursuit_module, prey_module])
+def test_docstring_examples(module):
+    result = doctest.testmod(module, extraglobs={"torch": torch})
+    assert result.attempted > 0 and result.failed == 0
+
+
+def test_every_state_and_prey_policy_runs_batched():
+    for state, prey in itertools.product(STATES, PREY_POLICIES):
+        env = PursuitEnv(state=state, prey_policy=prey, batch_size=[32], seed=0)
+        td = env.rollout(30, break_when_any_done=False)
+        assert td["next", "agents", "reward"].shape == (32, 30, 8, 1)
+        r = td["next", "agents", "reward"]
+        assert ((r >= 0) & (r <= 1)).all()
