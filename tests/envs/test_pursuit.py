@@ -73,9 +73,9 @@ def test_start_layout():
     on_edge = ((env._pos == 0) | (env._pos == 15)).any(-1)
     assert on_edge.all()
     # spread: consecutive predators 7 or 8 perimeter cells apart (60 cells / 8)
-    where = (env._pos[:, :, None] == env._perimeter[None, None]).all(-1).float().argmax(-1)
+    where = (env._pos[:, :, None] == env._board.perimeter[None, None]).all(-1).float().argmax(-1)
     assert set(((where.roll(-1, 1) - where) % 60).flatten().tolist()) == {7, 8}
-    assert env._perimeter.unique(dim=0).shape[0] == 60
+    assert env._board.perimeter.unique(dim=0).shape[0] == 60
     odd = PursuitEnv(size=9, num_predators=4, batch_size=[16], seed=0)
     odd.reset()
     assert (odd._prey == 4).all()
@@ -207,9 +207,9 @@ def test_cat_bearing_and_distance():
     exact = PursuitEnv(num_predators=2, size=6, state="cat", cat_position="mean", prey_policy="stationary")
     td = layout(exact, [[1, 1], [1, 2]], [2, 2])
     assert td["agents", "cat_bearing"][0, 0].argmax().item() == SE
-    assert exact._cat()[1].item() == 1.0
+    assert exact._board.cat(exact._pos, exact._prey)[1].item() == 1.0
     td = layout(exact, [[1, 1], [1, 4]], [3, 2])  # mean (1, 2.5): d^c = 2 either way, never "on"
-    assert exact._cat()[1].item() == 2.0 and td["agents", "cat_bearing"][0, 0].argmax().item() != 8
+    assert exact._board.cat(exact._pos, exact._prey)[1].item() == 2.0 and td["agents", "cat_bearing"][0, 0].argmax().item() != 8
 
 
 def test_sonar_complement_coding():
@@ -245,7 +245,7 @@ def test_noncooperative_distance_and_rewards():
         if state == "non_cooperative":
             assert torch.allclose(td["agents", "prey_distance"][0], torch.tensor([[1 / 3, 2 / 3]] * 2))
         rewards[state] = step(env, td, [SE, STAY])["agents", "reward"][0, :, 0]  # now d = 1, 2
-        assert env._cat()[1].item() == 1.0  # CAT: the mean (3.5, 3) rounds half up to (4, 3)
+        assert env._board.cat(env._pos, env._prey)[1].item() == 1.0  # CAT: the mean (3.5, 3) rounds half up to (4, 3)
     assert torch.allclose(rewards["non_cooperative"], torch.tensor([1 / 2, 1 / 3]))
     for state in ("all_bearing", "cat"):
         assert torch.allclose(rewards[state], torch.tensor([1 / (2 * 2), 1 / (3 * 2)]))
@@ -420,6 +420,27 @@ def test_serial_env_and_collector():
     batches = list(collector)
     collector.shutdown()
     assert len(batches) == 2 and batches[0]["next", "agents", "reward"].shape == (4, 10, 8, 1)
+
+
+def test_state_dict_resumes_mid_trial_bit_exactly():
+    def make():
+        return PursuitEnv(state="cat", batch_size=[6], seed=11)
+    ref = make()
+    td = ref.reset()
+    for _ in range(7):
+        _, td = ref.step_and_maybe_reset(ref.rand_action(td))
+    saved = ref.state_dict()
+    tail_ref = ref.rollout(40, auto_reset=False, tensordict=td, break_when_any_done=False)
+    other = make()
+    other.rollout(3)  # a different state, to be overwritten
+    other.load_state_dict(saved)
+    td2 = other.reset()  # the first full reset after loading resumes the saved trials
+    assert torch.equal(td2["agents", "observation"], td["agents", "observation"])
+    assert torch.equal(td2["step_count"], td["step_count"])
+    tail = other.rollout(40, auto_reset=False, tensordict=td2, break_when_any_done=False)
+    assert (tail == tail_ref).all()
+    with pytest.raises(ValueError, match="_pos"):
+        PursuitEnv(num_predators=2, batch_size=[6]).load_state_dict(saved)
 
 
 @pytest.mark.parametrize("module", [pursuit_module, prey_module])

@@ -9,9 +9,10 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite
 from torchrl.envs import EnvBase
 
-from ._grid import BEARING_RULES, chebyshev, compass_bearing
+from ._grid import BEARING_RULES, chebyshev
+from ._pursuit_board import Board, part_dims
 from .minefield import rollout_gif  # noqa: F401  (the GIF helper is generic; re-exported here)
-from .prey import MOVES, NUM_ACTIONS, PREY_POLICIES, STAY, PreyPolicy
+from .prey import NUM_ACTIONS, PREY_POLICIES, STAY, PreyPolicy
 
 #: values of the team ``outcome`` (root and ``("agents", "outcome")``).
 OUTCOMES = ("active", "success", "collision", "escape", "timeout")
@@ -187,46 +188,25 @@ class PursuitEnv(EnvBase):
         self._nearest_others = other_bearings is not None
         self.agent_names = [f"predator_{i}" for i in range(num_predators)]
         self.group_map = {"agents": self.agent_names}
-        self.part_dims = {"non_cooperative": dict(prey_distance=2, sonar=16, prey_bearing=8),
-                          "all_bearing": dict(sonar=16, prey_bearing=8, other_bearings=8 * self.other_bearings),
-                          "cat": dict(sonar=16, prey_bearing=8, cat_bearing=9)}[state]
+        self.part_dims = part_dims(state, self.other_bearings)
         self.observation_dim = sum(self.part_dims.values())
         self._rng, self._prey_rng, self._action_rng = (torch.Generator(device=self.device) for _ in range(3))
         K, dev = num_predators, self.device
-        self._moves = MOVES.to(dev)
-        # cells live on a grid padded by one wall cell on each side, flattened, so that
-        # occupancy, walls and neighbours are single gathers instead of pairwise tests.
-        W = self._width = size + 2
-        self._flat_moves = self._moves[:, 0] * W + self._moves[:, 1]  # [9]
-        wall = torch.ones(W, W, dtype=torch.bool, device=dev)
-        wall[1:-1, 1:-1] = False
-        self._wall = wall.flatten()
-        # compass bearing of every in-field offset, looked up instead of an atan2 per step
-        span = torch.arange(-(size - 1), size, device=dev)
-        grid = torch.stack(torch.meshgrid(span, span, indexing="ij"), -1)
-        self._bearing_table = compass_bearing(grid, bearing_rule).flatten()
-        self._eye = torch.eye(9, device=dev)
+        self._board = board = Board(size, bearing_rule, cat_position, dev)
         idx = torch.arange(K, device=dev)
         # others[i] = the K-1 predators other than i, in index order
         self._others = (idx[None, :-1] + (idx[None, :-1] >= idx[:, None]).long()) if K > 1 else idx[:, :0]
-        self._perimeter = self._perimeter_cells(size).to(dev)
         self._make_specs()
         B = self.batch_size[0]
         self._pos = torch.zeros(B, K, 2, dtype=torch.long, device=dev)
-        self._occ = torch.zeros(B, self._width ** 2, dtype=torch.int32, device=dev)  # predators per cell
+        self._occ = torch.zeros(B, board.width ** 2, dtype=torch.int32, device=dev)  # predators per cell
         self._prey = torch.zeros(B, 2, dtype=torch.long, device=dev)
         self._outcome = torch.zeros(B, dtype=torch.long, device=dev)
         self._t = torch.zeros(B, dtype=torch.long, device=dev)
         self._pending_layout: dict | None = None
         self._obs_cache: tuple[dict, dict] | None = None
+        self._resume = False
         self.set_seed(int(torch.empty((), dtype=torch.int64).random_().item()) if seed is None else seed)
-
-    @staticmethod
-    def _perimeter_cells(S: int) -> torch.Tensor:
-        """Edge cells ``[4(S-1), 2]`` clockwise from the top-left corner."""
-        a, lo, hi = torch.arange(S - 1), torch.zeros(S - 1, dtype=torch.long), torch.full((S - 1,), S - 1)
-        return torch.cat((torch.stack((lo, a), -1), torch.stack((a, hi), -1),
-                          torch.stack((hi, S - 1 - a), -1), torch.stack((S - 1 - a, lo), -1)))
 
     def _make_specs(self) -> None:
         K, dev = self.num_predators, self.device
@@ -263,9 +243,35 @@ class PursuitEnv(EnvBase):
         self._prey_rng.manual_seed(int(seed) ^ 0x2545F491)
         self._action_rng.manual_seed(int(seed) ^ 0x5DEECE66D)
 
+    # ------------------------------------------------------------------ checkpoints
+    _STATE = ("_pos", "_prey", "_outcome", "_t", "_occ")
+    _RNGS = ("_rng", "_prey_rng", "_action_rng")
+
+    def get_extra_state(self) -> dict:
+        """The whole game state and the three generators, for ``state_dict()``."""
+        return {"state": {name: getattr(self, name).clone() for name in self._STATE},
+                **{name: getattr(self, name).get_state() for name in self._RNGS}}
+
+    def set_extra_state(self, state: dict) -> None:
+        """Restore :meth:`get_extra_state`; the next full ``reset()`` then resumes the saved
+        trials instead of starting new ones (as ``MinefieldEnv`` does, for collectors)."""
+        for name in self._STATE:
+            value, current = state["state"][name], getattr(self, name)
+            if value.shape != current.shape:
+                raise ValueError(f"saved env state {name} has shape {tuple(value.shape)}; this env has "
+                                 f"{tuple(current.shape)} (batch_size, num_predators or size differ)")
+            current.copy_(value)
+        for name in self._RNGS:
+            getattr(self, name).set_state(state[name])
+        self._obs_cache, self._resume = None, True
+
     # ------------------------------------------------------------------ reset
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         B = self.batch_size[0]
+        if self._resume and (tensordict is None or "_reset" not in tensordict.keys()):
+            self._resume = False
+            return self._observe(reward=None)
+        self._resume = False
         which = None
         if tensordict is not None:
             which = tensordict.get("_reset", None)
@@ -277,7 +283,7 @@ class PursuitEnv(EnvBase):
             layout = self._pending_layout or self._random_layout(ids.numel())
             self._pos[ids], self._prey[ids] = layout["predators"], layout["prey"]
             self._outcome[ids], self._t[ids] = ACTIVE, 0
-            self._occ[ids] = self._occupancy(self._pos[ids])
+            self._occ[ids] = self._board.occupancy(self._pos[ids])
         self._pending_layout = None
         return self._observe(reward=None, ids=None if ids.numel() == B else ids)
 
@@ -288,13 +294,13 @@ class PursuitEnv(EnvBase):
             prey = lo + torch.randint(0, hi - lo + 1, (n, 2), generator=self._rng, device=dev)
         else:
             prey = torch.randint(1, S - 1, (n, 2), generator=self._rng, device=dev)
-        P = self._perimeter.shape[0]
+        P = self._board.perimeter.shape[0]
         if self.predator_start == "spread":
             offset = torch.randint(0, P, (n, 1), generator=self._rng, device=dev)
             idx = (offset + torch.arange(K, device=dev) * P // K) % P
         else:
             idx = torch.rand(n, P, generator=self._rng, device=dev).topk(K, dim=-1).indices
-        return dict(predators=self._perimeter[idx], prey=prey)
+        return dict(predators=self._board.perimeter[idx], prey=prey)
 
     def reset_from_layout(self, *, predators: torch.Tensor, prey: torch.Tensor,
                           env_ids: torch.Tensor | list[int] | None = None) -> TensorDictBase:
@@ -352,27 +358,26 @@ class PursuitEnv(EnvBase):
             self._pos = torch.where(keep, self._predator_step(action, pos, prey, new_prey), pos)
         else:
             self._pos = torch.where(keep, self._predator_step(action, pos, prey, prey), pos)
-            new_prey = self._prey_step(prey, self._pos, self._occupancy(self._pos))
+            new_prey = self._prey_step(prey, self._pos, self._board.occupancy(self._pos))
         self._prey = torch.where(alive[:, None], new_prey, prey)
-        self._occ = occ = self._occupancy(self._pos)
+        board, self._occ = self._board, self._board.occupancy(self._pos)
         self._t += alive.long()
-        S, flat = self.size, self._flat(self._pos)
+        S, flat, occ = self.size, board.flat(self._pos), self._occ
         crash = (occ.gather(1, flat) > 1).any(-1)
         if self.swap_collision:
             eye = torch.eye(self.num_predators, dtype=torch.bool, device=self.device)
-            before = self._flat(pos)
+            before = board.flat(pos)
             swap = (flat[:, :, None] == before[:, None, :]) & (before[:, :, None] == flat[:, None, :]) & ~eye
             crash |= swap.flatten(1).any(-1)
         escaped = ((self._prey == 0) | (self._prey == S - 1)).any(-1)
-        around = self._flat(self._prey)[:, None] + self._flat_moves[:STAY]
-        captured = (occ.gather(1, around) > 0).all(-1)
+        captured = (occ.gather(1, board.around(self._prey)[:, :STAY]) > 0).all(-1)
         outcome = torch.where(crash, COLLISION, torch.where(
             escaped, ESCAPE, torch.where(captured, SUCCESS, torch.where(self._t >= self.max_steps, TIMEOUT, ACTIVE))))
         self._outcome = torch.where(alive, outcome, self._outcome)
         d_i = chebyshev(self._pos, self._prey[:, None]).float()
         shaped = 1.0 / (1.0 + d_i)
         if self.state != "non_cooperative":
-            shaped = shaped / (1.0 + self._cat(self._pos, self._prey)[1][:, None])
+            shaped = shaped / (1.0 + board.cat(self._pos, self._prey)[1][:, None])
         running = (alive & (self._outcome == ACTIVE))[:, None]
         won = (alive & (self._outcome == SUCCESS))[:, None]
         reward = torch.where(won, 1.0, torch.where(running, shaped, 0.0))
@@ -392,15 +397,15 @@ class PursuitEnv(EnvBase):
         return action.to(self.device).long()
 
     def _predator_step(self, action, pos, prey_old, prey_new) -> torch.Tensor:
-        dest = pos + self._moves[action]
+        dest = pos + self._board.moves[action]
         inside = ((dest >= 0) & (dest < self.size)).all(-1)
         free = (dest != prey_old[:, None]).any(-1) & (dest != prey_new[:, None]).any(-1)
         return torch.where((inside & free)[..., None], dest, pos)
 
     def _prey_step(self, prey, predators, occ) -> torch.Tensor:
-        dest = prey[:, None] + self._moves  # [B, 9, 2]
-        around = self._flat(prey)[:, None] + self._flat_moves
-        legal = ~self._wall[around] & (occ.gather(1, around) == 0)
+        dest = prey[:, None] + self._board.moves  # [B, 9, 2]
+        around = self._board.around(prey)
+        legal = ~self._board.wall[around] & (occ.gather(1, around) == 0)
         legal[:, STAY] = True
         act = torch.as_tensor(self.prey_policy(prey, predators, legal, self._prey_rng), device=self.device)
         if act.shape != prey.shape[:1] or act.is_floating_point() or act.dtype == torch.bool:
@@ -411,34 +416,6 @@ class PursuitEnv(EnvBase):
             raise ValueError(f"prey_policy={self.prey_policy!r} chose an illegal move (off the field, onto a "
                              f"predator, or outside 0..{NUM_ACTIONS - 1})")
         return dest.gather(1, act[:, None, None].expand(-1, 1, 2)).squeeze(1)
-
-    def _flat(self, cells: torch.Tensor) -> torch.Tensor:
-        """Cells ``[..., 2]`` -> indices ``[...]`` into the flattened padded grid."""
-        return (cells[..., 0] + 1) * self._width + cells[..., 1] + 1
-
-    def _occupancy(self, pos: torch.Tensor) -> torch.Tensor:
-        """Number of predators on each padded-grid cell, ``[B, (size+2)^2]``."""
-        occ = torch.zeros(pos.shape[0], self._width ** 2, dtype=torch.int32, device=self.device)
-        return occ.scatter_add_(1, self._flat(pos), torch.ones(pos.shape[:2], dtype=torch.int32, device=self.device))
-
-    def _bearing(self, offset: torch.Tensor) -> torch.Tensor:
-        """Compass bearing (``bearing_rule``) of in-field offsets ``[..., 2]``."""
-        span = 2 * self.size - 1
-        return self._bearing_table[(offset[..., 0] + self.size - 1) * span + offset[..., 1] + self.size - 1]
-
-    def _cat(self, pos: torch.Tensor | None = None, prey: torch.Tensor | None = None):
-        """CAT-to-prey bearing ``[n]`` (8 = on the prey) and distance ``d^c`` ``[n]`` (float)."""
-        pos, prey = (self._pos, self._prey) if pos is None else (pos, prey)
-        K, total = self.num_predators, pos.sum(1)  # [n, 2]
-        if self.cat_position == "rounded":
-            cat = torch.div(2 * total + K, 2 * K, rounding_mode="floor")
-            offset, dist = prey - cat, chebyshev(prey, cat).float()
-            bearing = self._bearing(offset)
-        else:  # exact mean: K * (prey - mean) is an integer offset with the same bearing
-            offset = K * prey - total
-            dist = offset.abs().amax(-1).float() / K
-            bearing = compass_bearing(offset, self.bearing_rule)
-        return torch.where((offset == 0).all(-1), 8, bearing), dist
 
     # ------------------------------------------------------------------ observation
     def _observe(self, reward: torch.Tensor | None, ids: torch.Tensor | None = None) -> TensorDictBase:
@@ -463,36 +440,15 @@ class PursuitEnv(EnvBase):
     def _observation(self, ids) -> tuple[dict, dict]:
         pos, prey, outcome, occ = self._pos[ids], self._prey[ids], self._outcome[ids], self._occ[ids]
         n, K = pos.shape[:2]
-        flat, prey_flat = self._flat(pos), self._flat(prey)
-        b_idx = self._bearing(prey[:, None] - pos)  # [n, K]
-        dest = flat[..., None] + self._flat_moves  # [n, K, 9]
-        # the parts are written into slices of one buffer rather than concatenated
-        obs = torch.empty(n, K, self.observation_dim, device=self.device)
-        parts, start = {}, 0
-        for name, dim in self.part_dims.items():
-            parts[name], start = obs[..., start:start + dim], start + dim
-        near = occ.gather(1, dest[..., :STAY].flatten(1)).view(n, K, STAY) > 0
-        parts["sonar"][..., :STAY], parts["sonar"][..., STAY:] = near, ~near
-        parts["prey_bearing"].copy_(self._eye[b_idx, :8])
-        if self.state == "non_cooperative":
-            s0 = 1.0 / (1.0 + chebyshev(pos, prey[:, None]).float())
-            parts["prey_distance"][..., 0], parts["prey_distance"][..., 1] = s0, 1.0 - s0
-        elif self.state == "all_bearing":
-            others = self._others.expand(n, K, K - 1)
-            if self._nearest_others:
-                dist = chebyshev(pos[:, :, None], pos[:, None]).gather(2, others)
-                order = (dist * K + others).argsort(-1)[..., : self.other_bearings]
-                others = others.gather(2, order)
-            theirs = b_idx[:, None].expand(n, K, K).gather(2, others)
-            parts["other_bearings"].copy_(self._eye[theirs, :8].flatten(-2))
-        else:
-            parts["cat_bearing"].copy_(self._eye[self._cat(pos, prey)[0]][:, None])
+        obs, parts = self._board.state(self.state, pos, prey, occ, self._others, self._nearest_others, self.part_dims)
+        dest = self._board.around(pos)  # [n, K, 9]
+        action_mask = ~self._board.wall[dest] & (dest != self._board.flat(prey)[:, None, None])
         code = outcome[:, None]
         terminated = (code == SUCCESS) | (code == COLLISION) | (code == ESCAPE)
         truncated = code == TIMEOUT
         team = lambda x: x[:, None].expand(n, K, 1).clone()  # noqa: E731
         agents = dict(
-            observation=obs, **parts, action_mask=~self._wall[dest] & (dest != prey_flat[:, None, None]),
+            observation=obs, **parts, action_mask=action_mask,
             mask=(outcome == ACTIVE)[:, None].expand(n, K).clone(), success=team(code == SUCCESS),
             outcome=team(code), done=team(terminated | truncated), terminated=team(terminated),
             truncated=team(truncated),
