@@ -1,7 +1,10 @@
 """The ``torchrl-falcon`` command line.
 
-``torchrl-falcon rollout`` plays masked random trials on the minefield and prints what
-happened to every vehicle: a quick check of an install, and a baseline for learners.
+* ``torchrl-falcon train [config=NAME|PATH] key=value ...`` runs an experiment (see
+  ``torchrl-falcon train --help`` for every option);
+* ``torchrl-falcon plot RUN [RUN ...]`` overlays the learning curves of run folders;
+* ``torchrl-falcon rollout`` plays masked random trials on the minefield and prints what
+  happened to every vehicle: a quick check of an install.
 """
 from __future__ import annotations
 
@@ -52,9 +55,81 @@ def _rollout(args: argparse.Namespace) -> int:
     return 0
 
 
+def _options_help() -> str:
+    import dataclasses
+
+    from .trainers.config import ALIASES, LoggingConfig, TrainerConfig
+    from .trainers.registry import ENVS, LEARNERS
+
+    lines = ["options (key=value; a bare name works when it is unique):", "",
+             "  config=NAME|PATH   a TOML experiment (named ones: " + ", ".join(_named_configs()) + ")",
+             "  env=NAME           one of " + ", ".join(sorted(ENVS)),
+             "  learner=NAME       one of " + ", ".join(sorted(LEARNERS)), ""]
+    lines.append("  aliases: " + ", ".join(f"{k} -> {v}" for k, v in ALIASES.items()))
+    sections = [("trainer", TrainerConfig), ("logging", LoggingConfig)]
+    sections += [(f"env ({name})", entry.config) for name, entry in sorted(ENVS.items())]
+    sections += [(f"learner ({name})", entry.config) for name, entry in sorted(LEARNERS.items())]
+    for title, cls in sections:
+        lines += ["", f"  {title}:"]
+        for f in dataclasses.fields(cls):
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            lines.append(f"    {title.split()[0]}.{f.name}={default!r}")
+    return "\n".join(lines)
+
+
+def _named_configs() -> list[str]:
+    from .trainers.config import CONFIG_DIR
+
+    return sorted(p.stem for p in CONFIG_DIR.glob("*.toml"))
+
+
+def _train(args: argparse.Namespace) -> int:
+    from .trainers import Trainer, apply_overrides, load_config
+
+    overrides = list(args.overrides)
+    named = [o for o in overrides if o.startswith("config=")]
+    if len(named) > 1:
+        raise ValueError("config= given more than once")
+    cfg = load_config(named[0].split("=", 1)[1] if named else None)
+    rest = [o for o in overrides if not o.startswith("config=")]
+    resume = [o for o in rest if o.split("=", 1)[0] == "resume"]
+    if resume and len(rest) > 1:
+        raise ValueError("resume= continues a run with its saved config; give no other option beside it")
+    cfg = apply_overrides(cfg, rest)
+    summary = Trainer(cfg).train()
+    width = max(len(k) for k in summary)
+    for key, value in summary.items():
+        print(f"{key:<{width}}  {value:.4f}" if isinstance(value, float) else f"{key:<{width}}  {value}")
+    print(f"run folder: {cfg.trainer.resume or cfg.trainer.out}")
+    return 0
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from .trainers.plots import plot_runs
+
+    labels = args.labels.split(",") if args.labels else None
+    metrics = tuple(args.metrics.split(","))
+    print("wrote", plot_runs(args.runs, args.out, labels=labels, metrics=metrics, title=args.title))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="torchrl-falcon", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
+    tr = sub.add_parser("train", help="run an experiment: key=value overrides over a named config",
+                        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=_options_help(),
+                        description="example: torchrl-falcon train env=minefield learner=td_falcon agents=4 "
+                                    "trials=3000 seeds=10 reward=immediate seed=0 out=runs/x")
+    tr.add_argument("overrides", nargs="*", metavar="key=value")
+    tr.set_defaults(func=_train)
+    pl = sub.add_parser("plot", help="overlay the learning curves of run folders")
+    pl.add_argument("runs", nargs="+", help="run folders (each with a metrics.csv)")
+    pl.add_argument("--out", default="curves.png", help="PNG to write (default curves.png)")
+    pl.add_argument("--labels", default=None, help="comma-separated legend labels, one per run")
+    pl.add_argument("--metrics", default="success,normalized_steps,nodes",
+                    help="comma-separated metrics.csv columns (default success,normalized_steps,nodes)")
+    pl.add_argument("--title", default=None)
+    pl.set_defaults(func=_plot)
     ro = sub.add_parser("rollout", help="play random trials on the minefield and print per-vehicle outcomes")
     ro.add_argument("--agents", type=int, default=4, help="vehicles per field (default 4)")
     ro.add_argument("--fields", type=int, default=2, help="fields played at once (default 2)")

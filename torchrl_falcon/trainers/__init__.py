@@ -1,0 +1,11 @@
+"""Learners, the trial loop, configs and their registries."""
+from .config import ExperimentConfig, LoggingConfig, MinefieldConfig, TrainerConfig, apply_overrides, load_config
+from .learner import Learner, RandomConfig, RandomLearner
+from .metrics import TrialRecorder, minefield_trial_summary
+from .plots import plot_runs
+from .registry import ENVS, LEARNERS
+from .trial_loop import Trainer
+
+__all__ = ["ENVS", "LEARNERS", "ExperimentConfig", "Learner", "LoggingConfig", "MinefieldConfig", "RandomConfig",
+           "RandomLearner", "Trainer", "TrainerConfig", "TrialRecorder", "apply_overrides", "load_config",
+           "minefield_trial_summary", "plot_runs"]

@@ -1,0 +1,275 @@
+"""Experiment configs: dataclasses with real defaults, TOML files and ``key=value`` overrides.
+
+An experiment is an env (a name in :data:`~torchrl_falcon.trainers.registry.ENVS` and
+its options), a learner (a name in :data:`~torchrl_falcon.trainers.registry.LEARNERS`
+and its options), the trainer's settings and the logging settings. Every env and learner
+constructor argument appears in its config dataclass with the same default (a test
+checks the parity).
+
+Overrides are ``section.field=value`` (``env.size=32``, ``learner.alpha=0.1``,
+``trainer.trials=500``) or a bare field name when it is unique across the sections
+(``trials=500``), plus the aliases of :data:`ALIASES` (``agents=4``, ``reward=delayed``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+
+#: short names accepted on the command line.
+ALIASES = {"agents": "env.num_agents", "reward": "env.reward_scheme", "predators": "env.num_predators",
+           "state": "env.state", "seeds": "trainer.seeds", "seed": "trainer.seed", "trials": "trainer.trials",
+           "out": "trainer.out", "resume": "trainer.resume", "device": "trainer.device"}
+
+
+@dataclass
+class MinefieldConfig:
+    """Options of :class:`~torchrl_falcon.envs.MinefieldEnv` (its docstring explains each)."""
+
+    num_agents: int = 1
+    size: int = 16
+    num_mines: int = 10
+    max_steps: int = 30
+    reward_scheme: str = "immediate"
+    preset: str | None = None
+    initial_heading: str = "random"
+    move_order: str = "simultaneous"
+    swap_collision: bool = False
+    bearing_rule: str = "round"
+    vehicle_sonar: str = "vehicles"
+    target_range: bool = False
+    min_start_distance: int = 1
+
+
+@dataclass
+class TrainerConfig:
+    """Settings of the trial loop.
+
+    Attributes:
+        trials: trials per parallel run (the paper: 3000 for the minefield).
+        seeds: parallel runs, stepped as one batch of fields (the paper averages 10).
+        seed: base seed; the env, the learner and torch's global RNG derive from it.
+        window: trials per reported window (the paper: 100).
+        checkpoint_every: save a checkpoint every this many trials (0: only at the end
+            and on Ctrl-C).
+        out: run folder (config, metrics, logs, checkpoint, summary, figures).
+        resume: a run folder to continue bit-exactly, or None.
+        device: torch device of env and learner.
+        progress: show a tqdm bar with the live success rate.
+    """
+
+    trials: int = 3000
+    seeds: int = 10
+    seed: int = 0
+    window: int = 100
+    checkpoint_every: int = 500
+    out: str = "runs/default"
+    resume: str | None = None
+    device: str = "cpu"
+    progress: bool = True
+
+
+@dataclass
+class LoggingConfig:
+    """Loggers (any of ``"csv"``, ``"tensorboard"``) and what goes to them."""
+
+    loggers: tuple[str, ...] = ("csv",)
+    figures: bool = True
+
+
+@dataclass
+class ExperimentConfig:
+    env: str = "minefield"
+    learner: str = "td_falcon"
+    env_options: Any = None
+    learner_options: Any = None
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+    logging: LoggingConfig = field(default_factory=LoggingConfig)
+
+    def __post_init__(self):
+        from .registry import ENVS, LEARNERS
+
+        if self.env not in ENVS:
+            raise ValueError(f"env={self.env!r} is not registered; expected one of {sorted(ENVS)}")
+        if self.learner not in LEARNERS:
+            raise ValueError(f"learner={self.learner!r} is not registered; expected one of {sorted(LEARNERS)}")
+        if self.env_options is None:
+            self.env_options = ENVS[self.env].config()
+        if self.learner_options is None:
+            self.learner_options = LEARNERS[self.learner].config()
+        validate_trainer(self.trainer, self.logging)
+
+    def sections(self) -> dict[str, Any]:
+        return {"env": self.env_options, "learner": self.learner_options, "trainer": self.trainer,
+                "logging": self.logging}
+
+    def to_dict(self) -> dict:
+        """``{"env": {"name": ..., **options}, "learner": {...}, "trainer": {...}, "logging": {...}}``."""
+        return {"env": {"name": self.env, **dataclasses.asdict(self.env_options)},
+                "learner": {"name": self.learner, **dataclasses.asdict(self.learner_options)},
+                "trainer": dataclasses.asdict(self.trainer), "logging": dataclasses.asdict(self.logging)}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> ExperimentConfig:
+        """Inverse of :meth:`to_dict`; ``env`` and ``learner`` may also be plain names."""
+        from .registry import ENVS, LEARNERS
+
+        unknown = set(data) - {"env", "learner", "trainer", "logging"}
+        if unknown:
+            raise ValueError(f"unknown config section(s) {sorted(unknown)}; expected env, learner, trainer, logging")
+        chosen = {}
+        for section, registry, default in (("env", ENVS, "minefield"), ("learner", LEARNERS, "td_falcon")):
+            value = data.get(section, default)
+            opts = dict(value) if isinstance(value, dict) else {"name": value}
+            name = opts.pop("name", default)
+            if name not in registry:
+                raise ValueError(f"{section}={name!r} is not registered; expected one of {sorted(registry)}")
+            chosen[section] = (name, _build(registry[name].config, opts, section))
+        return cls(env=chosen["env"][0], learner=chosen["learner"][0], env_options=chosen["env"][1],
+                   learner_options=chosen["learner"][1],
+                   trainer=_build(TrainerConfig, data.get("trainer", {}), "trainer"),
+                   logging=_build(LoggingConfig, data.get("logging", {}), "logging"))
+
+
+def validate_trainer(trainer: TrainerConfig, logging: LoggingConfig) -> None:
+    for name in ("trials", "seeds", "window"):
+        value = getattr(trainer, name)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"trainer.{name}={value!r} must be an int >= 1")
+    if trainer.checkpoint_every < 0:
+        raise ValueError(f"trainer.checkpoint_every={trainer.checkpoint_every} must be >= 0")
+    bad = [x for x in logging.loggers if x not in ("csv", "tensorboard")]
+    if bad:
+        raise ValueError(f"logging.loggers has {bad}; valid loggers are 'csv' and 'tensorboard'")
+
+
+def _build(cls, values: dict, section: str):
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(values) - names
+    if unknown:
+        raise ValueError(f"unknown {section} option(s) {sorted(unknown)}; valid: {sorted(names)}")
+    hints = typing.get_type_hints(cls)
+    return cls(**{k: _coerce(v, hints[k], f"{section}.{k}") for k, v in values.items()})
+
+
+def _coerce(value: Any, hint: Any, name: str) -> Any:
+    """Convert a TOML or command-line value to the field's type, or raise naming it."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None or (isinstance(value, str) and value.lower() in ("none", "null")):
+            if type(None) in args:
+                return None
+        errors = []
+        for arg in (a for a in args if a is not type(None)):
+            try:
+                return _coerce(value, arg, name)
+            except ValueError as err:
+                errors.append(str(err))
+        raise ValueError(errors[0] if errors else f"{name}={value!r} is not valid")
+    if origin is tuple:
+        items = value.split(",") if isinstance(value, str) else list(value)
+        return tuple(_coerce(v.strip() if isinstance(v, str) else v, args[0], name) for v in items if v != "")
+    if hint is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "1", "yes", "false", "0", "no"):
+            return value.lower() in ("true", "1", "yes")
+        raise ValueError(f"{name}={value!r} must be a bool (true/false)")
+    if hint is int:
+        if isinstance(value, bool):
+            raise ValueError(f"{name}={value!r} must be an int")
+        try:
+            as_float = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}={value!r} must be an int") from None
+        if as_float != int(as_float):
+            raise ValueError(f"{name}={value!r} must be an int")
+        return int(as_float)
+    if hint is float:
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}={value!r} must be a number") from None
+    if hint is str:
+        return str(value)
+    return value
+
+
+def load_config(name_or_path: str | None = None) -> ExperimentConfig:
+    """An :class:`ExperimentConfig` from a TOML file (a path, or a name in ``configs/``)."""
+    if name_or_path is None:
+        return ExperimentConfig()
+    path = Path(name_or_path)
+    if not path.exists():
+        path = CONFIG_DIR / f"{name_or_path.removesuffix('.toml')}.toml"
+    if not path.exists():
+        names = sorted(p.stem for p in CONFIG_DIR.glob("*.toml"))
+        raise ValueError(f"config={name_or_path!r} is neither a file nor a named config; named configs: {names}")
+    with open(path, "rb") as f:
+        return ExperimentConfig.from_dict(tomllib.load(f))
+
+
+def apply_overrides(cfg: ExperimentConfig, overrides: list[str]) -> ExperimentConfig:
+    """Return a copy of ``cfg`` with ``key=value`` overrides applied (see the module doc).
+
+    ``env=NAME`` / ``learner=NAME`` pick a registry entry first; switching to another
+    entry starts from that entry's defaults.
+
+    Examples:
+        >>> cfg = apply_overrides(ExperimentConfig(), ["agents=4", "trials=50", "env.size=32"])
+        >>> cfg.env_options.num_agents, cfg.trainer.trials, cfg.env_options.size
+        (4, 50, 32)
+    """
+    data = cfg.to_dict()
+    pairs = []
+    for item in overrides:
+        if "=" not in item:
+            raise ValueError(f"override {item!r} is not of the form key=value")
+        key, value = item.split("=", 1)
+        pairs.append((ALIASES.get(key.strip(), key.strip()), value.strip()))
+    for key, value in pairs:
+        if key in ("env", "learner") and data[key]["name"] != value:
+            data[key] = {"name": value}
+    data = ExperimentConfig.from_dict(data).to_dict()  # fills the defaults of a new entry
+    for key, value in pairs:
+        if key in ("env", "learner"):
+            continue
+        section, name = key.split(".", 1) if "." in key else (_find_section(data, key), key)
+        if section not in data:
+            raise ValueError(f"unknown section {section!r} in {key!r}; expected env, learner, trainer or logging")
+        if name not in data[section] or name == "name":
+            valid = sorted(k for k in data[section] if k != "name")
+            raise ValueError(f"unknown option {key!r}; valid {section} options: {valid}")
+        data[section][name] = value
+    return ExperimentConfig.from_dict(data)
+
+
+def _find_section(sections: dict, key: str) -> str:
+    owners = [name for name, opts in sections.items() if key in opts and key != "name"]
+    if len(owners) == 1:
+        return owners[0]
+    if not owners:
+        valid = sorted(ALIASES) + [f"{s}.{k}" for s, opts in sections.items() for k in opts if k != "name"]
+        raise ValueError(f"unknown option {key!r}; valid options: {', '.join(valid)}")
+    raise ValueError(f"option {key!r} is ambiguous; write it as one of {[f'{s}.{key}' for s in owners]}")
+
+
+def save_config(cfg: ExperimentConfig, path: str | Path) -> None:
+    """Write the config as JSON (what a run folder keeps, and what ``resume`` reads)."""
+    Path(path).write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
+
+
+def read_config(path: str | Path) -> ExperimentConfig:
+    return ExperimentConfig.from_dict(json.loads(Path(path).read_text()))

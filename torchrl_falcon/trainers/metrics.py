@@ -1,0 +1,123 @@
+"""Per-trial records of parallel runs, and the paper's 100-trial window summaries."""
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase
+
+
+def minefield_trial_summary(final: TensorDictBase, group: str = "agents") -> dict[str, torch.Tensor]:
+    """What one minefield trial produced, per ended field: ``final`` is ``("next", ...)`` ``[n]``.
+
+    * ``success``: the fraction of the team's vehicles that reached the target (the
+      paper's success rate of a team in a trial);
+    * ``normalized_steps``: steps ÷ shortest path, averaged over the successful vehicles
+      (NaN when none succeeded);
+    * ``mine``, ``collision``, ``timeout``: fractions of vehicles that failed that way.
+    """
+    from ..envs.minefield import COLLISION, MINE, SUCCESS, TIMEOUT
+
+    agents = final.get(group)
+    outcome = agents.get("outcome")[..., 0]
+    steps = agents.get("steps")[..., 0].float()
+    shortest = agents.get("shortest_path")[..., 0].float().clamp(min=1)
+    ok = outcome == SUCCESS
+    norm = torch.where(ok, steps / shortest, 0.0).sum(-1) / ok.sum(-1)
+    frac = lambda code: (outcome == code).float().mean(-1)  # noqa: E731
+    return {"success": frac(SUCCESS), "normalized_steps": norm, "mine": frac(MINE),
+            "collision": frac(COLLISION), "timeout": frac(TIMEOUT)}
+
+
+class TrialRecorder:
+    """Records every trial of ``num_runs`` parallel runs, up to ``trials`` each.
+
+    ``record`` is fed each collector batch; trials end at different steps in different
+    fields, so each run keeps its own trial counter. Window ``w`` (trials
+    ``[w·window, (w+1)·window)``) is summarized once every run has completed it: the
+    mean over the window per run, then the mean and standard deviation over runs.
+
+    Args:
+        num_runs: ``B``, the parallel runs (fields).
+        trials: trials recorded per run; later ones are ignored.
+        window: trials per window.
+        summarize: ``final_td -> {name: [n] tensor}`` for the fields that just ended
+            a trial (e.g. :func:`minefield_trial_summary`).
+        group: the env's agent group.
+
+    Examples:
+        >>> from torchrl_falcon.envs import MinefieldEnv
+        >>> env = MinefieldEnv(num_agents=2, batch_size=[4], seed=0)
+        >>> rec = TrialRecorder(4, trials=3, window=1, summarize=minefield_trial_summary)
+        >>> td = env.reset()
+        >>> while rec.completed().min() < 3:
+        ...     step, td = env.step_and_maybe_reset(env.rand_action(td))
+        ...     _ = rec.record(step["next"])
+        >>> [round(row["trial"]) for row in rec.windows()]
+        [1, 2, 3]
+    """
+
+    def __init__(self, num_runs: int, trials: int, window: int, summarize, group: str = "agents"):
+        self.num_runs, self.trials, self.window, self.summarize, self.group = num_runs, trials, window, summarize, group
+        self.records: dict[str, torch.Tensor] = {}
+        self.counts = torch.zeros(num_runs, dtype=torch.long)
+        self.steps = torch.zeros(num_runs, dtype=torch.long)  # agent-steps taken per run
+        self._reported = 0
+
+    def completed(self) -> torch.Tensor:
+        return self.counts.clamp(max=self.trials)
+
+    def record(self, next_td: TensorDictBase, nodes: torch.Tensor | None = None,
+               epsilon: torch.Tensor | None = None) -> torch.Tensor:
+        """Record the trials that ended in ``next_td`` (``[B]`` or ``[B, T]``); return the ended mask ``[B]``."""
+        if next_td.ndim == 1:
+            next_td = next_td.unsqueeze(-1)
+        done = next_td.get("done")[..., 0].cpu()  # [B, T]
+        any_ended = done.any(-1)
+        for t in range(done.shape[1]):
+            ended = done[:, t]
+            if not ended.any():
+                continue
+            idx = ended.nonzero().squeeze(-1)
+            values = {k: v.detach().float().cpu() for k, v in self.summarize(next_td[:, t][idx.to(next_td.device)],
+                                                                              self.group).items()}
+            if nodes is not None:
+                values["nodes"] = nodes.detach().float().reshape(self.num_runs, -1).mean(-1).cpu()[idx]
+            if epsilon is not None:
+                values["epsilon"] = epsilon.detach().float().reshape(self.num_runs, -1).mean(-1).cpu()[idx]
+            slot = self.counts[idx]
+            keep = slot < self.trials
+            for name, value in values.items():
+                store = self.records.setdefault(name, torch.full((self.num_runs, self.trials), math.nan))
+                store[idx[keep], slot[keep]] = value[keep]
+            self.counts[idx] += 1
+        return any_ended
+
+    def windows(self, start: int = 0) -> list[dict[str, float]]:
+        """Summaries of the completed windows from index ``start`` on (``mean`` and ``std`` per metric)."""
+        rows = []
+        done_windows = int(self.completed().min()) // self.window
+        for w in range(start, done_windows):
+            row = {"trial": (w + 1) * self.window}
+            for name, store in self.records.items():
+                per_run = store[:, w * self.window:(w + 1) * self.window].nanmean(-1)
+                valid = per_run[~per_run.isnan()]
+                row[name] = float(valid.mean()) if valid.numel() else math.nan
+                row[name + "_std"] = float(valid.std(unbiased=False)) if valid.numel() else math.nan
+            rows.append(row)
+        return rows
+
+    def new_windows(self) -> list[dict[str, float]]:
+        """Windows completed since the last call."""
+        rows = self.windows(self._reported)
+        self._reported += len(rows)
+        return rows
+
+    def state_dict(self) -> dict:
+        return {"records": {k: v.clone() for k, v in self.records.items()}, "counts": self.counts.clone(),
+                "steps": self.steps.clone(), "reported": self._reported}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.records = {k: v.clone() for k, v in state["records"].items()}
+        self.counts, self.steps = state["counts"].clone(), state["steps"].clone()
+        self._reported = int(state["reported"])

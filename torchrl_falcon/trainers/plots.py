@@ -1,0 +1,72 @@
+"""Paper-style learning curves from run folders (``metrics.csv``), several runs overlaid."""
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+#: metric column -> axis label, in the paper's words.
+LABELS = {"success": "Success rate", "normalized_steps": "Normalized steps",
+          "nodes": "Cognitive nodes per agent", "epsilon": "ε", "mine": "Mine hits",
+          "collision": "Collisions", "timeout": "Time-outs"}
+
+
+def read_metrics(run: str | Path) -> dict[str, list[float]]:
+    """Columns of ``run/metrics.csv`` as float lists."""
+    path = Path(run) / "metrics.csv"
+    if not path.exists():
+        raise ValueError(f"{run!s} has no metrics.csv; is it a torchrl-falcon run folder?")
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"{path} has no completed window yet")
+    return {k: [float(r[k]) for r in rows] for k in rows[0]}
+
+
+def plot_runs(runs: Sequence[str | Path], path: str | Path, labels: Sequence[str] | None = None,
+              metrics: Sequence[str] = ("success", "normalized_steps", "nodes"), title: str | None = None) -> Path:
+    """Plot ``metrics`` against trials for each run (mean line, ±1 std over seeds shaded).
+
+    Examples:
+        >>> import tempfile, os
+        >>> from torchrl_falcon.trainers import Trainer, apply_overrides, ExperimentConfig
+        >>> out = tempfile.mkdtemp()
+        >>> _ = Trainer(apply_overrides(ExperimentConfig(), ["learner=random", "trials=2", "seeds=2",
+        ...     "window=1", "progress=false", "logging.figures=false", f"out={out}"])).train()
+        >>> os.path.basename(plot_runs([out], os.path.join(out, "c.png")))
+        'c.png'
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not runs:
+        raise ValueError("runs is empty; give at least one run folder")
+    labels = list(labels) if labels is not None else [Path(r).name for r in runs]
+    if len(labels) != len(runs):
+        raise ValueError(f"{len(labels)} labels for {len(runs)} runs")
+    data = [read_metrics(r) for r in runs]
+    fig, axes = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.4), squeeze=False)
+    for ax, metric in zip(axes[0], metrics):
+        for label, d in zip(labels, data):
+            if metric not in d or all(math.isnan(v) for v in d[metric]):
+                continue
+            x, y = d["trial"], d[metric]
+            std = d.get(metric + "_std", [0.0] * len(y))
+            line, = ax.plot(x, y, label=label, lw=1.5)
+            ax.fill_between(x, [a - b for a, b in zip(y, std)], [a + b for a, b in zip(y, std)],
+                            color=line.get_color(), alpha=0.2, lw=0)
+        ax.set_xlabel("Trials")
+        ax.set_ylabel(LABELS.get(metric, metric))
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -1,0 +1,45 @@
+"""Registries of envs and learners: adding one is one entry here.
+
+Each entry pairs a config dataclass with what builds from it. The trial loop only ever
+looks names up here.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from ..envs import MinefieldEnv
+from .config import MinefieldConfig
+from .learner import RandomConfig, RandomLearner
+from .metrics import minefield_trial_summary
+from .td_falcon_learner import TDFalconLearner, TDFalconLearnerConfig
+
+
+@dataclass(frozen=True)
+class EnvEntry:
+    config: type
+    cls: type
+    #: ``final_td -> {metric: [n]}`` for the fields that ended a trial.
+    summarize: Callable = minefield_trial_summary
+    #: name of the per-agent group in the env's TensorDicts.
+    group: str = "agents"
+
+    def make(self, options, *, batch_size: int, seed: int, device: str):
+        return self.cls(**dataclasses.asdict(options), batch_size=[batch_size], seed=seed, device=device)
+
+
+@dataclass(frozen=True)
+class LearnerEntry:
+    config: type
+    cls: Callable[..., Any]
+
+
+ENVS: dict[str, EnvEntry] = {
+    "minefield": EnvEntry(MinefieldConfig, MinefieldEnv),
+}
+
+LEARNERS: dict[str, LearnerEntry] = {
+    "random": LearnerEntry(RandomConfig, RandomLearner),
+    "td_falcon": LearnerEntry(TDFalconLearnerConfig, TDFalconLearner),
+}

@@ -1,0 +1,100 @@
+"""TD-FALCON behind the trainer's :class:`~torchrl_falcon.trainers.learner.Learner` interface."""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs import EnvBase
+
+from ..modules import TDFalconPolicy
+from ..modules.td_falcon_config import TDFalconConfig
+
+Triple = tuple[float, float, float]
+
+
+@dataclass
+class TDFalconLearnerConfig:
+    """Options of :class:`~torchrl_falcon.modules.TDFalconPolicy`.
+
+    ``params`` names a parameter set (``"paper"``, ``"pursuit"``, ``"lab"``); every other
+    field left at None takes that set's value, and a value given here overrides it.
+    """
+
+    params: str = "paper"
+    group: str = "agents"
+    complement_dims: str | tuple[int, ...] = "minefield"
+    initial_capacity: int = 64
+    alpha: Triple | None = None
+    beta: Triple | None = None
+    gamma: Triple | None = None
+    rho: Triple | None = None
+    td_learning_rate: float | None = None
+    td_discount: float | None = None
+    initial_q: float | None = None
+    epsilon: float | None = None
+    epsilon_decay: float | None = None
+    epsilon_min: float | None = None
+    match_tracking: bool | None = None
+    match_tracking_step: float | None = None
+    overwrite_on_state_match: bool | None = None
+    td_rule: str | None = None
+    bootstrap_truncated: bool | None = None
+    reward_as_target: bool | None = None
+    max_nodes: int | None = None
+    on_full: str | None = None
+
+
+#: the fields of TDFalconLearnerConfig that override TDFalconConfig.
+OVERRIDES = tuple(f.name for f in dataclasses.fields(TDFalconConfig))
+
+
+class TDFalconLearner:
+    """Online TD-FALCON: one env step per batch, one resonance update per step.
+
+    Examples:
+        >>> from torchrl_falcon.envs import MinefieldEnv
+        >>> env = MinefieldEnv(num_agents=2, batch_size=[3], seed=0)
+        >>> learner = TDFalconLearner(env, TDFalconLearnerConfig(params="lab"), seed=0)
+        >>> learner.nodes().shape
+        torch.Size([3, 2])
+    """
+
+    steps_per_batch = 1
+
+    def __init__(self, env: EnvBase, config: TDFalconLearnerConfig, seed: int):
+        self.env, self.config, self.seed = env, config, seed
+        overrides = {name: getattr(config, name) for name in OVERRIDES if getattr(config, name) is not None}
+        complement = config.complement_dims
+        self._policy = TDFalconPolicy.for_env(
+            env, config.params, group=config.group, seed=seed, initial_capacity=config.initial_capacity,
+            complement_dims=complement if isinstance(complement, str) else tuple(complement),
+            device=env.device, **overrides)
+        self._shape = env.full_observation_spec[config.group, "observation"].shape[:-1]
+
+    @property
+    def policy(self) -> TDFalconPolicy:
+        return self._policy
+
+    def update(self, batch: TensorDictBase) -> dict[str, float]:
+        m = self._policy.update(batch)
+        return {"td_error": float(m["td_error"]), "new_node_fraction": float(m["new_node_fraction"])}
+
+    def end_trials(self, ended: torch.Tensor) -> None:
+        # TDFalconPolicy.update already decays ε for every field whose trial ended in the batch.
+        return None
+
+    def nodes(self) -> torch.Tensor:
+        return self._policy.net.num_committed.reshape(self._shape)
+
+    def epsilon(self) -> torch.Tensor:
+        return self._policy.epsilon.reshape(self._shape)
+
+    def state_dict(self) -> dict:
+        gen = self._policy._generator(self.env.device)
+        return {"policy": self._policy.state_dict(), "generator": gen.get_state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self._policy.load_state_dict(state["policy"])
+        self._policy._generator(self.env.device).set_state(state["generator"])

@@ -1,0 +1,202 @@
+"""The trial loop: a TorchRL ``Collector`` feeding any registered learner.
+
+Parallel runs (seeds) are the env's batch dimension: ``trainer.seeds=10`` is one env of
+10 fields, with one set of networks per field, and every run records its own trials.
+The loop knows only the :class:`~torchrl_falcon.trainers.learner.Learner` interface.
+
+Seeding: ``torch.manual_seed(seed)``; the env's generator gets ``seed`` and the
+learner's ``seed + 1``. A run folder holds ``config.json``, ``metrics.csv`` (one row per
+window, mean and std over runs), TorchRL logger output (``logs/`` CSV,
+``tensorboard/``), ``checkpoint/`` (a ``torchrl.checkpoint.Checkpoint``), ``summary.json``
+and ``curves.png``.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import signal
+import time
+from pathlib import Path
+
+import torch
+from torchrl.checkpoint import Checkpoint, GlobalRNGState
+from torchrl.collectors import Collector
+
+from .config import ExperimentConfig, read_config, save_config
+from .metrics import TrialRecorder
+from .registry import ENVS, LEARNERS
+
+#: the columns of metrics.csv that get a mean and a std over runs.
+METRICS = ("success", "normalized_steps", "mine", "collision", "timeout", "nodes", "epsilon")
+
+
+class _Progress:
+    """Counters that survive a resume: trials done, agent-steps, wall time."""
+
+    def __init__(self):
+        self.agent_steps, self.wall = 0, 0.0
+
+    def state_dict(self) -> dict:
+        return {"agent_steps": self.agent_steps, "wall": self.wall}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.agent_steps, self.wall = int(state["agent_steps"]), float(state["wall"])
+
+
+class Trainer:
+    """Run one experiment (or resume one) and write its run folder.
+
+    Args:
+        cfg: the experiment; with ``cfg.trainer.resume`` set, the saved config of that
+            folder is used instead and the run continues where its checkpoint left it.
+        callbacks: callables ``(trainer, rows)`` called after each batch with the
+            windows completed in it (e.g. to stop early or to test interruption).
+
+    Examples:
+        >>> import tempfile
+        >>> from torchrl_falcon.trainers.config import apply_overrides, ExperimentConfig
+        >>> cfg = apply_overrides(ExperimentConfig(), ["learner=random", "agents=2", "trials=4",
+        ...     "seeds=2", "window=2", "progress=false", f"out={tempfile.mkdtemp()}"])
+        >>> summary = Trainer(cfg).train()
+        >>> summary["trials"], 0.0 <= summary["success"] <= 1.0
+        (4, True)
+    """
+
+    def __init__(self, cfg: ExperimentConfig, callbacks=()):
+        if cfg.trainer.resume:
+            folder = Path(cfg.trainer.resume)
+            if not (folder / "config.json").exists() or not (folder / "checkpoint").exists():
+                raise ValueError(f"resume={cfg.trainer.resume!r} holds no config.json and checkpoint/ to resume from")
+            cfg = read_config(folder / "config.json")
+            cfg.trainer.out, cfg.trainer.resume = str(folder), str(folder)
+        self.cfg, self.callbacks = cfg, list(callbacks)
+        self.out = Path(cfg.trainer.out)
+        self._stop = False
+
+    # ------------------------------------------------------------------ building
+    def _build(self):
+        cfg, t = self.cfg, self.cfg.trainer
+        torch.manual_seed(t.seed)
+        entry = ENVS[cfg.env]
+        self.env = entry.make(cfg.env_options, batch_size=t.seeds, seed=t.seed, device=t.device)
+        self.learner = LEARNERS[cfg.learner].cls(self.env, cfg.learner_options, t.seed + 1)
+        self.recorder = TrialRecorder(t.seeds, t.trials, t.window, entry.summarize, entry.group)
+        self.progress = _Progress()
+        ckpt = self.out / "checkpoint"
+        if t.resume:
+            # the env first: the collector's initial reset then resumes its interrupted trials.
+            Checkpoint(env=self.env).load(ckpt)
+        self.collector = Collector(self.env, self.learner.policy,
+                                   frames_per_batch=t.seeds * self.learner.steps_per_batch, total_frames=-1,
+                                   auto_register_policy_transforms=False)
+        self.checkpoint = Checkpoint(env=self.env, learner=self.learner, recorder=self.recorder,
+                                     progress=self.progress, rng=GlobalRNGState())
+        if t.resume:
+            # the rest after the collector, whose construction may call the policy once.
+            Checkpoint(learner=self.learner, recorder=self.recorder, progress=self.progress,
+                       rng=GlobalRNGState()).load(ckpt)
+        self.loggers = []
+        for name in cfg.logging.loggers:
+            if name == "csv":
+                from torchrl.record.loggers import CSVLogger
+                self.loggers.append(CSVLogger("logs", log_dir=str(self.out)))
+            else:
+                from torchrl.record.loggers import TensorboardLogger
+                self.loggers.append(TensorboardLogger("tensorboard", log_dir=str(self.out)))
+
+    # ------------------------------------------------------------------ loop
+    def train(self) -> dict:
+        t = self.cfg.trainer
+        self.out.mkdir(parents=True, exist_ok=True)
+        if not t.resume:
+            save_config(self.cfg, self.out / "config.json")
+            (self.out / "metrics.csv").unlink(missing_ok=True)
+        self._build()
+        bar = self._bar()
+        previous = signal.signal(signal.SIGINT, self._on_sigint)
+        interrupted = False
+        try:
+            last_ckpt = int(self.recorder.completed().min()) // max(t.checkpoint_every, 1)
+            start = time.perf_counter() - self.progress.wall
+            for batch in self.collector:
+                self.learner.update(batch)
+                ended = self.recorder.record(batch["next"], self.learner.nodes(), self.learner.epsilon())
+                self.learner.end_trials(ended)
+                active = batch.get((ENVS[self.cfg.env].group, "mask"), None)
+                self.progress.agent_steps += int(active.sum()) if active is not None else batch.numel()
+                self.progress.wall = time.perf_counter() - start
+                rows = self.recorder.new_windows()
+                if rows:
+                    self._log(rows)
+                done = int(self.recorder.completed().min())
+                if bar is not None:
+                    if rows:
+                        bar.set_postfix(success=f"{rows[-1]['success']:.3f}", refresh=False)
+                    if done > bar.n:
+                        bar.update(min(done, t.trials) - bar.n)
+                for callback in self.callbacks:
+                    callback(self, rows)
+                if done >= t.trials:
+                    break
+                if t.checkpoint_every and done // t.checkpoint_every > last_ckpt:
+                    last_ckpt = done // t.checkpoint_every
+                    self.checkpoint.save(self.out / "checkpoint")
+                if self._stop:
+                    interrupted = True
+                    break
+        finally:
+            signal.signal(signal.SIGINT, previous)
+            self.collector.shutdown()
+            if bar is not None:
+                bar.close()
+        self.checkpoint.save(self.out / "checkpoint")
+        if interrupted:
+            print(f"interrupted: checkpoint saved; continue with `torchrl-falcon train resume={self.out}`")
+            raise KeyboardInterrupt
+        return self._finish()
+
+    def _on_sigint(self, signum, frame):
+        if self._stop:  # a second Ctrl-C stops at once
+            raise KeyboardInterrupt
+        self._stop = True
+
+    def _bar(self):
+        if not self.cfg.trainer.progress:
+            return None
+        from tqdm.auto import tqdm
+
+        return tqdm(total=self.cfg.trainer.trials, initial=int(self.recorder.completed().min()),
+                    desc=f"{self.cfg.learner} on {self.cfg.env}", unit="trial", mininterval=1.0)
+
+    def _log(self, rows: list[dict]) -> None:
+        path = self.out / "metrics.csv"
+        rate = self.progress.agent_steps / max(self.progress.wall, 1e-9)
+        columns = ["trial"] + [f"{m}{s}" for m in METRICS for s in ("", "_std")] + ["wall_time", "agent_steps_per_s"]
+        new = not path.exists()
+        with open(path, "a", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore", restval="nan")
+            if new:
+                writer.writeheader()
+            for row in rows:
+                row = dict(row, wall_time=self.progress.wall, agent_steps_per_s=rate)
+                writer.writerow(row)
+                for logger in self.loggers:
+                    for name in columns[1:]:
+                        value = row.get(name, math.nan)
+                        if not math.isnan(value):
+                            logger.log_scalar(f"train/{name}", value, step=row["trial"])
+
+    def _finish(self) -> dict:
+        last = self.recorder.windows()[-1]
+        summary = {"env": self.cfg.env, "learner": self.cfg.learner, "trials": self.cfg.trainer.trials,
+                   "seeds": self.cfg.trainer.seeds, "window": self.cfg.trainer.window,
+                   **{k: v for k, v in last.items() if k != "trial"},
+                   "wall_time_s": self.progress.wall,
+                   "agent_steps_per_s": self.progress.agent_steps / max(self.progress.wall, 1e-9)}
+        (self.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        if self.cfg.logging.figures:
+            from .plots import plot_runs
+
+            plot_runs([self.out], self.out / "curves.png")
+        return summary
