@@ -102,16 +102,24 @@ class PursuitEnv(EnvBase):
     ``action_mask`` (9), ``mask`` (trial running), ``success``, ``outcome`` (index into
     :data:`OUTCOMES`), ``reward``, ``done``/``terminated``/``truncated`` (the team's, per
     predator); at the root ``[B, 1]``: ``outcome``, ``step_count`` and the done keys.
-    Success, collision and escape *terminate*; the time-out *truncates*.
+    Success, collision and escape *terminate*; the time-out *truncates*. ``state_dict()``
+    holds the game and the generators; after ``load_state_dict`` the next full reset
+    resumes the saved trials, as in ``MinefieldEnv``.
 
     Args:
         num_predators: predators per field ``K >= 1`` (``>= 2`` for ``"all_bearing"``).
         size: side of the square field, ``>= 4``.
         max_steps: steps per trial before the time-out (paper: 30).
         state: ``"non_cooperative"``, ``"all_bearing"`` or ``"cat"`` (Table II).
-        prey_policy: a name in :data:`~torchrl_falcon.envs.prey.PREY_POLICIES` or a callable.
-        move_order, prey_start, predator_start, bearing_rule, cat_position,
-            other_bearings, swap_collision: the choices described above.
+        prey_policy: a name in :data:`~torchrl_falcon.envs.prey.PREY_POLICIES` or a callable
+            (default ``"escape"``).
+        move_order: ``"simultaneous"`` (default) or ``"predators_first"``.
+        prey_start: ``"center"`` (default) or ``"random"``.
+        predator_start: ``"spread"`` (default) or ``"random"``.
+        bearing_rule: ``"round"`` (default: nearest 45°) or the lab code's ``"octant"``.
+        cat_position: ``"rounded"`` (default) or ``"mean"``.
+        other_bearings: None (default: all ``K−1`` others) or the number of nearest others.
+        swap_collision: also fail predators that swap cells (default False).
         batch_size: ``[B]``, the number of independent fields.
         device: torch device of every tensor.
         seed: seeds the layout, prey and ``rand_action`` generators (None: at random).
