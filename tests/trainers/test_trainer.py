@@ -1,0 +1,135 @@
+"""The trial loop, configs, registry contract, resume and CLI."""
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from torchrl_falcon.trainers import ENVS, LEARNERS, ExperimentConfig, Trainer, apply_overrides, load_config
+from torchrl_falcon.trainers.config import CONFIG_DIR, read_config
+
+
+def tiny(tmp_path, *extra, name="run"):
+    return apply_overrides(ExperimentConfig(), ["agents=2", "trials=6", "seeds=2", "window=3", "progress=false",
+                                                "logging.figures=false", f"out={tmp_path / name}", *extra])
+
+
+@pytest.mark.parametrize("learner", sorted(LEARNERS))
+def test_every_learner_runs_a_few_trials(tmp_path, learner):
+    cfg = tiny(tmp_path, f"learner={learner}")
+    summary = Trainer(cfg).train()
+    assert summary["trials"] == 6 and 0.0 <= summary["success"] <= 1.0
+    rows = (tmp_path / "run" / "metrics.csv").read_text().splitlines()
+    assert rows[0].startswith("trial,success,success_std,normalized_steps") and len(rows) == 3
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["learner"] == learner
+
+
+@pytest.mark.parametrize("learner", sorted(LEARNERS))
+def test_learner_contract_masks_and_state_dict(learner):
+    env_entry = ENVS["minefield"]
+    env = env_entry.make(env_entry.config(num_agents=3), batch_size=4, seed=0, device="cpu")
+    a = LEARNERS[learner].cls(env, LEARNERS[learner].config(), seed=5)
+    td = env.reset()
+    for _ in range(15):  # masked actions are never chosen
+        td = a.policy(td)
+        chosen = td["agents", "action_mask"].gather(-1, td["agents", "action"][..., None])
+        assert chosen.all()
+        step, td = env.step_and_maybe_reset(td)
+        a.update(step.unsqueeze(-1))
+    b = LEARNERS[learner].cls(env, LEARNERS[learner].config(), seed=6)
+    b.load_state_dict(a.state_dict())
+    probe = env.reset()
+    assert torch.equal(a.policy(probe.clone())["agents", "action"], b.policy(probe.clone())["agents", "action"])
+
+
+def test_resume_is_bit_exact(tmp_path):
+    straight = Trainer(tiny(tmp_path, "learner=td_falcon", "trials=12", "checkpoint_every=4", name="a")).train()
+
+    def stop_at_five(trainer, rows):
+        if int(trainer.recorder.completed().min()) >= 5:
+            trainer._stop = True  # what Ctrl-C sets
+
+    with pytest.raises(KeyboardInterrupt):
+        Trainer(tiny(tmp_path, "learner=td_falcon", "trials=12", "checkpoint_every=4", name="b"),
+                callbacks=[stop_at_five]).train()
+    partial = (tmp_path / "b" / "metrics.csv").read_text().splitlines()
+    assert len(partial) == 2  # the first window survived the interruption
+    resumed = Trainer(apply_overrides(ExperimentConfig(), [f"resume={tmp_path / 'b'}"])).train()
+    drop = ("wall_time_s", "agent_steps_per_s")
+    assert {k: v for k, v in resumed.items() if k not in drop} == {k: v for k, v in straight.items() if k not in drop}
+    cols = lambda p: [line.split(",")[:15] for line in p.read_text().splitlines()]  # noqa: E731
+    assert cols(tmp_path / "a" / "metrics.csv") == cols(tmp_path / "b" / "metrics.csv")
+
+
+def test_csv_and_tensorboard_loggers(tmp_path):
+    Trainer(tiny(tmp_path, "learner=random", "logging.loggers=csv,tensorboard")).train()
+    scalars = tmp_path / "run" / "logs" / "scalars" / "train"
+    assert {"success.csv", "success_std.csv", "normalized_steps.csv", "mine.csv", "collision.csv",
+            "timeout.csv"} <= {p.name for p in scalars.iterdir()}
+    first = (scalars / "success.csv").read_text().splitlines()[0].split(",")
+    assert first[0] == "3" and 0.0 <= float(first[1]) <= 1.0
+    assert any((tmp_path / "run" / "tensorboard").rglob("events.out.tfevents*"))
+
+
+def test_env_config_parity():
+    for name, entry in ENVS.items():
+        params = inspect.signature(entry.cls.__init__).parameters
+        ctor = {k: p.default for k, p in params.items() if k not in ("self", "batch_size", "device", "seed")
+                and p.kind is p.KEYWORD_ONLY}
+        fields = {f.name: f.default for f in dataclasses.fields(entry.config)}
+        assert fields == ctor, name
+
+
+def test_td_falcon_config_parity():
+    from torchrl_falcon.modules.td_falcon_config import TDFalconConfig
+    from torchrl_falcon.trainers.td_falcon_learner import TDFalconLearnerConfig
+
+    learner_fields = {f.name for f in dataclasses.fields(TDFalconLearnerConfig)}
+    assert {f.name for f in dataclasses.fields(TDFalconConfig)} <= learner_fields
+
+
+def test_overrides_and_errors():
+    cfg = apply_overrides(ExperimentConfig(), ["agents=4", "reward=delayed", "trials=50", "env.size=32",
+                                               "learner.rho=0.5,0.2,0.5", "logging.loggers=csv,tensorboard"])
+    assert (cfg.env_options.num_agents, cfg.env_options.reward_scheme, cfg.env_options.size) == (4, "delayed", 32)
+    assert cfg.learner_options.rho == (0.5, 0.2, 0.5) and cfg.logging.loggers == ("csv", "tensorboard")
+    assert apply_overrides(cfg, ["learner=random"]).learner == "random"
+    for bad, match in ((["agentz=3"], "unknown option 'agentz'"), (["trials=abc"], "trainer.trials='abc'"),
+                       (["trials=0"], "trainer.trials=0"), (["env=grid"], "env='grid'"),
+                       (["learner=dqn"], "learner='dqn'"), (["logging.loggers=wandb"], "wandb"),
+                       (["trials"], "key=value"), (["env.colour=red"], "env.colour"),
+                       (["target_range=maybe"], "bool")):
+        with pytest.raises(ValueError, match=match):
+            apply_overrides(ExperimentConfig(), bad)
+
+
+def test_named_configs_load_and_round_trip(tmp_path):
+    names = sorted(p.stem for p in CONFIG_DIR.glob("*.toml"))
+    assert names
+    for name in names:
+        cfg = load_config(name)
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps(cfg.to_dict()))
+        assert read_config(path) == cfg
+    with pytest.raises(ValueError, match="named configs"):
+        load_config("no_such_config")
+
+
+def test_cli_train_plot_and_errors(tmp_path):
+    run = [sys.executable, "-m", "torchrl_falcon.cli"]
+    out = subprocess.run(run + ["train", "learner=random", "agents=2", "trials=4", "seeds=2", "window=2",
+                                "progress=false", f"out={tmp_path / 'r'}"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert "success" in out.stdout and (tmp_path / "r" / "curves.png").exists()
+    out = subprocess.run(run + ["plot", str(tmp_path / "r"), "--out", str(tmp_path / "p.png")],
+                         capture_output=True, text=True)
+    assert out.returncode == 0 and (tmp_path / "p.png").exists()
+    out = subprocess.run(run + ["train", "trialz=3"], capture_output=True, text=True)
+    assert out.returncode == 2 and "unknown option 'trialz'" in out.stderr
+    out = subprocess.run(run + ["train", "--help"], capture_output=True, text=True)
+    assert "env.num_mines" in out.stdout and "learner.rho" in out.stdout and "trainer.checkpoint_every" in out.stdout
