@@ -15,6 +15,21 @@ from .fusion_art import FusionART
 from .td_falcon_config import TDFalconConfig, make_config
 
 
+def bounded_q_target(q: torch.Tensor, reward: torch.Tensor, q_next: torch.Tensor, no_bootstrap: torch.Tensor,
+                     learning_rate: float, discount: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Bounded Q-learning, eqs. (7)-(9): returns ``(Q_new, TD_err)``.
+
+    ``TD_err = r + γ·Q_next·(1 - no_bootstrap) - Q``, ``ΔQ = α·TD_err·(1 - Q)``,
+    ``Q_new = clip(Q + ΔQ, 0, 1)``; ``Q_next`` is ``max_a' Q(s', a')`` (or ``Q(s', a')``).
+
+    >>> bounded_q_target(torch.tensor([0.5]), torch.tensor([0.3]), torch.tensor([0.5]),
+    ...                  torch.tensor([False]), 0.5, 0.95)[0]
+    tensor([0.5688])
+    """
+    td_err = reward + discount * q_next * (~no_bootstrap).to(q.dtype) - q
+    return (q + learning_rate * td_err * (1.0 - q)).clamp(0.0, 1.0), td_err
+
+
 class TDFalconPolicy(TensorDictModuleBase):
     """TD-FALCON agents, one fusion-ART network per agent and per parallel run.
 
@@ -197,7 +212,7 @@ class TDFalconPolicy(TensorDictModuleBase):
             ``td_error`` mean ``|TD_err|`` and ``new_node_fraction`` over the learned
             transitions, ``learned`` their count, ``epsilon`` mean ε.
         """
-        g, K = self.group, None
+        g = self.group
         agents = self._get(batch, g)
         K = agents.batch_size[-1]
         env_batch = batch.batch_size
@@ -210,10 +225,9 @@ class TDFalconPolicy(TensorDictModuleBase):
             raise ValueError(f"batch has batch_size {list(batch.batch_size)} with {K} agents; expected [B] or [B, T] "
                              f"with B * agents = num_networks={self.num_networks}")
         abs_td, learned, new_nodes = 0.0, 0, 0
+        if ("next", g) not in batch.keys(True):
+            raise KeyError(f"{type(self).__name__}.update needs ('next', {g!r}, ...) transition entries")
         for t, step in enumerate(steps):
-            nxt = step.get(("next", g)) if step.get("next", None) is not None else None
-            if nxt is None:
-                raise KeyError(f"{type(self).__name__}.update needs ('next', {g!r}, ...) transition entries")
             following = steps[t + 1] if t + 1 < len(steps) else None
             stats = self._learn_step(step, following)
             abs_td, learned, new_nodes = abs_td + stats[0], learned + stats[1], new_nodes + stats[2]
@@ -252,8 +266,9 @@ class TDFalconPolicy(TensorDictModuleBase):
                 same_trial = ~self._expand_fields(root_done)
                 a_next = torch.where(same_trial, self._flat(following.get((g, "action")), (g, "action"), 0), a_next)
             q_next = q[:, 1].gather(1, a_next[:, None].long())[:, 0]
-        td_err = reward + cfg.td_discount * q_next * (~no_boot).to(q.dtype) - q_sa
-        q_new = (q_sa + cfg.td_learning_rate * td_err * (1.0 - q_sa)).clamp(0.0, 1.0)
+        q_new, td_err = bounded_q_target(q_sa, reward, q_next, no_boot, cfg.td_learning_rate, cfg.td_discount)
+        if cfg.reward_as_target:
+            q_new = reward.clamp(0.0, 1.0)
         before = self.net.num_committed.clone()
         inputs = [self.encoder(obs), F.one_hot(action, self.num_actions).to(q.dtype),
                   torch.stack((q_new, 1.0 - q_new), -1)]

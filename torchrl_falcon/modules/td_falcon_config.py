@@ -29,6 +29,9 @@ class TDFalconConfig:
         td_rule: ``"q_learning"`` (eq. 7) or ``"sarsa"`` (``Q(s', a')`` of the next action).
         bootstrap_truncated: bootstrap ``γ max Q(s')`` at a time-out. False: the paper gives
             a final reward at a time-out (Section V-B), so the trial is over.
+        reward_as_target: learn ``Q_new = r`` instead of the TD target. This is what the
+            lab code does under the *immediate*-reward scheme (there the TD formula is only
+            used for delayed rewards); leave it False for delayed rewards.
         max_nodes, on_full: optional hard cap on nodes per agent and what happens at it.
 
     Examples:
@@ -53,6 +56,7 @@ class TDFalconConfig:
     overwrite_on_state_match: bool = False
     td_rule: Literal["q_learning", "sarsa"] = "q_learning"
     bootstrap_truncated: bool = False
+    reward_as_target: bool = False
     max_nodes: int | None = None
     on_full: Literal["error", "skip"] = "error"
 
@@ -66,7 +70,7 @@ class TDFalconConfig:
             raise ValueError(f"epsilon_min={self.epsilon_min} must not exceed epsilon={self.epsilon}")
         if self.td_rule not in ("q_learning", "sarsa"):
             raise ValueError(f"td_rule={self.td_rule!r} is not valid; expected 'q_learning' or 'sarsa'")
-        for name in ("match_tracking", "overwrite_on_state_match", "bootstrap_truncated"):
+        for name in ("match_tracking", "overwrite_on_state_match", "bootstrap_truncated", "reward_as_target"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name}={getattr(self, name)!r} must be a bool")
         for name in ("alpha", "beta", "gamma", "rho"):
@@ -80,14 +84,15 @@ FALCON_CONFIGS: dict[str, TDFalconConfig] = {
     "paper": TDFalconConfig(),
     # Section VI-C, pursuit; γ^ck is not printed there, so the minefield contributions stay.
     "pursuit": TDFalconConfig(rho=(0.9, 0.9, 0.9), epsilon_decay=0.0004, td_discount=0.01),
-    # The authors' own Java code (see docs/FALCON_NOTES.md): choice on state and action only
-    # (γ = 1 each there; (0.5, 0.5, 0) ranks nodes identically), immediate-reward discount
-    # 0.5 (0.9 for delayed rewards: override td_discount), initial Q 0.5, ε 0.5 decaying by
-    # 0.0005 to 0.005, match tracking and the overwrite rule. Its TD learning rate is not
-    # recorded in the notes; the paper's 0.5 is kept.
+    # The authors' own code (docs/FALCON_NOTES.md and its public port): choice on state and
+    # action only (γ = 1 each there; (0.5, 0.5, 0) ranks nodes identically), initial Q 0.5,
+    # ε 0.5 decaying by 0.0005 to 0.005, match tracking and the overwrite rule. Under the
+    # immediate-reward scheme that code skips the TD formula and learns Q = r
+    # (reward_as_target); for delayed rewards set reward_as_target=False, td_discount=0.9.
+    # Its TD learning rate is not recorded in the notes; the paper's 0.5 is kept.
     "lab": TDFalconConfig(alpha=(0.1, 0.1, 0.1), rho=(0.2, 0.2, 0.5), td_discount=0.5, initial_q=0.5,
                           epsilon=0.5, epsilon_decay=0.0005, epsilon_min=0.005, match_tracking=True,
-                          overwrite_on_state_match=True),
+                          overwrite_on_state_match=True, reward_as_target=True),
 }
 FALCON_CONFIGS["minefield"] = FALCON_CONFIGS["paper"]
 

@@ -1,0 +1,218 @@
+"""TD-FALCON policy: eqs. (8)-(10) by hand, acting rules, the update hook, configs, bad input."""
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_falcon.envs import MinefieldEnv
+from torchrl_falcon.modules import FALCON_CONFIGS, TDFalconConfig, TDFalconPolicy, bounded_q_target, make_config
+
+A = 5
+
+
+def transition(obs, action, reward, next_obs, done=False, terminated=None, root_done=None, mask=None):
+    """A hand-built transition TensorDict ``[B]`` with ``K`` agents from ``[B, K, ...]`` pieces."""
+    B, K = obs.shape[:2]
+    full = lambda v, dt=torch.bool: torch.as_tensor(v, dtype=dt).expand(B, K, 1).clone()  # noqa: E731
+    done_t = full(done)
+    term = done_t if terminated is None else full(terminated)
+    nxt = TensorDict(agents=TensorDict(observation=next_obs, reward=full(reward, torch.float32), done=done_t,
+                                       terminated=term, truncated=done_t & ~term, batch_size=[B, K]),
+                     done=done_t.all(1) if root_done is None else torch.as_tensor(root_done).expand(B, 1).clone(),
+                     batch_size=[B])
+    agents = TensorDict(observation=obs, action=torch.as_tensor(action).expand(B, K).clone(), batch_size=[B, K])
+    if mask is not None:
+        agents["mask"] = torch.as_tensor(mask).expand(B, K).clone()
+    return TensorDict(agents=agents, next=nxt, batch_size=[B])
+
+
+def rand_obs(B=1, K=1, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    sonar = torch.rand(B, K, 10, generator=g)
+    bearing = torch.nn.functional.one_hot(torch.randint(0, 8, (B, K), generator=g), 8).float()
+    return torch.cat((sonar, bearing), -1)
+
+
+# ---------------------------------------------------------------------- eqs (8)-(10) by hand
+def test_bounded_q_target_hand_computed():
+    q, r = torch.tensor([0.5, 0.5, 0.0, 0.5]), torch.tensor([0.3, 0.3, 0.3, 1.0])
+    q_next = torch.tensor([0.5, 0.5, 0.0, 1.0])
+    no_boot = torch.tensor([False, True, False, False])
+    lr = torch.tensor([0.5, 0.5, 0.5, 1.0])
+    q_new, td = bounded_q_target(q, r, q_next, no_boot, 0.5, 0.95)
+    torch.testing.assert_close(td[:3], torch.tensor([0.3 + 0.475 - 0.5, 0.3 - 0.5, 0.3]))
+    torch.testing.assert_close(q_new[:3], torch.tensor([0.5 + 0.5 * 0.275 * 0.5, 0.5 - 0.5 * 0.2 * 0.5, 0.15]))
+    # 0.5 + 1 * (1 + 1 - 0.5) * 0.5 = 1.25, clipped to 1 (eq. 9 then the bound)
+    assert bounded_q_target(q[3:], r[3:], q_next[3:], no_boot[3:], float(lr[3]), 1.0)[0].item() == 1.0
+
+
+@pytest.mark.parametrize("initial_q, done, expected", [(0.0, False, 0.15), (0.5, False, 0.56875), (0.5, True, 0.45)])
+def test_update_encodes_bounded_q_as_reward_vector(initial_q, done, expected):
+    """An empty network reads Q = initial_q everywhere; the learned node holds R = (Q_new, 1 - Q_new) (eq. 10)."""
+    policy = TDFalconPolicy(18, A, 1, "paper", initial_q=initial_q, seed=0)
+    obs = rand_obs()
+    metrics = policy.update(transition(obs, [[2]], 0.3, rand_obs(seed=1), done=done))
+    assert policy.net.num_committed.tolist() == [1]
+    torch.testing.assert_close(policy.net.weights[2][0, 0], torch.tensor([expected, 1 - expected]))
+    torch.testing.assert_close(policy.net.weights[1][0, 0], torch.nn.functional.one_hot(torch.tensor(2), A).float())
+    torch.testing.assert_close(policy.net.weights[0][0, 0], policy.encoder(obs[0, 0]))
+    assert metrics["new_node_fraction"].item() == 1.0 and metrics["learned"].item() == 1
+    torch.testing.assert_close(metrics["td_error"], torch.tensor(abs(expected - initial_q) / (0.5 * (1 - initial_q))))
+
+
+def test_inactive_agents_do_not_learn():
+    policy = TDFalconPolicy(18, A, 2, "paper", seed=0)
+    td = transition(rand_obs(1, 2), [[1, 3]], 0.3, rand_obs(1, 2, seed=1), mask=[[True, False]])
+    policy.update(td)
+    assert policy.net.num_committed.tolist() == [1, 0]
+
+
+def test_sarsa_uses_next_action_of_the_batch():
+    torch.manual_seed(0)
+    env = MinefieldEnv(num_agents=1, batch_size=[2], seed=3)
+    policy = TDFalconPolicy.for_env(env, "paper", seed=0, td_rule="sarsa", initial_q=0.5)
+    policy.update(env.rollout(60, policy, break_when_any_done=False))  # give Q some structure
+    batch = env.rollout(2, policy, break_when_any_done=False)
+    captured = []
+    learn = policy.net.learn
+    policy.net.learn = lambda inputs, mask=None: (captured.append(inputs[2][:, 0].clone()), learn(inputs, mask))[1]
+    q = policy.q_values(torch.stack((batch["agents", "observation"][:, 0, 0],
+                                     batch["next", "agents", "observation"][:, 0, 0]), 1))
+    policy.update(batch)
+    a, a_next = batch["agents", "action"][:, 0, 0], batch["agents", "action"][:, 1, 0]
+    q_sa, q_next = q[:, 0].gather(1, a[:, None])[:, 0], q[:, 1].gather(1, a_next[:, None])[:, 0]
+    r = batch["next", "agents", "reward"][:, 0, 0, 0]
+    no_boot = batch["next", "agents", "done"][:, 0, 0, 0]
+    expected, _ = bounded_q_target(q_sa, r, q_next, no_boot, 0.5, 0.95)
+    torch.testing.assert_close(captured[0], expected)
+
+
+# ---------------------------------------------------------------------- acting
+def test_forward_never_learns_and_writes_keys():
+    env = MinefieldEnv(num_agents=3, batch_size=[2], seed=0)
+    policy = TDFalconPolicy.for_env(env, "lab", seed=0)
+    policy.update(env.rollout(10, policy, break_when_any_done=False))
+    before = {k: v.clone() for k, v in policy.state_dict().items()}
+    td = policy(env.reset())
+    for _ in range(5):
+        td = policy(td)
+    after = policy.state_dict()
+    assert before.keys() == after.keys() and all(torch.equal(before[k], after[k]) for k in before)
+    assert td["agents", "action_value"].shape == (2, 3, A)
+    assert td["agents", "action"].shape == (2, 3) and td["agents", "action"].dtype == torch.long
+
+
+def test_masked_actions_never_chosen_and_ties_broken_at_random():
+    G = 400
+    policy = TDFalconPolicy(18, A, G, "paper", seed=0, epsilon=1.0)
+    mask = torch.rand(G, A, generator=torch.Generator().manual_seed(0)) < 0.5
+    mask[:, 4] = True  # at least one allowed action
+    td = TensorDict(agents=TensorDict(observation=rand_obs(G, 1)[:, 0], action_mask=mask, batch_size=[G]),
+                    batch_size=[])
+    for eps in (1.0, 0.0):
+        policy.epsilon.fill_(eps)
+        actions = torch.cat([policy(td.clone())["agents", "action"] for _ in range(10)])
+        assert mask.repeat(10, 1).gather(1, actions[:, None]).all()
+        # an empty network has equal Q everywhere: greedy ties are broken at random, over every action
+        assert torch.bincount(actions, minlength=A).min() > 0
+
+
+def test_greedy_under_deterministic_exploration():
+    torch.manual_seed(0)
+    policy = TDFalconPolicy(18, A, 1, "paper", seed=0, epsilon=1.0)
+    obs = rand_obs()
+    for a in range(A):  # teach distinct values for the five actions of one state
+        policy.update(transition(obs, [[a]], 0.1 * (a + 1), obs, done=True, root_done=[[False]]))
+    td = TensorDict(agents=TensorDict(observation=obs, batch_size=[1, 1]), batch_size=[1])
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        actions = {policy(td.clone())["agents", "action"].item() for _ in range(20)}
+    assert actions == {int(policy(td.clone())["agents", "action_value"].argmax())} == {4}
+    explored = {policy(td.clone())["agents", "action"].item() for _ in range(50)}
+    assert len(explored) > 1  # ε = 1 explores
+
+
+def test_epsilon_decays_once_per_trial_per_field():
+    policy = TDFalconPolicy(18, A, 4, "paper", seed=0)  # 2 fields x 2 agents
+    obs = rand_obs(2, 2)
+    td = transition(obs, [[0, 1]], 0.2, obs, done=True, root_done=[[True], [False]])
+    policy.update(td)
+    torch.testing.assert_close(policy.epsilon, torch.tensor([0.598, 0.598, 0.6, 0.6]))
+    assert policy.trials.tolist() == [1, 1, 0, 0]
+    policy.epsilon.fill_(0.0005)
+    policy.update(td)
+    assert policy.epsilon[:2].tolist() == [0.0, 0.0]  # floor: epsilon_min = 0 in the paper's set
+
+
+# ---------------------------------------------------------------------- TorchRL wiring
+def test_collector_post_collect_hook_learns_online():
+    from torchrl.collectors import Collector
+
+    env = MinefieldEnv(num_agents=2, batch_size=[3], seed=1)
+    policy = TDFalconPolicy.for_env(env, "lab", seed=0)
+    seen = []
+
+    def hook(batch):
+        seen.append((batch.batch_size, int(batch["agents", "mask"].sum()), int(batch["next", "done"].sum())))
+        seen[-1] += (policy.update(batch),)
+
+    collector = Collector(env, policy, frames_per_batch=3, total_frames=3 * 80, post_collect_hook=hook)
+    assert policy.net.num_committed.sum() == 0  # constructing the collector ran the policy, learning nothing
+    for _ in collector:
+        pass
+    collector.shutdown()
+    assert len(seen) == 80 and all(s[0] == torch.Size([3, 1]) for s in seen)
+    assert sum(s[3]["learned"].item() for s in seen) == sum(s[1] for s in seen)
+    assert policy.trials.sum().item() == 2 * sum(s[2] for s in seen) > 0
+    assert (policy.net.num_committed > 0).all()
+
+
+def test_state_dict_round_trip_of_a_grown_policy():
+    env = MinefieldEnv(num_agents=1, batch_size=[2], seed=0)
+    policy = TDFalconPolicy.for_env(env, "paper", seed=0, initial_capacity=2, rho=(0.95, 0.2, 0.5))
+    policy.update(env.rollout(40, policy, break_when_any_done=False))
+    fresh = TDFalconPolicy.for_env(env, "paper", seed=0, initial_capacity=2, rho=(0.95, 0.2, 0.5))
+    fresh.load_state_dict(policy.state_dict())
+    obs = env.reset()["agents", "observation"].reshape(2, -1)
+    torch.testing.assert_close(fresh.q_values(obs), policy.q_values(obs))
+    assert fresh.net.capacity == policy.net.capacity > 2
+
+
+# ---------------------------------------------------------------------- configs and bad input
+def test_named_configs():
+    assert make_config("paper") == TDFalconConfig() == FALCON_CONFIGS["minefield"]
+    p = make_config("pursuit")
+    assert p.rho == (0.9, 0.9, 0.9) and p.epsilon_decay == 0.0004 and p.td_discount == 0.01
+    lab = make_config("lab")
+    assert lab.match_tracking and lab.overwrite_on_state_match and lab.initial_q == 0.5 and lab.alpha[0] == 0.1
+    policy = TDFalconPolicy(18, A, 1, "lab", td_discount=0.9)
+    assert policy.config.td_discount == 0.9 and policy.net.match_tracking and policy.net.uncommitted_value == 0.5
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(config="nope"), "config='nope'"), (dict(td_discount=1.5), "td_discount"), (dict(epsilon=-0.1), "epsilon"),
+    (dict(td_rule="td_lambda"), "td_rule"), (dict(lr=0.1), "unknown"), (dict(gamma=(0.5, 0.5, 0.5)), "sum"),
+    (dict(rho=(0.5, 0.5)), "triple"), (dict(epsilon=0.1, epsilon_min=0.2), "epsilon_min"),
+])
+def test_bad_configs(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        TDFalconPolicy(18, A, 1, **kwargs)
+
+
+def test_bad_inputs():
+    policy = TDFalconPolicy(18, A, 2, "paper")
+    with pytest.raises(KeyError, match="observation"):
+        policy(TensorDict(batch_size=[]))
+    with pytest.raises(ValueError, match="num_networks=2"):
+        policy(TensorDict(agents=TensorDict(observation=rand_obs(3, 1), batch_size=[3, 1]), batch_size=[3]))
+    with pytest.raises(ValueError, match="outside"):
+        policy(TensorDict(agents=TensorDict(observation=rand_obs(2, 1) * 2, batch_size=[2, 1]), batch_size=[2]))
+    with pytest.raises(ValueError, match="ComplementCoder expects 18"):
+        policy(TensorDict(agents=TensorDict(observation=torch.rand(2, 1, 7), batch_size=[2, 1]), batch_size=[2]))
+    with pytest.raises(ValueError, match="batch_size"):
+        policy.update(transition(rand_obs(3, 1), [[0]], 0.1, rand_obs(3, 1)))
+    with pytest.raises(ValueError, match=r"outside \[0, 4\]"):
+        policy.update(transition(rand_obs(2, 1), [[7]], 0.1, rand_obs(2, 1)))
+    with pytest.raises(ValueError, match="observation_dim=20"):
+        TDFalconPolicy(20, A, 1)

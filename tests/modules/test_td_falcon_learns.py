@@ -1,0 +1,60 @@
+"""TD-FALCON learns the minefield: one vehicle per field, several fields as independent runs."""
+from __future__ import annotations
+
+import pytest
+import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_falcon.envs import MinefieldEnv
+from torchrl_falcon.modules import TDFalconPolicy
+
+
+def run_trials(env, policy, trials: int, learn: bool, random: bool = False) -> torch.Tensor:
+    """Play until every field has ended ``trials`` trials; ``[B, trials]`` success flags in order."""
+    B = env.batch_size[0]
+    results = [[] for _ in range(B)]
+    td = env.reset()
+    while min(len(r) for r in results) < trials:
+        td = env.rand_action(td) if random else policy(td)
+        td, nxt = env.step_and_maybe_reset(td)
+        if learn:
+            policy.update(td)
+        for b in td["next", "done"].reshape(-1).nonzero().flatten().tolist():
+            results[b].append(bool(td["next", "agents", "success"][b, 0, 0]))
+        td = nxt
+    return torch.tensor([r[:trials] for r in results], dtype=torch.float32)
+
+
+def learn_and_evaluate(config: str, train_trials: int, eval_trials: int, seed: int = 0, **overrides):
+    torch.manual_seed(seed)
+    env = MinefieldEnv(num_agents=1, batch_size=[8], seed=seed)
+    policy = TDFalconPolicy.for_env(env, config, seed=seed, **overrides)
+    random = run_trials(env, policy, eval_trials, learn=False, random=True).mean().item()
+    train = run_trials(env, policy, train_trials, learn=True)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        greedy = run_trials(env, policy, eval_trials, learn=False).mean().item()
+    return random, train, greedy, policy
+
+
+def test_lab_config_learns_minefield():
+    """300 training trials per field (8 fields, seed 0), then 40 greedy trials without learning.
+
+    Measured when written: random ≈ 0.06, training success over trials 201-300 ≈ 0.3,
+    greedy ≈ 0.6, ~50-80 nodes per agent.
+    """
+    random, train, greedy, policy = learn_and_evaluate("lab", 300, 40)
+    assert random < 0.15
+    assert train[:, :100].mean() < train[:, 200:].mean()  # it improves while ε is still 0.35-0.4
+    assert greedy > max(0.3, 3 * random), (random, greedy)
+    assert (policy.net.num_committed > 10).all()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("config, overrides", [("lab", {}), ("paper", {}), ("paper", {"match_tracking": True})])
+def test_learning_curves_long(config, overrides):
+    """1,000 trials; prints the numbers (see docs/results for what was measured)."""
+    random, train, greedy, policy = learn_and_evaluate(config, 1000, 100, **overrides)
+    blocks = train.view(8, 10, 100).mean((0, 2))
+    print(f"{config} {overrides}: random {random:.3f} blocks {blocks.tolist()} greedy {greedy:.3f} "
+          f"nodes {policy.net.num_committed.float().mean():.0f}")
+    assert greedy > random
