@@ -27,10 +27,6 @@ from .config import ExperimentConfig, read_config, save_config
 from .metrics import TrialRecorder
 from .registry import ENVS, LEARNERS
 
-#: the columns of metrics.csv that get a mean and a std over runs.
-METRICS = ("success", "normalized_steps", "mine", "collision", "timeout", "nodes", "epsilon")
-
-
 class _Progress:
     """Counters that survive a resume: trials done, agent-steps, wall time."""
 
@@ -172,7 +168,8 @@ class Trainer:
     def _log(self, rows: list[dict]) -> None:
         path = self.out / "metrics.csv"
         rate = self.progress.agent_steps / max(self.progress.wall, 1e-9)
-        columns = ["trial"] + [f"{m}{s}" for m in METRICS for s in ("", "_std")] + ["wall_time", "agent_steps_per_s"]
+        # the env's trial summary decides the metric columns (each with its _std over runs)
+        columns = list(rows[0]) + ["wall_time", "agent_steps_per_s"]
         new = not path.exists()
         with open(path, "a", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore", restval="nan")
