@@ -54,6 +54,27 @@ class MinefieldConfig:
 
 
 @dataclass
+class PursuitConfig:
+    """Options of :class:`~torchrl_falcon.envs.PursuitEnv` (its docstring explains each).
+
+    ``prey_policy`` is a name here; a custom prey callable needs the Python API.
+    """
+
+    num_predators: int = 8
+    size: int = 16
+    max_steps: int = 30
+    state: str = "non_cooperative"
+    prey_policy: str = "escape"
+    move_order: str = "simultaneous"
+    prey_start: str = "center"
+    predator_start: str = "spread"
+    bearing_rule: str = "round"
+    cat_position: str = "rounded"
+    other_bearings: int | None = None
+    swap_collision: bool = False
+
+
+@dataclass
 class TrainerConfig:
     """Settings of the trial loop.
 

@@ -29,6 +29,23 @@ def minefield_trial_summary(final: TensorDictBase, group: str = "agents") -> dic
             "collision": frac(COLLISION), "timeout": frac(TIMEOUT)}
 
 
+def pursuit_trial_summary(final: TensorDictBase, group: str = "agents") -> dict[str, torch.Tensor]:
+    """What one pursuit trial produced, per ended field (the team wins or fails together).
+
+    ``success``, ``collision``, ``escape``, ``timeout``: 1 for the team's outcome;
+    ``steps``: the trial's length when it was a capture (NaN otherwise), the paper's
+    "steps to capture".
+    """
+    from ..envs.pursuit import COLLISION, ESCAPE, SUCCESS, TIMEOUT
+
+    outcome = final.get("outcome")[..., 0]
+    steps = final.get("step_count")[..., 0].float()
+    ok = outcome == SUCCESS
+    flag = lambda code: (outcome == code).float()  # noqa: E731
+    return {"success": flag(SUCCESS), "steps": torch.where(ok, steps, torch.nan), "collision": flag(COLLISION),
+            "escape": flag(ESCAPE), "timeout": flag(TIMEOUT)}
+
+
 class TrialRecorder:
     """Records every trial of ``num_runs`` parallel runs, up to ``trials`` each.
 

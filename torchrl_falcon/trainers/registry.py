@@ -9,10 +9,10 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from ..envs import MinefieldEnv
-from .config import MinefieldConfig
+from ..envs import MinefieldEnv, PursuitEnv
+from .config import MinefieldConfig, PursuitConfig
 from .learner import RandomConfig, RandomLearner
-from .metrics import minefield_trial_summary
+from .metrics import minefield_trial_summary, pursuit_trial_summary
 from .td_falcon_learner import TDFalconLearner, TDFalconLearnerConfig
 
 
@@ -37,6 +37,7 @@ class LearnerEntry:
 
 ENVS: dict[str, EnvEntry] = {
     "minefield": EnvEntry(MinefieldConfig, MinefieldEnv),
+    "pursuit": EnvEntry(PursuitConfig, PursuitEnv, summarize=pursuit_trial_summary),
 }
 
 LEARNERS: dict[str, LearnerEntry] = {

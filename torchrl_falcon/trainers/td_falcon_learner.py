@@ -20,11 +20,14 @@ class TDFalconLearnerConfig:
 
     ``params`` names a parameter set (``"paper"``, ``"pursuit"``, ``"lab"``); every other
     field left at None takes that set's value, and a value given here overrides it.
+    ``complement_dims`` is ``"minefield"`` (complement-code the minefield sonars),
+    ``"none"`` (the pursuit state of Table II is complement-coded by the env already) or
+    comma-separated observation indices.
     """
 
     params: str = "paper"
     group: str = "agents"
-    complement_dims: str | tuple[int, ...] = "minefield"
+    complement_dims: str = "minefield"
     initial_capacity: int = 64
     alpha: Triple | None = None
     beta: Triple | None = None
@@ -50,6 +53,18 @@ class TDFalconLearnerConfig:
 OVERRIDES = tuple(f.name for f in dataclasses.fields(TDFalconConfig))
 
 
+def _complement_dims(value: str):
+    if value in ("minefield",):
+        return value
+    if value in ("none", ""):
+        return ()
+    try:
+        return tuple(int(v) for v in value.split(","))
+    except ValueError:
+        raise ValueError(f"learner.complement_dims={value!r} must be 'minefield', 'none' or comma-separated "
+                         f"observation indices") from None
+
+
 class TDFalconLearner:
     """Online TD-FALCON: one env step per batch, one resonance update per step.
 
@@ -66,11 +81,9 @@ class TDFalconLearner:
     def __init__(self, env: EnvBase, config: TDFalconLearnerConfig, seed: int):
         self.env, self.config, self.seed = env, config, seed
         overrides = {name: getattr(config, name) for name in OVERRIDES if getattr(config, name) is not None}
-        complement = config.complement_dims
         self._policy = TDFalconPolicy.for_env(
             env, config.params, group=config.group, seed=seed, initial_capacity=config.initial_capacity,
-            complement_dims=complement if isinstance(complement, str) else tuple(complement),
-            device=env.device, **overrides)
+            complement_dims=_complement_dims(config.complement_dims), device=env.device, **overrides)
         self._shape = env.full_observation_spec[config.group, "observation"].shape[:-1]
 
     @property
