@@ -14,14 +14,14 @@ run. PettingZoo cannot live in the project's venv (its ``[sisl]`` extra pulls gy
 pygame and Box2D), so it runs in a separate interpreter given by ``--pz-python`` (or
 ``$PZ_PYTHON``) through ``benchmarks/_pettingzoo_pursuit.py``. One way to make one::
 
-    python -m venv /tmp/pzvenv && /tmp/pzvenv/bin/pip install pettingzoo==1.24.3 \
-        gymnasium pygame-ce pymunk scipy Box2D   # 1.24.3 is the last with pursuit_v4
+    python -m venv /tmp/pzvenv4 && /tmp/pzvenv4/bin/pip install pettingzoo==1.24.3 \
+        gymnasium pygame-ce pymunk scipy Box2D   # 1.24.3 still has pursuit_v4
 
 Usage::
 
     python benchmarks/bench_envs.py                 # full table, writes docs/results/bench_envs.md
     python benchmarks/bench_envs.py --quick         # B in {1, 64}, K in {1, 4}: a smoke run
-    python benchmarks/bench_envs.py --envs pursuit --threads 1 --pz-python /tmp/pzvenv/bin/python
+    python benchmarks/bench_envs.py --envs pursuit --threads 1 --pz-python /tmp/pzvenv4/bin/python
 """
 from __future__ import annotations
 
@@ -167,7 +167,11 @@ prey), 5 actions (ours: 9), an evader is removed when surrounded on its 4 sides 
 helping (ours: all 8 neighbours, an edge is a loss), rewards +5 catch / +0.01 tag / −0.1 per step
 (ours: Table II), 500 cycles (ours: 30), a 7×7×3 local view (ours: 26-80 features), and no
 batching (one field per process; ours: `batch_size=[B]`). The ratio compares `loop` rows with
-its single field stepped through its parallel API with uniform random actions."""
+its single field stepped through its parallel API with uniform random actions.
+
+`pursuit_v4` needs PettingZoo <= 1.24.3: 1.27.0 raises `DeprecatedEnv` for it (v5 adds `state()`).
+`pip install "pettingzoo[sisl]==1.24.3"` builds box2d-py from source and fails without swig, so the
+interpreter here got the binary `Box2D` wheel instead (the recipe at the top of `benchmarks/bench_envs.py`)."""
 
 
 def write_section(path: Path, title: str, text: str, first: bool = False) -> None:
