@@ -216,3 +216,11 @@ def test_bad_inputs():
         policy.update(transition(rand_obs(2, 1), [[7]], 0.1, rand_obs(2, 1)))
     with pytest.raises(ValueError, match="observation_dim=20"):
         TDFalconPolicy(20, A, 1)
+
+
+def test_reward_as_target_learns_the_reward_itself():
+    """The lab code's rule under immediate rewards: Q_new = r, no TD formula."""
+    policy = TDFalconPolicy(18, A, 1, "paper", reward_as_target=True, initial_q=0.5)
+    policy.update(transition(rand_obs(), [[1]], 0.3, rand_obs(seed=1)))
+    torch.testing.assert_close(policy.net.weights[2][0, 0], torch.tensor([0.3, 0.7]))
+    assert make_config("lab").reward_as_target and not make_config("paper").reward_as_target

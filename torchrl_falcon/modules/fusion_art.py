@@ -36,9 +36,12 @@ class FusionART(nn.Module):
     ``weights[k]`` is a ``[G, capacity, D_k]`` buffer; rows at or beyond
     ``num_committed[g]`` hold the uncommitted template. The capacity doubles when needed
     (buffers are replaced, so ``state_dict`` / ``load_state_dict`` round-trip a grown
-    network, and ``.to(device)`` moves it). Nothing loops over networks or nodes: the
-    search sorts the candidates by ``T`` once and finds the first resonant one with a
-    cumulative maximum (for match tracking) and an ``argmax``.
+    network, and ``.to(device)`` moves it). Nothing loops over networks or nodes. Without
+    match tracking every test is local to a node, so the search's outcome (the first
+    resonant node in ``T`` order) is one masked ``argmax``; with match tracking the
+    candidates are sorted by ``T`` once (stable: ties keep the lower index) and the raised
+    vigilance is an exclusive cumulative maximum over that order. Node norms ``|w_jk|`` are
+    cached until the weights change.
 
     A channel whose input is ``None`` is presented as ``N`` (all ones), as the paper's
     predicting mode does for the reward field. An input with ``|x_k| = 0`` has match 1.
@@ -137,6 +140,7 @@ class FusionART(nn.Module):
         for k, d in enumerate(dims):
             self.register_buffer(f"weights_{k}", torch.ones(num_networks, cap, d, dtype=dtype, device=device))
         self.register_buffer("num_committed", torch.zeros(num_networks, dtype=torch.long, device=device))
+        self._norm_cache: dict[int, tuple] = {}
 
     # ------------------------------------------------------------------ storage
     @property
@@ -151,6 +155,21 @@ class FusionART(nn.Module):
     @property
     def capacity(self) -> int:
         return self.weights_0.shape[1]
+
+    def _norms(self, k: int) -> torch.Tensor:
+        """``|w_jk|`` ``[G, capacity]``, cached until the weight tensor changes.
+
+        The cache is keyed on the tensor's identity and in-place version counter, so any
+        write to the weights (learning, ``load_state_dict``, direct insertion) invalidates it;
+        :meth:`learn` refreshes the rows it wrote and re-keys the cache.
+        """
+        w = getattr(self, f"weights_{k}")
+        key = (w.data_ptr(), w._version, tuple(w.shape), w.device)
+        hit = self._norm_cache.get(k)
+        if hit is None or hit[0] != key:
+            hit = (key, w.sum(-1))
+            self._norm_cache[k] = hit
+        return hit[1]
 
     def _resize(self, capacity: int) -> None:
         for k, w in enumerate(self.weights):
@@ -191,7 +210,7 @@ class FusionART(nn.Module):
                 lead = tuple(x.shape[:-1])
             elif tuple(x.shape[:-1]) != lead:
                 raise ValueError(f"{name}[{k}] has leading shape {tuple(x.shape[:-1])}; other channels have {lead}")
-            if torch.isnan(x).any() or (x < 0).any() or (x > 1).any():
+            if not bool(((x >= 0) & (x <= 1)).all()):  # NaN fails both comparisons
                 raise ValueError(f"{name}[{k}] holds values outside [0, 1] or NaN; inputs must lie in [0, 1]")
         if lead is None:
             raise ValueError(f"{name} has no channel with data")
@@ -212,7 +231,7 @@ class FusionART(nn.Module):
             if k == skip:
                 continue
             w = w[:, :rows]
-            norm_w = w.sum(-1)  # [G, N]
+            norm_w = self._norms(k)[:, :rows]  # [G, N]
             if x is None:  # N ∧ w = w
                 if self.gamma[k] == 0:
                     continue
@@ -290,7 +309,7 @@ class FusionART(nn.Module):
         rows = self._rows()
         base, _ = self._terms(inputs, rows, need_match=False, skip=action_channel)
         wa = self.weights[action_channel][:, :rows]  # [G, N, A]
-        scale = self.gamma[action_channel] / (self.alpha[action_channel] + wa.sum(-1, keepdim=True))
+        scale = self.gamma[action_channel] / (self.alpha[action_channel] + self._norms(action_channel)[:, :rows, None])
         if base.ndim == 3:  # [G, M, N] -> [G, M, N, A]
             Ta = base[..., None] + (scale * wa)[:, None]
         else:
@@ -336,9 +355,16 @@ class FusionART(nn.Module):
         T, m = self._terms(inputs, rows, need_match=True)
         n = self.num_committed
         T = T.masked_fill(~self._valid_rows(rows, 2), float("-inf"))
-        # stable descending sort: equal T keeps the lower index first, like argmax (eq. 2).
-        Ts, order = T.sort(dim=-1, descending=True, stable=True)
-        ms = [mk.gather(1, order) for mk in m]
+        if self.match_tracking:
+            # the vigilance depends on the candidates ranked before: stable descending sort
+            # (equal T keeps the lower index first, like argmax in eq. 2), then a scan.
+            Ts, order = T.sort(dim=-1, descending=True, stable=True)
+            ms = [mk.gather(1, order) for mk in m]
+        else:
+            # every test is local to a node: the first resonant candidate in T order is the
+            # resonant node of highest T, so no sort is needed.
+            Ts, ms = T, m
+            order = torch.arange(rows, device=dev).expand(G, rows)
         s = self.state_channel
         ok = Ts > float("-inf")
         for k, mk in enumerate(ms):
@@ -356,7 +382,10 @@ class FusionART(nn.Module):
         if self.overwrite_on_state_match:
             perfect = (ms[s] >= 1.0 - 1e-6) & (order < n[:, None]) & (Ts > float("-inf"))
             stop = accept | perfect
-        first = stop.int().argmax(1)
+        if self.match_tracking:
+            first = stop.int().argmax(1)
+        else:
+            first = Ts.masked_fill(~stop, float("-inf")).argmax(1)
         found = stop.gather(1, first[:, None])[:, 0] & mask
         J = order.gather(1, first[:, None])[:, 0]
         overwrite = ~accept.gather(1, first[:, None])[:, 0]  # stopped by the overwrite rule only
@@ -373,6 +402,9 @@ class FusionART(nn.Module):
             upd = (1 - beta) * old + beta * fuzzy
             upd = torch.where(overwrite[:, None], x, upd)
             upd = torch.where(found[:, None], upd, old)
+            norms = self._norms(k)
             w.scatter_(1, idx[:, None, None].expand(-1, 1, w.shape[-1]), upd[:, None])
+            norms.scatter_(1, idx[:, None], upd.sum(-1, keepdim=True))
+            self._norm_cache[k] = ((w.data_ptr(), w._version, tuple(w.shape), w.device), norms)
         self.num_committed += new.long()
         return torch.where(found, J, -1)

@@ -59,7 +59,9 @@ class TDFalconPolicy(TensorDictModuleBase):
     ``bootstrap_truncated``), and lets FusionART learn ``(S, A, (Q_new, 1 - Q_new))``.
     With ``td_rule="sarsa"`` the target uses ``Q(s', a')`` of the next action in the batch
     when the batch holds it, and otherwise of an action drawn from the ε-greedy policy at
-    ``s'``. Every network whose field ends a trial (root ``("next", "done")``) decays ε.
+    ``s'``. With ``reward_as_target`` (the "lab" set) ``Q_new = r``: the lab code's rule
+    under immediate rewards, where it skips the TD formula. Every network whose field ends
+    a trial (root ``("next", "done")``) decays ε.
 
     **State encoding.** ``complement_dims="minefield"`` complement-codes the sonar dims
     (and target range) of a minefield observation and leaves the bearing one-hot as it
