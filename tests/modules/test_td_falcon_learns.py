@@ -39,8 +39,9 @@ def learn_and_evaluate(config: str, train_trials: int, eval_trials: int, seed: i
 def test_lab_config_learns_minefield():
     """300 training trials per field (8 fields, seed 0), then 40 greedy trials without learning.
 
-    Measured when written: random ≈ 0.06, training success over trials 201-300 ≈ 0.3,
-    greedy ≈ 0.6, ~50-80 nodes per agent.
+    Measured when written (seed 0): random 0.09; training success per 100 trials 0.04,
+    0.13, 0.22 (ε 0.5 -> 0.35); greedy 0.55; 17-56 nodes per agent. The "lab" set learns
+    Q = r (immediate reward); with the TD target instead, it stays near the random rate.
     """
     random, train, greedy, policy = learn_and_evaluate("lab", 300, 40)
     assert random < 0.15
