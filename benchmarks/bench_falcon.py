@@ -1,7 +1,7 @@
 """TD-FALCON throughput: µs per agent-step (Q for every action + one learn) vs node count.
 
 For G = 1 and G = 64 networks holding N = 100 / 1,000 / 5,000 committed nodes (inserted
-directly, random templates), one agent-step is ``FusionART.q_values`` for one state (all
+directly, random templates; capped at N so that timing does not grow them), one agent-step is ``FusionART.q_values`` for one state (all
 actions at once) plus one ``FusionART.learn`` of (state, action, (Q, 1 - Q)); the time is
 divided by G. The same run measures:
 
@@ -41,7 +41,10 @@ def random_state(G: int, gen: torch.Generator) -> torch.Tensor:
 
 def filled_net(G: int, N: int, device: str) -> FusionART:
     gen = torch.Generator().manual_seed(0)
-    net = FusionART(DIMS, **PARAMS, num_networks=G, initial_capacity=N + 64, device=device)
+    # capped at N with on_full="skip": learn still runs the whole search, but the node count
+    # stays N while timing (random inputs would otherwise add a node almost every step).
+    net = FusionART(DIMS, **PARAMS, num_networks=G, initial_capacity=N + 1, max_nodes=N, on_full="skip",
+                    device=device)
     lo, hi = torch.rand(G, N, 10, generator=gen).sort(-1).values, torch.rand(G, N, 10, generator=gen)
     lo, hi = torch.minimum(lo, hi), torch.maximum(lo, hi)
     bearing = torch.nn.functional.one_hot(torch.randint(0, 8, (G, N), generator=gen), 8).float()

@@ -268,3 +268,13 @@ def test_bad_mask():
     net = FusionART((2,), 0.1, 1.0, (1.0,), 0.5, num_networks=2)
     with pytest.raises(ValueError, match="mask"):
         net.learn([T([[0.1, 0.2]] * 2)], mask=T([1, 0]))
+
+
+def test_full_network_keeps_its_buffers():
+    """At the cap, learning must not reallocate the weights on every call."""
+    net = FusionART((2,), 0.1, 1.0, (1.0,), 0.5, max_nodes=1, on_full="skip", initial_capacity=2)
+    net.learn([T([[0.2, 0.8]])])
+    ptr = net.weights_0.data_ptr()
+    for _ in range(3):
+        net.learn([T([[0.25, 0.75]])])
+    assert net.weights_0.data_ptr() == ptr and net.capacity == 2

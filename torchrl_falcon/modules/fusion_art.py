@@ -179,9 +179,10 @@ class FusionART(nn.Module):
             setattr(self, f"weights_{k}", new)
 
     def _ensure_capacity(self, rows: int) -> None:
-        if rows > self.capacity:
-            limit = float("inf") if self.max_nodes is None else self.max_nodes + 1
-            self._resize(int(min(max(2 * self.capacity, rows), limit)))
+        limit = float("inf") if self.max_nodes is None else self.max_nodes + 1
+        new = int(min(max(2 * self.capacity, rows), limit))
+        if rows > self.capacity and new > self.capacity:  # at the cap there is nothing to add
+            self._resize(new)
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         # a grown network has more rows than a fresh one: take the stored capacity first.

@@ -211,7 +211,8 @@ class TDFalconPolicy(TensorDictModuleBase):
 
         Returns:
             TensorDict of metrics: ``nodes`` ``[B, K]`` committed nodes per agent,
-            ``td_error`` mean ``|TD_err|`` and ``new_node_fraction`` over the learned
+            ``td_error`` mean ``|TD_err|`` of eq. (7) (also under ``reward_as_target``) and
+            ``new_node_fraction`` over the learned
             transitions, ``learned`` their count, ``epsilon`` mean ε.
         """
         g = self.group
