@@ -98,6 +98,11 @@ class Trainer:
                 from torchrl.record.loggers import CSVLogger
                 self.loggers.append(CSVLogger("logs", log_dir=str(self.out)))
             else:
+                try:
+                    import tensorboard  # noqa: F401
+                except ImportError:
+                    raise ValueError("logging.loggers includes 'tensorboard' but the tensorboard package is not "
+                                     "installed; pip install 'torchrl-falcon[tensorboard]'") from None
                 from torchrl.record.loggers import TensorboardLogger
                 self.loggers.append(TensorboardLogger("tensorboard", log_dir=str(self.out)))
 
