@@ -29,6 +29,7 @@ import argparse
 import json
 import os
 import platform
+import sys
 import re
 import subprocess
 import time
@@ -235,10 +236,14 @@ def bench_pursuit_section(args, batch_sizes) -> None:
 def bench_minefield_section(args, batch_sizes) -> None:
     agent_counts = (1, 4) if args.quick else (1, 4, 8)
     rows = bench_minefield(batch_sizes, agent_counts, repeats=1 if args.quick else 3)
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    command = " ".join(["python", "benchmarks/bench_envs.py", *sys.argv[1:]])
     text = ("## Minefield (16×16, 10 mines, masked random policy)\n\n"
-            f"Machine: {machine()}.\n"
+            f"Machine: {machine()}; load average before the run {load}.\n"
             "Best of 3 timings; one agent-step is one vehicle's sense-act cycle (ended vehicles "
-            "count until their field resets). Command: `python benchmarks/bench_envs.py`.\n\n"
+            f"count until their field resets). Command: `{command}`.\n\n"
+            "`raw` is the simulation alone (`_step` + `_reset` of finished fields); `loop` adds "
+            "TorchRL's `step_and_maybe_reset` bookkeeping; `rollout` also stacks the trajectory.\n\n"
             + table(rows) + "\n")
     print(text)
     if not args.quick:
