@@ -39,12 +39,12 @@ def random_state(G: int, gen: torch.Generator) -> torch.Tensor:
     return torch.cat((s, 1 - s, b), -1)
 
 
-def filled_net(G: int, N: int, device: str) -> FusionART:
+def filled_net(G: int, N: int, device: str, compile: bool = False) -> FusionART:
     gen = torch.Generator().manual_seed(0)
     # capped at N with on_full="skip": learn still runs the whole search, but the node count
     # stays N while timing (random inputs would otherwise add a node almost every step).
     net = FusionART(DIMS, **PARAMS, num_networks=G, initial_capacity=N + 1, max_nodes=N, on_full="skip",
-                    device=device)
+                    device=device, compile=compile)
     lo, hi = torch.rand(G, N, 10, generator=gen).sort(-1).values, torch.rand(G, N, 10, generator=gen)
     lo, hi = torch.minimum(lo, hi), torch.maximum(lo, hi)
     bearing = torch.nn.functional.one_hot(torch.randint(0, 8, (G, N), generator=gen), 8).float()
@@ -67,8 +67,8 @@ def timeit(fn, min_time: float = 0.5, min_reps: int = 3) -> float:
     return (time.perf_counter() - t0) / reps
 
 
-def bench_ours(G: int, N: int, device: str) -> tuple[float, float]:
-    net = filled_net(G, N, device)
+def bench_ours(G: int, N: int, device: str, compile: bool = False) -> tuple[float, float]:
+    net = filled_net(G, N, device, compile)
     gen = torch.Generator().manual_seed(1)
     xs = [random_state(G, gen).to(device) for _ in range(8)]
     acts = torch.nn.functional.one_hot(torch.randint(0, A, (G,), generator=gen), A).float().to(device)
@@ -154,17 +154,20 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     nodes = (100, 1000) if args.quick else (100, 1000, 5000)
     lines = [f"Machine: {machine(args.device)}", "",
-             "| G | nodes | ours µs/agent-step | roofline µs (1 read of the weights) | % of roofline "
-             "| artlib µs/agent-step | ours faster by |",
-             "|---|---|---|---|---|---|---|"]
+             "| G | nodes | ours µs/agent-step (eager) | ours, `compile=True` | roofline µs (1 read of the weights) "
+             "| % of roofline (best) | artlib µs/agent-step | ours (best) faster by |",
+             "|---|---|---|---|---|---|---|---|"]
     art, res = {}, {}
     for N in nodes:
         art[N] = bench_artlib(N, reps=3 if N <= 1000 else 1)
     for G in (1, 64):
         for N in nodes:
-            ours, roof = res[G, N] = bench_ours(G, N, args.device)
+            eager, roof = bench_ours(G, N, args.device)
+            fused, _ = bench_ours(G, N, args.device, compile=True)
+            ours = min(eager, fused)
+            res[G, N] = ours, roof
             a = art[N]
-            lines.append(f"| {G} | {N} | {ours:.1f} | {roof:.2f} | {100 * roof / ours:.0f}% | "
+            lines.append(f"| {G} | {N} | {eager:.1f} | {fused:.1f} | {roof:.2f} | {100 * roof / ours:.0f}% | "
                          f"{'n/a (artlib not installed)' if a is None else f'{a:.0f}'} | "
                          f"{'n/a' if a is None else f'{a / ours:.0f}x'} |")
             print(lines[-1], flush=True)

@@ -278,3 +278,21 @@ def test_full_network_keeps_its_buffers():
     for _ in range(3):
         net.learn([T([[0.25, 0.75]])])
     assert net.weights_0.data_ptr() == ptr and net.capacity == 2
+
+
+def test_compiled_overlap_matches_eager():
+    gen = torch.Generator().manual_seed(3)
+    nets = [FusionART((6, 3, 2), alpha=0.001, beta=1.0, gamma=(0.5, 0.5, 0.0), rho=(0.7, 0.5, 0.5),
+                      num_networks=4, compile=c) for c in (False, True)]
+    for _ in range(25):
+        x = [torch.rand(4, 6, generator=gen), torch.nn.functional.one_hot(
+            torch.randint(0, 3, (4,), generator=gen), 3).float(), torch.rand(4, 2, generator=gen)]
+        T = [n.activation([x[0], None, None]) for n in nets]
+        torch.testing.assert_close(T[0], T[1])
+        winners = [n.learn(x) for n in nets]
+        assert torch.equal(winners[0], winners[1])
+    assert torch.equal(nets[0].num_committed, nets[1].num_committed)
+    for w0, w1 in zip(nets[0].weights, nets[1].weights):
+        torch.testing.assert_close(w0, w1)
+    with pytest.raises(ValueError, match="compile"):
+        FusionART((2,), alpha=0.1, beta=1.0, gamma=(1.0,), rho=0.5, compile="yes")

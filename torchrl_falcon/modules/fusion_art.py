@@ -10,6 +10,24 @@ from torch import nn
 Inputs = Sequence["torch.Tensor | None"]
 
 
+def _overlap(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """``|x ∧ w_j|`` for queries ``x`` ``[G, M, D]`` and templates ``w`` ``[G, N, D]`` -> ``[G, M, N]``."""
+    return torch.minimum(x[:, :, None, :], w[:, None]).sum(-1)
+
+
+_COMPILED: dict[str, object] = {}
+
+
+def _overlap_compiled(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    # one fused kernel instead of materializing the [G, M, N, D] minimum: 2.5x at N=1000
+    # on CPU (see benchmarks/bench_falcon.py). Compiled once per process, dynamic shapes,
+    # so a growing N does not recompile.
+    fn = _COMPILED.get("overlap")
+    if fn is None:
+        fn = _COMPILED["overlap"] = torch.compile(_overlap, dynamic=True)
+    return fn(x, w)
+
+
 def _per_channel(name: str, value, n: int, low: float, high: float, open_low: bool = False) -> tuple[float, ...]:
     values = tuple(float(v) for v in value) if isinstance(value, (list, tuple)) else (float(value),) * n
     if len(values) != n:
@@ -73,6 +91,9 @@ class FusionART(nn.Module):
         match_tracking, match_tracking_step, overwrite_on_state_match, uncommitted_value:
             the switches above.
         state_channel: the channel that match tracking and the overwrite rule look at.
+        compile: fuse the fuzzy-AND overlap ``|x ∧ w_j|`` with ``torch.compile`` (a few
+            seconds of compilation once per process, then about 2.5x faster at 1,000
+            nodes on CPU); False (default) stays in eager PyTorch.
         dtype, device: of the weights (float32 by default).
 
     Examples:
@@ -101,10 +122,14 @@ class FusionART(nn.Module):
         overwrite_on_state_match: bool = False,
         uncommitted_value: float | None = None,
         state_channel: int = 0,
+        compile: bool = False,
         dtype: torch.dtype = torch.float32,
         device: str | torch.device | None = None,
     ):
         super().__init__()
+        if not isinstance(compile, bool):
+            raise ValueError(f"compile={compile!r} must be a bool")
+        self._overlap = _overlap_compiled if compile else _overlap
         dims = tuple(channel_dims)
         if not dims or any(isinstance(d, bool) or not isinstance(d, int) or d < 1 for d in dims):
             raise ValueError(f"channel_dims={channel_dims!r} must be a non-empty sequence of ints >= 1")
@@ -239,7 +264,7 @@ class FusionART(nn.Module):
                 overlap = norm_w = norm_w[:, None] if queries is not None else norm_w
             else:
                 xv = x if x.ndim == 3 else x[:, None]
-                overlap = torch.minimum(xv[:, :, None, :], w[:, None]).sum(-1)  # [G, M, N]
+                overlap = self._overlap(xv, w)  # [G, M, N]
                 if x.ndim == 2:
                     overlap = overlap[:, 0]
                 else:

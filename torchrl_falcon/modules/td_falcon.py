@@ -76,6 +76,7 @@ class TDFalconPolicy(TensorDictModuleBase):
         group: the TensorDict group key (``"agents"``).
         complement_dims: ``"minefield"`` or the observation dims to complement-code.
         initial_capacity: node rows allocated per network at first (grows by doubling).
+        compile: fuse FusionART's fuzzy-AND with ``torch.compile`` (see :class:`FusionART`).
         seed: seed of the policy's own random generator (None: drawn at random).
         dtype, device: of the weights.
 
@@ -104,6 +105,7 @@ class TDFalconPolicy(TensorDictModuleBase):
         group: str = "agents",
         complement_dims: Literal["minefield"] | Sequence[int] = "minefield",
         initial_capacity: int = 64,
+        compile: bool = False,
         seed: int | None = None,
         dtype: torch.dtype = torch.float32,
         device: str | torch.device | None = None,
@@ -122,7 +124,7 @@ class TDFalconPolicy(TensorDictModuleBase):
             (self.encoder.output_dim, num_actions, 2), cfg.alpha, cfg.beta, cfg.gamma, cfg.rho,
             num_networks=num_networks, initial_capacity=initial_capacity, max_nodes=cfg.max_nodes,
             on_full=cfg.on_full, match_tracking=cfg.match_tracking, match_tracking_step=cfg.match_tracking_step,
-            overwrite_on_state_match=cfg.overwrite_on_state_match, uncommitted_value=cfg.initial_q,
+            overwrite_on_state_match=cfg.overwrite_on_state_match, uncommitted_value=cfg.initial_q, compile=compile,
             dtype=dtype, device=device)
         self.register_buffer("epsilon", torch.full((num_networks,), float(cfg.epsilon), device=device))
         self.register_buffer("trials", torch.zeros(num_networks, dtype=torch.long, device=device))

@@ -29,6 +29,7 @@ class TDFalconLearnerConfig:
     group: str = "agents"
     complement_dims: str = "minefield"
     initial_capacity: int = 64
+    compile: bool = False
     alpha: Triple | None = None
     beta: Triple | None = None
     gamma: Triple | None = None
@@ -83,6 +84,7 @@ class TDFalconLearner:
         overrides = {name: getattr(config, name) for name in OVERRIDES if getattr(config, name) is not None}
         self._policy = TDFalconPolicy.for_env(
             env, config.params, group=config.group, seed=seed, initial_capacity=config.initial_capacity,
+            compile=config.compile,
             complement_dims=_complement_dims(config.complement_dims), device=env.device, **overrides)
         self._shape = env.full_observation_spec[config.group, "observation"].shape[:-1]
 
