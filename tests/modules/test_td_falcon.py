@@ -224,3 +224,18 @@ def test_reward_as_target_learns_the_reward_itself():
     policy.update(transition(rand_obs(), [[1]], 0.3, rand_obs(seed=1)))
     torch.testing.assert_close(policy.net.weights[2][0, 0], torch.tensor([0.3, 0.7]))
     assert make_config("lab").reward_as_target and not make_config("paper").reward_as_target
+
+
+def test_state_dict_carries_the_exploration_generator():
+    from torchrl_falcon.envs import MinefieldEnv
+
+    env = MinefieldEnv(num_agents=2, batch_size=[3], seed=0)
+    a = TDFalconPolicy.for_env(env, "lab", seed=1)
+    td = env.reset()
+    for _ in range(5):
+        td = env.step_and_maybe_reset(a(td))[1]
+    b = TDFalconPolicy.for_env(env, "lab", seed=99)
+    b.load_state_dict(a.state_dict())
+    probe = env.reset()
+    for _ in range(5):  # same weights, same ε, same random stream: the same choices
+        assert torch.equal(a(probe.clone())["agents", "action"], b(probe.clone())["agents", "action"])

@@ -141,6 +141,17 @@ class TDFalconPolicy(TensorDictModuleBase):
         num_networks = obs_spec.shape[:-1].numel()
         return cls(obs_spec.shape[-1], int(act_spec.n), num_networks, config, group=group, **kwargs)
 
+    # ------------------------------------------------------------------ checkpoints
+    def get_extra_state(self) -> dict:
+        """The seed and every exploration generator's state, so that ``state_dict`` resumes bit-exactly."""
+        return {"seed": self.seed, "generators": {k: g.get_state() for k, g in self._generators.items()}}
+
+    def set_extra_state(self, state: dict) -> None:
+        self.seed = int(state["seed"])
+        self._generators = {}
+        for key, gen_state in state["generators"].items():
+            self._generator(torch.device(key)).set_state(gen_state)
+
     # ------------------------------------------------------------------ helpers
     def _generator(self, device: torch.device) -> torch.Generator:
         key = str(device)

@@ -107,9 +107,8 @@ class TDFalconLearner:
         return self._policy.epsilon.reshape(self._shape)
 
     def state_dict(self) -> dict:
-        gen = self._policy._generator(self.env.device)
-        return {"policy": self._policy.state_dict(), "generator": gen.get_state()}
+        # the policy's state_dict holds its exploration generators too (bit-exact resume)
+        return {"policy": self._policy.state_dict()}
 
     def load_state_dict(self, state: dict) -> None:
         self._policy.load_state_dict(state["policy"])
-        self._policy._generator(self.env.device).set_state(state["generator"])
