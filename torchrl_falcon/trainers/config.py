@@ -88,6 +88,8 @@ class TrainerConfig:
         out: run folder (config, metrics, logs, checkpoint, summary, figures).
         resume: a run folder to continue bit-exactly, or None.
         device: torch device of env and learner.
+        threads: torch intra-op threads for the run (0: leave torch's default). Small
+            batches run best on 1 thread, and parallel runs on a small machine need it.
         progress: show a tqdm bar with the live success rate.
     """
 
@@ -99,6 +101,7 @@ class TrainerConfig:
     out: str = "runs/default"
     resume: str | None = None
     device: str = "cpu"
+    threads: int = 0
     progress: bool = True
 
 
@@ -169,6 +172,8 @@ def validate_trainer(trainer: TrainerConfig, logging: LoggingConfig) -> None:
         value = getattr(trainer, name)
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"trainer.{name}={value!r} must be an int >= 1")
+    if isinstance(trainer.threads, bool) or not isinstance(trainer.threads, int) or trainer.threads < 0:
+        raise ValueError(f"trainer.threads={trainer.threads!r} must be an int >= 0")
     if trainer.checkpoint_every < 0:
         raise ValueError(f"trainer.checkpoint_every={trainer.checkpoint_every} must be >= 0")
     bad = [x for x in logging.loggers if x not in ("csv", "tensorboard")]

@@ -73,6 +73,8 @@ class Trainer:
     # ------------------------------------------------------------------ building
     def _build(self):
         cfg, t = self.cfg, self.cfg.trainer
+        if t.threads:
+            torch.set_num_threads(t.threads)
         torch.manual_seed(t.seed)
         entry = ENVS[cfg.env]
         self.env = entry.make(cfg.env_options, batch_size=t.seeds, seed=t.seed, device=t.device)

@@ -1,0 +1,179 @@
+"""Reproduce Figs. 3-5 of Xiao & Tan: TD-FALCON teams of 1, 2, 4 and 8 vehicles on the 16x16
+minefield with 10 mines, immediate and delayed reward, 3000 trials, averaged over 10 seeds.
+
+Top to bottom: the experiment grid, one trainer run per cell (parallel over ``--jobs``
+processes; an interrupted or finished run is resumed or reused, never redone), then a CSV,
+a markdown table and the figures under ``docs/results/minefield/``:
+
+* ``figs3_5_summary.csv`` / ``figs3_5.md``: the last 100-trial window of every run
+  (mean ± std over seeds), beside the paper's figures where it gives them;
+* ``fig3_success.png``, ``fig4_normalized_steps.png``, ``fig5_nodes.png``: the curves,
+  panel (a) immediate and (b) delayed reward, as in the paper.
+
+Parameter sets (``--params``): ``paper`` is Section V-C as printed; ``lab`` is the authors'
+own code (see ``torchrl_falcon.modules.td_falcon_config``), which under immediate reward
+learns ``Q = r`` and under delayed reward uses the TD target with ``γ = 0.9``.
+
+Usage::
+
+    python examples/minefield_figs3_5.py                       # the full grid, both parameter sets
+    python examples/minefield_figs3_5.py --params lab --jobs 2  # one set, two processes
+    python examples/minefield_figs3_5.py --tiny                 # smoke run (seconds), writes to a temp dir
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import multiprocessing as mp
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: what the paper reports after 3000 trials (Section V-D, Figs. 3-5), where it gives a number.
+PAPER = {("immediate", 4): "98% success, 1.95 normalized steps", ("delayed", 4): "2.34 normalized steps",
+         ("immediate", 8): "95% success (Fig. 9)", ("immediate", 1): "> 90% success (Fig. 8)"}
+
+
+@dataclass
+class Args:
+    trials: int = 3000          # trials per seed (the paper: 3000)
+    seeds: int = 10             # parallel seeds per run (the paper averages 10 runs)
+    seed: int = 0               # base seed of every run
+    agents: tuple[int, ...] = (1, 2, 4, 8)
+    rewards: tuple[str, ...] = ("immediate", "delayed")
+    params: tuple[str, ...] = ("lab", "paper")
+    jobs: int = 1               # runs in parallel (one torch thread each)
+    runs: str = str(ROOT / "runs" / "minefield_figs3_5")
+    results: str = str(ROOT / "docs" / "results" / "minefield")
+    window: int = 100
+    extra: list[str] = field(default_factory=list)  # more key=value overrides for every run
+
+
+def overrides(args: Args, params: str, reward: str, agents: int) -> list[str]:
+    learner = [f"learner.params={params}"]
+    if params == "lab" and reward == "delayed":
+        # the lab code uses the TD target (not Q = r) and γ = 0.9 under delayed reward
+        learner += ["learner.reward_as_target=false", "learner.td_discount=0.9"]
+    return ["config=minefield_" + reward, f"agents={agents}", f"trials={args.trials}", f"seeds={args.seeds}",
+            f"seed={args.seed}", f"window={args.window}", "threads=1", "progress=false",
+            f"out={Path(args.runs) / f'{params}_{reward}_{agents}av'}", *learner, *args.extra]
+
+
+def run_one(items: list[str]) -> dict:
+    from torchrl_falcon.trainers import Trainer, apply_overrides, load_config
+    from torchrl_falcon.trainers.config import read_config
+
+    name = [i for i in items if i.startswith("config=")][0].split("=", 1)[1]
+    cfg = apply_overrides(load_config(name), [i for i in items if not i.startswith("config=")])
+    out = Path(cfg.trainer.out)
+    if (out / "summary.json").exists() and (out / "config.json").exists() and read_config(out / "config.json") == cfg:
+        return json.loads((out / "summary.json").read_text())  # already done with this config
+    if (out / "checkpoint").exists() and (out / "config.json").exists() and read_config(out / "config.json") == cfg:
+        cfg.trainer.resume = str(out)  # interrupted earlier: continue bit-exactly
+    start = time.time()
+    summary = Trainer(cfg).train()
+    print(f"done {out.name}: success {summary['success']:.3f} in {time.time() - start:.0f} s", flush=True)
+    return summary
+
+
+def main(args: Args) -> None:
+    grid = [(p, r, k) for p in args.params for r in args.rewards for k in args.agents]
+    jobs = [overrides(args, *cell) for cell in grid]
+    if args.jobs > 1:
+        with mp.get_context("spawn").Pool(args.jobs) as pool:
+            summaries = pool.map(run_one, jobs, chunksize=1)
+    else:
+        summaries = [run_one(j) for j in jobs]
+    results = Path(args.results)
+    results.mkdir(parents=True, exist_ok=True)
+    write_tables(args, grid, summaries, results)
+    write_figures(args, grid, results)
+
+
+def write_tables(args: Args, grid, summaries, results: Path) -> None:
+    cols = ["params", "reward", "agents", "success", "success_std", "normalized_steps", "normalized_steps_std",
+            "mine", "collision", "timeout", "nodes", "nodes_std", "wall_time_s", "agent_steps_per_s"]
+    with open(results / "figs3_5_summary.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(cols)
+        for (p, r, k), s in zip(grid, summaries):
+            writer.writerow([p, r, k] + [s.get(c) for c in cols[3:]])
+    lines = [f"# Figs. 3-5: TD-FALCON teams on the 16×16 minefield ({args.trials} trials, {args.seeds} seeds)", "",
+             f"Last {args.window}-trial window, mean ± std over seeds. Command: "
+             "`python examples/minefield_figs3_5.py`.", "",
+             "| params | reward | AVs | success | normalized steps | mine | collision | time-out | nodes/agent "
+             "| wall s | agent-steps/s | paper |",
+             "|---|---|---:|---|---|---:|---:|---:|---|---:|---:|---|"]
+    for (p, r, k), s in zip(grid, summaries):
+        lines.append(f"| {p} | {r} | {k} | {s['success']:.3f} ± {s['success_std']:.3f} | "
+                     f"{s['normalized_steps']:.2f} ± {s['normalized_steps_std']:.2f} | {s['mine']:.3f} | "
+                     f"{s['collision']:.3f} | {s['timeout']:.3f} | {s['nodes']:.0f} ± {s['nodes_std']:.0f} | "
+                     f"{s['wall_time_s']:.0f} | {s['agent_steps_per_s']:,.0f} | {PAPER.get((r, k), '')} |")
+    (results / "figs3_5.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+def write_figures(args: Args, grid, results: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from torchrl_falcon.trainers.plots import LABELS, read_metrics
+
+    for fig_name, metric in (("fig3_success", "success"), ("fig4_normalized_steps", "normalized_steps"),
+                             ("fig5_nodes", "nodes")):
+        fig, axes = plt.subplots(len(args.params), len(args.rewards), figsize=(5 * len(args.rewards),
+                                 3.4 * len(args.params)), squeeze=False)
+        for i, p in enumerate(args.params):
+            for j, r in enumerate(args.rewards):
+                ax = axes[i][j]
+                for k in args.agents:
+                    d = read_metrics(Path(args.runs) / f"{p}_{r}_{k}av")
+                    y, s = d[metric], d[metric + "_std"]
+                    line, = ax.plot(d["trial"], y, label=f"{k} AV")
+                    ax.fill_between(d["trial"], [a - b for a, b in zip(y, s)], [a + b for a, b in zip(y, s)],
+                                    color=line.get_color(), alpha=0.15, lw=0)
+                ax.set_title(f"({'ab'[j]}) {r} reward, {p} parameters", fontsize=10)
+                ax.set_xlabel("Trials")
+                ax.set_ylabel(LABELS[metric])
+                ax.grid(alpha=0.3)
+                ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(results / f"{fig_name}.png", dpi=110)
+        plt.close(fig)
+
+
+def parse() -> Args:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    d = Args()
+    parser.add_argument("--trials", type=int, default=d.trials)
+    parser.add_argument("--seeds", type=int, default=d.seeds)
+    parser.add_argument("--seed", type=int, default=d.seed)
+    parser.add_argument("--agents", default=",".join(map(str, d.agents)))
+    parser.add_argument("--rewards", default=",".join(d.rewards))
+    parser.add_argument("--params", default=",".join(d.params))
+    parser.add_argument("--jobs", type=int, default=d.jobs)
+    parser.add_argument("--runs", default=d.runs)
+    parser.add_argument("--results", default=d.results)
+    parser.add_argument("--tiny", action="store_true", help="a smoke run in a temporary folder")
+    parser.add_argument("overrides", nargs="*", metavar="key=value", help="extra trainer overrides for every run")
+    a = parser.parse_args()
+    args = Args(trials=a.trials, seeds=a.seeds, seed=a.seed, agents=tuple(int(x) for x in a.agents.split(",")),
+                rewards=tuple(a.rewards.split(",")), params=tuple(a.params.split(",")), jobs=a.jobs,
+                runs=a.runs, results=a.results, extra=a.overrides)
+    if a.tiny:
+        tmp = Path(tempfile.mkdtemp(prefix="figs3_5_"))
+        args = Args(trials=4, seeds=2, window=2, agents=(1, 2), params=("lab",), runs=str(tmp / "runs"),
+                    results=str(tmp / "results"), extra=["logging.figures=false", *a.overrides])
+    return args
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    main(parse())
