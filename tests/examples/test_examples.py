@@ -18,4 +18,4 @@ def test_examples_exist():
 def test_example_tiny_run(script):
     out = subprocess.run([sys.executable, str(script), "--tiny"], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
-    assert "| params |" in out.stdout or "|" in out.stdout  # it printed its results table
+    assert "\n|---" in out.stdout  # it printed its markdown results table
