@@ -24,13 +24,12 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
-import multiprocessing as mp
 import os
 import tempfile
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from torchrl_falcon.trainers.sweep import run_many
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -64,31 +63,10 @@ def overrides(args: Args, params: str, reward: str, agents: int) -> list[str]:
             f"out={Path(args.runs) / f'{params}_{reward}_{agents}av'}", *learner, *args.extra]
 
 
-def run_one(items: list[str]) -> dict:
-    from torchrl_falcon.trainers import Trainer, apply_overrides, load_config
-    from torchrl_falcon.trainers.config import read_config
-
-    name = [i for i in items if i.startswith("config=")][0].split("=", 1)[1]
-    cfg = apply_overrides(load_config(name), [i for i in items if not i.startswith("config=")])
-    out = Path(cfg.trainer.out)
-    if (out / "summary.json").exists() and (out / "config.json").exists() and read_config(out / "config.json") == cfg:
-        return json.loads((out / "summary.json").read_text())  # already done with this config
-    if (out / "checkpoint").exists() and (out / "config.json").exists() and read_config(out / "config.json") == cfg:
-        cfg.trainer.resume = str(out)  # interrupted earlier: continue bit-exactly
-    start = time.time()
-    summary = Trainer(cfg).train()
-    print(f"done {out.name}: success {summary['success']:.3f} in {time.time() - start:.0f} s", flush=True)
-    return summary
-
-
 def main(args: Args) -> None:
     grid = [(p, r, k) for p in args.params for r in args.rewards for k in args.agents]
-    jobs = [overrides(args, *cell) for cell in grid]
-    if args.jobs > 1:
-        with mp.get_context("spawn").Pool(args.jobs) as pool:
-            summaries = pool.map(run_one, jobs, chunksize=1)
-    else:
-        summaries = [run_one(j) for j in jobs]
+    # one trainer run per cell; finished runs are reused and interrupted ones resumed
+    summaries = run_many([overrides(args, *cell) for cell in grid], jobs=args.jobs)
     results = Path(args.results)
     results.mkdir(parents=True, exist_ok=True)
     write_tables(args, grid, summaries, results)
@@ -124,7 +102,7 @@ def write_figures(args: Args, grid, results: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from torchrl_falcon.trainers.plots import LABELS, read_metrics
+    from torchrl_falcon.trainers.plots import draw_curve
 
     for fig_name, metric in (("fig3_success", "success"), ("fig4_normalized_steps", "normalized_steps"),
                              ("fig5_nodes", "nodes")):
@@ -134,15 +112,8 @@ def write_figures(args: Args, grid, results: Path) -> None:
             for j, r in enumerate(args.rewards):
                 ax = axes[i][j]
                 for k in args.agents:
-                    d = read_metrics(Path(args.runs) / f"{p}_{r}_{k}av")
-                    y, s = d[metric], d[metric + "_std"]
-                    line, = ax.plot(d["trial"], y, label=f"{k} AV")
-                    ax.fill_between(d["trial"], [a - b for a, b in zip(y, s)], [a + b for a, b in zip(y, s)],
-                                    color=line.get_color(), alpha=0.15, lw=0)
+                    draw_curve(ax, Path(args.runs) / f"{p}_{r}_{k}av", metric, f"{k} AV")
                 ax.set_title(f"({'ab'[j]}) {r} reward, {p} parameters", fontsize=10)
-                ax.set_xlabel("Trials")
-                ax.set_ylabel(LABELS[metric])
-                ax.grid(alpha=0.3)
                 ax.legend(fontsize=8)
         fig.tight_layout()
         fig.savefig(results / f"{fig_name}.png", dpi=110)

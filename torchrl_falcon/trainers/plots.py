@@ -24,6 +24,24 @@ def read_metrics(run: str | Path) -> dict[str, list[float]]:
     return {k: [float(r[k]) for r in rows] for k in rows[0]}
 
 
+def draw_curve(ax, run: str | Path | dict, metric: str, label: str) -> None:
+    """Draw one run's ``metric`` against trials on ``ax``: the mean, and ±1 std over seeds shaded.
+
+    ``run`` is a run folder or what :func:`read_metrics` returned for it.
+    """
+    d = read_metrics(run) if not isinstance(run, dict) else run
+    if metric not in d or all(math.isnan(v) for v in d[metric]):
+        return
+    x, y = d["trial"], d[metric]
+    std = d.get(metric + "_std", [0.0] * len(y))
+    line, = ax.plot(x, y, label=label, lw=1.5)
+    ax.fill_between(x, [a - b for a, b in zip(y, std)], [a + b for a, b in zip(y, std)],
+                    color=line.get_color(), alpha=0.2, lw=0)
+    ax.set_xlabel("Trials")
+    ax.set_ylabel(LABELS.get(metric, metric))
+    ax.grid(alpha=0.3)
+
+
 def plot_runs(runs: Sequence[str | Path], path: str | Path, labels: Sequence[str] | None = None,
               metrics: Sequence[str] = ("success", "normalized_steps", "nodes"), title: str | None = None) -> Path:
     """Plot ``metrics`` against trials for each run (mean line, ±1 std over seeds shaded).
@@ -51,16 +69,7 @@ def plot_runs(runs: Sequence[str | Path], path: str | Path, labels: Sequence[str
     fig, axes = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.4), squeeze=False)
     for ax, metric in zip(axes[0], metrics):
         for label, d in zip(labels, data):
-            if metric not in d or all(math.isnan(v) for v in d[metric]):
-                continue
-            x, y = d["trial"], d[metric]
-            std = d.get(metric + "_std", [0.0] * len(y))
-            line, = ax.plot(x, y, label=label, lw=1.5)
-            ax.fill_between(x, [a - b for a, b in zip(y, std)], [a + b for a, b in zip(y, std)],
-                            color=line.get_color(), alpha=0.2, lw=0)
-        ax.set_xlabel("Trials")
-        ax.set_ylabel(LABELS.get(metric, metric))
-        ax.grid(alpha=0.3)
+            draw_curve(ax, d, metric, label)
     axes[0][0].legend(fontsize=8)
     if title:
         fig.suptitle(title)

@@ -1,0 +1,144 @@
+"""Reproduce Fig. 10 of Xiao & Tan: TD-FALCON teams of 4 vehicles on the 16x16, 32x32, 48x48
+and 64x64 minefields (10, 20, 30, 40 mines), immediate and delayed reward, 3000 trials,
+averaged over 10 seeds.
+
+Top to bottom: the grid, one trainer run per cell (parallel over ``--jobs``; finished runs
+are reused and interrupted ones resumed), then ``docs/results/minefield/fig10_summary.csv``,
+``fig10.md`` and ``fig10_success.png`` (panel (a) immediate, (b) delayed).
+
+The paper keeps 30 steps per trial on the 16x16 field and does not say what it uses on the
+larger ones, where a target can lie 63 cells away. This script scales the step budget with
+the side, ``max_steps = 30 * size / 16`` (30, 60, 90, 120); ``--fixed-steps`` keeps 30.
+
+Usage::
+
+    python examples/minefield_fig10.py --params lab --jobs 2
+    python examples/minefield_fig10.py --tiny        # smoke run (seconds), writes to a temp dir
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from torchrl_falcon.envs import PRESETS
+from torchrl_falcon.trainers.sweep import run_many
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: the paper's success rates after 3000 trials with immediate reward (Section V-E).
+PAPER = {"16x16": "98%", "64x64": "95%"}
+
+
+@dataclass
+class Args:
+    trials: int = 3000
+    seeds: int = 10
+    seed: int = 0
+    agents: int = 4
+    fields: tuple[str, ...] = tuple(PRESETS)
+    rewards: tuple[str, ...] = ("immediate", "delayed")
+    params: tuple[str, ...] = ("lab", "paper")
+    fixed_steps: bool = False
+    jobs: int = 1
+    window: int = 100
+    runs: str = str(ROOT / "runs" / "minefield_fig10")
+    results: str = str(ROOT / "docs" / "results" / "minefield")
+    extra: list[str] = field(default_factory=list)
+
+
+def overrides(args: Args, params: str, reward: str, preset: str) -> list[str]:
+    size, _ = PRESETS[preset]
+    steps = 30 if args.fixed_steps else 30 * size // 16
+    learner = [f"learner.params={params}"]
+    if params == "lab" and reward == "delayed":
+        learner += ["learner.reward_as_target=false", "learner.td_discount=0.9"]
+    return ["config=minefield_" + reward, f"env.preset={preset}", f"env.max_steps={steps}",
+            f"agents={args.agents}", f"trials={args.trials}", f"seeds={args.seeds}", f"seed={args.seed}",
+            f"window={args.window}", "threads=1", "progress=false",
+            f"out={Path(args.runs) / f'{params}_{reward}_{preset}'}", *learner, *args.extra]
+
+
+def main(args: Args) -> None:
+    grid = [(p, r, f) for p in args.params for r in args.rewards for f in args.fields]
+    summaries = run_many([overrides(args, *cell) for cell in grid], jobs=args.jobs)
+    results = Path(args.results)
+    results.mkdir(parents=True, exist_ok=True)
+    cols = ["params", "reward", "field", "success", "success_std", "normalized_steps", "normalized_steps_std",
+            "mine", "collision", "timeout", "nodes", "wall_time_s"]
+    with open(results / "fig10_summary.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(cols)
+        for (p, r, fld), s in zip(grid, summaries):
+            writer.writerow([p, r, fld] + [s.get(c) for c in cols[3:]])
+    lines = [f"# Fig. 10: {args.agents} TD-FALCON vehicles on the four fields ({args.trials} trials, "
+             f"{args.seeds} seeds)", "", f"Last {args.window}-trial window, mean ± std over seeds; "
+             f"max_steps {'30' if args.fixed_steps else '30 × size / 16'}. "
+             "Command: `python examples/minefield_fig10.py`.", "",
+             "| params | reward | field | success | normalized steps | mine | collision | time-out | nodes/agent "
+             "| paper |", "|---|---|---|---|---|---:|---:|---:|---:|---|"]
+    for (p, r, fld), s in zip(grid, summaries):
+        lines.append(f"| {p} | {r} | {fld} | {s['success']:.3f} ± {s['success_std']:.3f} | "
+                     f"{s['normalized_steps']:.2f} ± {s['normalized_steps_std']:.2f} | {s['mine']:.3f} | "
+                     f"{s['collision']:.3f} | {s['timeout']:.3f} | {s['nodes']:.0f} | "
+                     f"{PAPER.get(fld, '') if r == 'immediate' else ''} |")
+    (results / "fig10.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    figure(args, results)
+
+
+def figure(args: Args, results: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from torchrl_falcon.trainers.plots import draw_curve
+
+    fig, axes = plt.subplots(len(args.params), len(args.rewards), figsize=(5 * len(args.rewards),
+                             3.4 * len(args.params)), squeeze=False)
+    for i, p in enumerate(args.params):
+        for j, r in enumerate(args.rewards):
+            ax = axes[i][j]
+            for fld in args.fields:
+                draw_curve(ax, Path(args.runs) / f"{p}_{r}_{fld}", "success", fld)
+            ax.set_title(f"({'ab'[j]}) {r} reward, {p} parameters", fontsize=10)
+            ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(results / "fig10_success.png", dpi=110)
+    plt.close(fig)
+
+
+def parse() -> Args:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    d = Args()
+    parser.add_argument("--trials", type=int, default=d.trials)
+    parser.add_argument("--seeds", type=int, default=d.seeds)
+    parser.add_argument("--seed", type=int, default=d.seed)
+    parser.add_argument("--agents", type=int, default=d.agents)
+    parser.add_argument("--fields", default=",".join(d.fields))
+    parser.add_argument("--rewards", default=",".join(d.rewards))
+    parser.add_argument("--params", default=",".join(d.params))
+    parser.add_argument("--fixed-steps", action="store_true", help="30 steps per trial on every field")
+    parser.add_argument("--jobs", type=int, default=d.jobs)
+    parser.add_argument("--runs", default=d.runs)
+    parser.add_argument("--results", default=d.results)
+    parser.add_argument("--tiny", action="store_true", help="a smoke run in a temporary folder")
+    parser.add_argument("overrides", nargs="*", metavar="key=value", help="extra trainer overrides for every run")
+    a = parser.parse_args()
+    args = Args(trials=a.trials, seeds=a.seeds, seed=a.seed, agents=a.agents, fields=tuple(a.fields.split(",")),
+                rewards=tuple(a.rewards.split(",")), params=tuple(a.params.split(",")), fixed_steps=a.fixed_steps,
+                jobs=a.jobs, runs=a.runs, results=a.results, extra=a.overrides)
+    if a.tiny:
+        tmp = Path(tempfile.mkdtemp(prefix="fig10_"))
+        args = Args(trials=2, seeds=2, window=1, agents=2, fields=("16x16", "32x32"), params=("lab",),
+                    runs=str(tmp / "runs"), results=str(tmp / "results"), extra=["logging.figures=false"])
+    return args
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    main(parse())

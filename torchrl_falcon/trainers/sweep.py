@@ -1,0 +1,65 @@
+"""Run many experiments, in parallel processes, resuming or reusing what is already on disk.
+
+A run is a list of ``key=value`` overrides (``config=NAME`` first if any), exactly what
+``torchrl-falcon train`` takes. A run whose folder holds a ``summary.json`` made with the
+same config is reused; one whose folder holds a checkpoint of the same config is resumed
+bit-exactly; anything else starts afresh. So a sweep interrupted half-way costs only the
+trials it had not checkpointed.
+"""
+from __future__ import annotations
+
+import functools
+import json
+import multiprocessing as mp
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from .config import ExperimentConfig, apply_overrides, load_config, read_config
+
+
+def config_of(items: Sequence[str]) -> ExperimentConfig:
+    """The experiment that ``torchrl-falcon train *items`` would run."""
+    named = [i.split("=", 1)[1] for i in items if i.startswith("config=")]
+    if len(named) > 1:
+        raise ValueError(f"config= given more than once in {list(items)}")
+    return apply_overrides(load_config(named[0] if named else None), [i for i in items if not i.startswith("config=")])
+
+
+def run_one(items: Sequence[str], verbose: bool = True) -> dict:
+    """Run (or reuse, or resume) one experiment and return its summary."""
+    from .trial_loop import Trainer
+
+    cfg = config_of(items)
+    out = Path(cfg.trainer.out)
+    same = (out / "config.json").exists() and read_config(out / "config.json") == cfg
+    if same and (out / "summary.json").exists():
+        return json.loads((out / "summary.json").read_text())
+    if same and (out / "checkpoint").exists():
+        cfg.trainer.resume = str(out)
+    start = time.time()
+    summary = Trainer(cfg).train()
+    if verbose:
+        print(f"done {out}: success {summary['success']:.3f} in {time.time() - start:.0f} s", flush=True)
+    return summary
+
+
+def run_many(runs: Sequence[Sequence[str]], jobs: int = 1, verbose: bool = True) -> list[dict]:
+    """Summaries of ``runs``, in order; ``jobs > 1`` spreads them over spawned processes.
+
+    Examples:
+        >>> import tempfile
+        >>> out = tempfile.mkdtemp()
+        >>> runs = [["learner=random", "trials=2", "seeds=2", "window=1", "progress=false",
+        ...          "logging.figures=false", f"out={out}/{k}"] for k in ("a", "b")]
+        >>> [s["trials"] for s in run_many(runs, verbose=False)]
+        [2, 2]
+    """
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ValueError(f"jobs={jobs!r} must be an int >= 1")
+    for items in runs:  # fail on a bad config before anything starts
+        config_of(items)
+    if jobs == 1 or len(runs) == 1:
+        return [run_one(items, verbose) for items in runs]
+    with mp.get_context("spawn").Pool(min(jobs, len(runs))) as pool:
+        return pool.map(functools.partial(run_one, verbose=verbose), [list(r) for r in runs], chunksize=1)
