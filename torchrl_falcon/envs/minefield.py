@@ -5,10 +5,11 @@ from typing import Literal
 
 import numpy as np
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite
 from torchrl.envs import EnvBase
 
+from ._base import BatchedGridEnv
 from ._grid import (
     BEARING_RULES,
     DIRECTIONS,
@@ -41,7 +42,7 @@ _OPTIONS = {
 }
 
 
-class MinefieldEnv(EnvBase):
+class MinefieldEnv(BatchedGridEnv):
     """Minefield navigation for teams of vehicles, ``B`` fields stepped at once.
 
     Each trial places ``num_mines`` mines, one target and ``num_agents`` vehicles on
@@ -196,7 +197,6 @@ class MinefieldEnv(EnvBase):
         self._eye = torch.eye(num_agents, dtype=torch.bool, device=self.device)
         self._make_specs()
         self._init_state()
-        self._pending_layout: dict | None = None
         self.set_seed(int(torch.empty((), dtype=torch.int64).random_().item()) if seed is None else seed)
 
     # ------------------------------------------------------------------ specs and state
@@ -243,8 +243,7 @@ class MinefieldEnv(EnvBase):
         self._steps = torch.zeros(B, K, dtype=torch.long, device=dev)
         self._shortest = torch.zeros(B, K, dtype=torch.long, device=dev)
         self._t = torch.zeros(B, dtype=torch.long, device=dev)
-        self._obs_cache: tuple[dict, dict] | None = None
-        self._resume = False
+        self._init_runtime(K, NUM_ACTIONS)
 
     def _set_seed(self, seed: int | None) -> None:
         if seed is None:
@@ -254,54 +253,9 @@ class MinefieldEnv(EnvBase):
         # fixes random rollouts too, without coupling them to the layout stream.
         self._action_rng.manual_seed(int(seed) ^ 0x5DEECE66D)
 
-    # ------------------------------------------------------------------ checkpoints
+    # ------------------------------------------------------------------ checkpoints and reset
     _STATE = ("_mines", "_runs", "_target", "_pos", "_heading", "_outcome", "_steps", "_shortest", "_t")
-
-    def get_extra_state(self) -> dict:
-        """The whole simulation state and both generators, for ``state_dict()``."""
-        return {"state": {name: getattr(self, name).clone() for name in self._STATE},
-                "rng": self._rng.get_state(), "action_rng": self._action_rng.get_state()}
-
-    def set_extra_state(self, state: dict) -> None:
-        """Restore :meth:`get_extra_state`; the next full ``reset()`` then resumes.
-
-        After ``env.load_state_dict(sd)`` the env holds exactly the saved fields
-        mid-trial. The next ``reset()`` without a ``"_reset"`` mask returns their
-        current observation instead of starting new trials, so that a collector built
-        on a restored env (collectors reset their env once) continues the interrupted
-        trials bit for bit.
-        """
-        for name in self._STATE:
-            value = state["state"][name]
-            current = getattr(self, name)
-            if value.shape != current.shape:
-                raise ValueError(f"saved env state {name} has shape {tuple(value.shape)}; this env has "
-                                 f"{tuple(current.shape)} (batch_size, num_agents or size differ)")
-            current.copy_(value)
-        self._rng.set_state(state["rng"])
-        self._action_rng.set_state(state["action_rng"])
-        self._obs_cache = None
-        self._resume = True
-
-    # ------------------------------------------------------------------ reset
-    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        B = self.batch_size[0]
-        if self._resume and (tensordict is None or "_reset" not in tensordict.keys()):
-            self._resume = False
-            return self._observe(reward=None)
-        self._resume = False
-        which = None
-        if tensordict is not None:
-            which = tensordict.get("_reset", None)
-            if which is None and ("agents", "_reset") in tensordict.keys(True):
-                which = tensordict.get(("agents", "_reset")).any(-2)
-        which = torch.ones(B, dtype=torch.bool, device=self.device) if which is None else which.reshape(B)
-        ids = which.nonzero().squeeze(-1)
-        if ids.numel():
-            layout = self._pending_layout or self._random_layout(ids.numel())
-            self._place(ids, **layout)
-        self._pending_layout = None
-        return self._observe(reward=None, ids=None if ids.numel() == B else ids)
+    _RNGS = ("_rng", "_action_rng")
 
     def _random_layout(self, n: int) -> dict:
         S, M, K, dev = self.size, self.num_mines, self.num_agents, self.device
@@ -406,10 +360,7 @@ class MinefieldEnv(EnvBase):
         if headings.shape != (n, K) or headings.is_floating_point() or headings.min() < 0 or headings.max() > 7:
             raise ValueError(f"headings must be integers in [0, 7] of shape ({n}, {K}); got "
                              f"{tuple(headings.shape)} {headings.dtype}")
-        self._pending_layout = dict(mines=grid, target=target, positions=positions, headings=headings.long())
-        which = torch.zeros(B, 1, dtype=torch.bool, device=dev)
-        which[ids] = True
-        return self.reset(TensorDict({"_reset": which}, batch_size=self.batch_size, device=dev))
+        return self._reset_fields(ids, dict(mines=grid, target=target, positions=positions, headings=headings.long()))
 
     def _check_cells(self, name: str, cells: torch.Tensor) -> torch.Tensor:
         if cells.is_floating_point() or cells.dtype == torch.bool:
@@ -487,26 +438,6 @@ class MinefieldEnv(EnvBase):
         return at_target | on_mine | crash
 
     # ------------------------------------------------------------------ observation
-    def _observe(self, reward: torch.Tensor | None, ids: torch.Tensor | None = None) -> TensorDictBase:
-        """Pack the current state; with ``ids`` only those fields are recomputed.
-
-        A partial reset changes only the reset fields, so the others are taken from the
-        tensors of the previous call instead of being observed again (half the cost of a
-        step when trials end often).
-        """
-        if ids is None or self._obs_cache is None:
-            agents, root = self._observation(slice(None))
-        else:
-            sub_agents, sub_root = self._observation(ids)
-            agents = {k: v.index_put((ids,), sub_agents[k]) for k, v in self._obs_cache[0].items()}
-            root = {k: v.index_put((ids,), sub_root[k]) for k, v in self._obs_cache[1].items()}
-        self._obs_cache = (agents, root)
-        if reward is not None:
-            agents = dict(agents, reward=reward[..., None].float())
-        return TensorDict(agents=TensorDict(agents, batch_size=(*self.batch_size, self.num_agents),
-                                            device=self.device),
-                          **root, batch_size=self.batch_size, device=self.device)
-
     def _observation(self, ids) -> tuple[dict, dict]:
         S = self.size
         pos, heading, outcome, target = self._pos[ids], self._heading[ids], self._outcome[ids], self._target[ids]
@@ -556,21 +487,6 @@ class MinefieldEnv(EnvBase):
         return 1.0 / nearest  # 1 / (1 + d) with d = nearest - 1 free cells; 0 when none is seen
 
     # ------------------------------------------------------------------ helpers
-    def rand_action(self, tensordict: TensorDictBase | None = None) -> TensorDictBase:
-        """Uniform random actions among those ``("agents", "action_mask")`` allows.
-
-        Drawn from the env's own generator, so a seeded env gives the same random rollout.
-        """
-        if tensordict is None:
-            tensordict = TensorDict(batch_size=self.batch_size, device=self.device)
-        mask = tensordict.get(("agents", "action_mask"), None)
-        if mask is None:
-            mask = torch.ones(*self.batch_size, self.num_agents, NUM_ACTIONS, dtype=torch.bool, device=self.device)
-        keys = torch.rand(mask.shape, generator=self._action_rng, device=self.device)
-        action = torch.where(mask, keys, -1.0).argmax(-1)
-        tensordict.set(("agents", "action"), action)
-        return tensordict
-
     def render(self, mode: str = "rgb_array", env_index: int = 0, cell: int = 16) -> np.ndarray:
         """RGB ``uint8`` frame ``[size*cell, size*cell, 3]`` of field ``env_index``.
 

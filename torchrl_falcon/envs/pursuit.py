@@ -5,10 +5,10 @@ from typing import Literal
 
 import numpy as np
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite
-from torchrl.envs import EnvBase
 
+from ._base import BatchedGridEnv
 from ._grid import BEARING_RULES, chebyshev
 from ._pursuit_board import Board, part_dims
 from .minefield import rollout_gif  # noqa: F401  (the GIF helper is generic; re-exported here)
@@ -31,7 +31,7 @@ _OPTIONS = {
 }
 
 
-class PursuitEnv(EnvBase):
+class PursuitEnv(BatchedGridEnv):
     """Predators/prey pursuit: ``K`` predators try to surround an escaping prey, ``B`` fields at once.
 
     On a ``size × size`` field, every step each predator and the prey take one of 9
@@ -211,9 +211,7 @@ class PursuitEnv(EnvBase):
         self._prey = torch.zeros(B, 2, dtype=torch.long, device=dev)
         self._outcome = torch.zeros(B, dtype=torch.long, device=dev)
         self._t = torch.zeros(B, dtype=torch.long, device=dev)
-        self._pending_layout: dict | None = None
-        self._obs_cache: tuple[dict, dict] | None = None
-        self._resume = False
+        self._init_runtime(num_predators, NUM_ACTIONS)
         self.set_seed(int(torch.empty((), dtype=torch.int64).random_().item()) if seed is None else seed)
 
     def _make_specs(self) -> None:
@@ -251,49 +249,14 @@ class PursuitEnv(EnvBase):
         self._prey_rng.manual_seed(int(seed) ^ 0x2545F491)
         self._action_rng.manual_seed(int(seed) ^ 0x5DEECE66D)
 
-    # ------------------------------------------------------------------ checkpoints
+    # ------------------------------------------------------------------ checkpoints and reset
     _STATE = ("_pos", "_prey", "_outcome", "_t", "_occ")
     _RNGS = ("_rng", "_prey_rng", "_action_rng")
 
-    def get_extra_state(self) -> dict:
-        """The whole game state and the three generators, for ``state_dict()``."""
-        return {"state": {name: getattr(self, name).clone() for name in self._STATE},
-                **{name: getattr(self, name).get_state() for name in self._RNGS}}
-
-    def set_extra_state(self, state: dict) -> None:
-        """Restore :meth:`get_extra_state`; the next full ``reset()`` then resumes the saved
-        trials instead of starting new ones (as ``MinefieldEnv`` does, for collectors)."""
-        for name in self._STATE:
-            value, current = state["state"][name], getattr(self, name)
-            if value.shape != current.shape:
-                raise ValueError(f"saved env state {name} has shape {tuple(value.shape)}; this env has "
-                                 f"{tuple(current.shape)} (batch_size, num_predators or size differ)")
-            current.copy_(value)
-        for name in self._RNGS:
-            getattr(self, name).set_state(state[name])
-        self._obs_cache, self._resume = None, True
-
-    # ------------------------------------------------------------------ reset
-    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        B = self.batch_size[0]
-        if self._resume and (tensordict is None or "_reset" not in tensordict.keys()):
-            self._resume = False
-            return self._observe(reward=None)
-        self._resume = False
-        which = None
-        if tensordict is not None:
-            which = tensordict.get("_reset", None)
-            if which is None and ("agents", "_reset") in tensordict.keys(True):
-                which = tensordict.get(("agents", "_reset")).any(-2)
-        which = torch.ones(B, dtype=torch.bool, device=self.device) if which is None else which.reshape(B)
-        ids = which.nonzero().squeeze(-1)
-        if ids.numel():
-            layout = self._pending_layout or self._random_layout(ids.numel())
-            self._pos[ids], self._prey[ids] = layout["predators"], layout["prey"]
-            self._outcome[ids], self._t[ids] = ACTIVE, 0
-            self._occ[ids] = self._board.occupancy(self._pos[ids])
-        self._pending_layout = None
-        return self._observe(reward=None, ids=None if ids.numel() == B else ids)
+    def _place(self, ids: torch.Tensor, *, predators: torch.Tensor, prey: torch.Tensor) -> None:
+        self._pos[ids], self._prey[ids] = predators, prey
+        self._outcome[ids], self._t[ids] = ACTIVE, 0
+        self._occ[ids] = self._board.occupancy(self._pos[ids])
 
     def _random_layout(self, n: int) -> dict:
         S, K, dev = self.size, self.num_predators, self.device
@@ -351,10 +314,7 @@ class PursuitEnv(EnvBase):
         flat = (cells[..., 0] * S + cells[..., 1]).sort(-1).values
         if (flat[:, 1:] == flat[:, :-1]).any():
             raise ValueError("two predators, or a predator and the prey, share a cell")
-        self._pending_layout = dict(predators=predators, prey=prey)
-        which = torch.zeros(B, 1, dtype=torch.bool, device=dev)
-        which[ids] = True
-        return self.reset(TensorDict({"_reset": which}, batch_size=self.batch_size, device=dev))
+        return self._reset_fields(ids, dict(predators=predators, prey=prey))
 
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -426,25 +386,6 @@ class PursuitEnv(EnvBase):
         return dest.gather(1, act[:, None, None].expand(-1, 1, 2)).squeeze(1)
 
     # ------------------------------------------------------------------ observation
-    def _observe(self, reward: torch.Tensor | None, ids: torch.Tensor | None = None) -> TensorDictBase:
-        """Pack the current state; with ``ids`` only those fields are observed again.
-
-        A partial reset changes only the reset fields, so the others are taken from the
-        previous call's tensors (as MinefieldEnv does).
-        """
-        if ids is None or self._obs_cache is None:
-            agents, root = self._observation(slice(None))
-        else:
-            sub_agents, sub_root = self._observation(ids)
-            agents = {k: v.index_put((ids,), sub_agents[k]) for k, v in self._obs_cache[0].items()}
-            root = {k: v.index_put((ids,), sub_root[k]) for k, v in self._obs_cache[1].items()}
-        self._obs_cache = (agents, root)
-        if reward is not None:
-            agents = dict(agents, reward=reward[..., None].float())
-        return TensorDict(agents=TensorDict(agents, batch_size=(*self.batch_size, self.num_predators),
-                                            device=self.device),
-                          **root, batch_size=self.batch_size, device=self.device)
-
     def _observation(self, ids) -> tuple[dict, dict]:
         pos, prey, outcome, occ = self._pos[ids], self._prey[ids], self._outcome[ids], self._occ[ids]
         n, K = pos.shape[:2]
@@ -466,20 +407,6 @@ class PursuitEnv(EnvBase):
         return agents, root
 
     # ------------------------------------------------------------------ helpers
-    def rand_action(self, tensordict: TensorDictBase | None = None) -> TensorDictBase:
-        """Uniform random actions among those ``("agents", "action_mask")`` allows.
-
-        Drawn from the env's own generator, so a seeded env gives the same random rollout.
-        """
-        if tensordict is None:
-            tensordict = TensorDict(batch_size=self.batch_size, device=self.device)
-        mask = tensordict.get(("agents", "action_mask"), None)
-        if mask is None:
-            mask = torch.ones(*self.batch_size, self.num_predators, NUM_ACTIONS, dtype=torch.bool, device=self.device)
-        keys = torch.rand(mask.shape, generator=self._action_rng, device=self.device)
-        tensordict.set(("agents", "action"), torch.where(mask, keys, -1.0).argmax(-1))
-        return tensordict
-
     def render(self, mode: str = "rgb_array", env_index: int = 0, cell: int = 16) -> np.ndarray:
         """RGB ``uint8`` frame ``[size*cell, size*cell, 3]`` of field ``env_index``.
 
