@@ -47,8 +47,11 @@ class BatchedGridEnv(EnvBase):
                 raise ValueError(f"saved env state {name} has shape {tuple(value.shape)}; this env has "
                                  f"{tuple(current.shape)} (batch_size, agent count or size differ)")
             current.copy_(value)
+        rngs = state.get("rngs")
+        if rngs is None:  # checkpoints written before this base class named each generator
+            rngs = {name: state.get(name, state.get(name.lstrip("_"))) for name in self._RNGS}
         for name in self._RNGS:
-            getattr(self, name).set_state(state["rngs"][name])
+            getattr(self, name).set_state(rngs[name])
         self._obs_cache, self._resume = None, True
 
     # ------------------------------------------------------------------ reset
