@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import os
 import tempfile
 from dataclasses import dataclass, field
@@ -51,6 +52,7 @@ class Args:
     results: str = str(ROOT / "docs" / "results" / "minefield")
     window: int = 100
     extra: list[str] = field(default_factory=list)  # more key=value overrides for every run
+    report_only: bool = False   # tabulate what is on disk (finished or partial runs), run nothing
 
 
 def overrides(args: Args, params: str, reward: str, agents: int) -> list[str]:
@@ -65,12 +67,33 @@ def overrides(args: Args, params: str, reward: str, agents: int) -> list[str]:
 
 def main(args: Args) -> None:
     grid = [(p, r, k) for p in args.params for r in args.rewards for k in args.agents]
-    # one trainer run per cell; finished runs are reused and interrupted ones resumed
-    summaries = run_many([overrides(args, *cell) for cell in grid], jobs=args.jobs)
+    if args.report_only:
+        grid, summaries = on_disk(args, grid)
+    else:
+        # one trainer run per cell; finished runs are reused and interrupted ones resumed
+        summaries = run_many([overrides(args, *cell) for cell in grid], jobs=args.jobs)
     results = Path(args.results)
     results.mkdir(parents=True, exist_ok=True)
     write_tables(args, grid, summaries, results)
     write_figures(args, grid, results)
+
+
+def on_disk(args: Args, grid):
+    """The cells with results on disk: a finished run's summary, or a partial run's last window."""
+    from torchrl_falcon.trainers.plots import read_metrics
+
+    kept, summaries = [], []
+    for p, r, k in grid:
+        run = Path(args.runs) / f"{p}_{r}_{k}av"
+        if (run / "summary.json").exists():
+            summaries.append(json.loads((run / "summary.json").read_text()))
+        elif (run / "metrics.csv").exists():
+            last = {name: values[-1] for name, values in read_metrics(run).items()}
+            summaries.append(dict(last, wall_time_s=last["wall_time"], partial=int(last["trial"])))
+        else:
+            continue
+        kept.append((p, r, k))
+    return kept, summaries
 
 
 def write_tables(args: Args, grid, summaries, results: Path) -> None:
@@ -91,7 +114,8 @@ def write_tables(args: Args, grid, summaries, results: Path) -> None:
         lines.append(f"| {p} | {r} | {k} | {s['success']:.3f} ± {s['success_std']:.3f} | "
                      f"{s['normalized_steps']:.2f} ± {s['normalized_steps_std']:.2f} | {s['mine']:.3f} | "
                      f"{s['collision']:.3f} | {s['timeout']:.3f} | {s['nodes']:.0f} ± {s['nodes_std']:.0f} | "
-                     f"{s['wall_time_s']:.0f} | {s['agent_steps_per_s']:,.0f} | {PAPER.get((r, k), '')} |")
+                     f"{s['wall_time_s']:.0f} | {s['agent_steps_per_s']:,.0f} | {PAPER.get((r, k), '')} |"
+                     + (f" stopped at trial {s['partial']} |" if "partial" in s else ""))
     (results / "figs3_5.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
@@ -111,7 +135,7 @@ def write_figures(args: Args, grid, results: Path) -> None:
         for i, p in enumerate(args.params):
             for j, r in enumerate(args.rewards):
                 ax = axes[i][j]
-                for k in args.agents:
+                for k in [k for (pp, rr, k) in grid if (pp, rr) == (p, r)]:
                     draw_curve(ax, Path(args.runs) / f"{p}_{r}_{k}av", metric, f"{k} AV")
                 ax.set_title(f"({'ab'[j]}) {r} reward, {p} parameters", fontsize=10)
                 ax.legend(fontsize=8)
@@ -133,11 +157,13 @@ def parse() -> Args:
     parser.add_argument("--runs", default=d.runs)
     parser.add_argument("--results", default=d.results)
     parser.add_argument("--tiny", action="store_true", help="a smoke run in a temporary folder")
+    parser.add_argument("--report-only", action="store_true",
+                        help="run nothing: tabulate the finished and partial runs found on disk")
     parser.add_argument("overrides", nargs="*", metavar="key=value", help="extra trainer overrides for every run")
     a = parser.parse_args()
     args = Args(trials=a.trials, seeds=a.seeds, seed=a.seed, agents=tuple(int(x) for x in a.agents.split(",")),
                 rewards=tuple(a.rewards.split(",")), params=tuple(a.params.split(",")), jobs=a.jobs,
-                runs=a.runs, results=a.results, extra=a.overrides)
+                runs=a.runs, results=a.results, extra=a.overrides, report_only=a.report_only)
     if a.tiny:
         tmp = Path(tempfile.mkdtemp(prefix="figs3_5_"))
         args = Args(trials=4, seeds=2, window=2, agents=(1, 2), params=("lab",), runs=str(tmp / "runs"),
