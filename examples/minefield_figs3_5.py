@@ -108,14 +108,14 @@ def write_tables(args: Args, grid, summaries, results: Path) -> None:
              f"Last {args.window}-trial window, mean ± std over seeds. Command: "
              "`python examples/minefield_figs3_5.py`.", "",
              "| params | reward | AVs | success | normalized steps | mine | collision | time-out | nodes/agent "
-             "| wall s | agent-steps/s | paper |",
-             "|---|---|---:|---|---|---:|---:|---:|---|---:|---:|---|"]
+             "| wall s | agent-steps/s | paper | note |",
+             "|---|---|---:|---|---|---:|---:|---:|---|---:|---:|---|---|"]
     for (p, r, k), s in zip(grid, summaries):
         lines.append(f"| {p} | {r} | {k} | {s['success']:.3f} ± {s['success_std']:.3f} | "
                      f"{s['normalized_steps']:.2f} ± {s['normalized_steps_std']:.2f} | {s['mine']:.3f} | "
                      f"{s['collision']:.3f} | {s['timeout']:.3f} | {s['nodes']:.0f} ± {s['nodes_std']:.0f} | "
-                     f"{s['wall_time_s']:.0f} | {s['agent_steps_per_s']:,.0f} | {PAPER.get((r, k), '')} |"
-                     + (f" stopped at trial {s['partial']} |" if "partial" in s else ""))
+                     f"{s['wall_time_s']:.0f} | {s['agent_steps_per_s']:,.0f} | {PAPER.get((r, k), '')} | "
+                     + (f"stopped at trial {s['partial']} |" if "partial" in s else "|"))
     (results / "figs3_5.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
