@@ -101,6 +101,23 @@ class BatchedGridEnv(EnvBase):
                           **root, batch_size=self.batch_size, device=self.device)
 
     # ------------------------------------------------------------------ helpers
+    #: appended to the out-of-range action error (e.g. what the last action means).
+    _ACTION_HINT = ""
+
+    def _check_action(self, action: torch.Tensor | None) -> torch.Tensor:
+        """``("agents", "action")`` as long ``[B, K]``, or a ValueError naming what is wrong."""
+        shape = (*self.batch_size, self.n_agents)
+        if action is None:
+            raise ValueError("the input tensordict has no ('agents', 'action') entry")
+        if action.shape != shape:
+            raise ValueError(f"('agents', 'action') has shape {tuple(action.shape)}; expected {shape}")
+        if action.is_floating_point() or action.dtype == torch.bool or action.is_complex():
+            raise ValueError(f"('agents', 'action') has dtype {action.dtype}; expected an integer dtype")
+        if action.numel() and (action.min() < 0 or action.max() >= self.n_actions):
+            raise ValueError(f"('agents', 'action') holds values in [{int(action.min())}, {int(action.max())}]; "
+                             f"valid actions are 0..{self.n_actions - 1}{self._ACTION_HINT}")
+        return action.to(self.device).long()
+
     def rand_action(self, tensordict: TensorDictBase | None = None) -> TensorDictBase:
         """Uniform random actions among those ``("agents", "action_mask")`` allows.
 

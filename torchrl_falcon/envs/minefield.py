@@ -396,19 +396,6 @@ class MinefieldEnv(BatchedGridEnv):
                              torch.where(timeout, utility, torch.where(running, step_u, 0.0)))
         return self._observe(reward=reward)
 
-    def _check_action(self, action: torch.Tensor | None) -> torch.Tensor:
-        shape = (*self.batch_size, self.num_agents)
-        if action is None:
-            raise ValueError("the input tensordict has no ('agents', 'action') entry")
-        if action.shape != shape:
-            raise ValueError(f"('agents', 'action') has shape {tuple(action.shape)}; expected {shape}")
-        if action.is_floating_point() or action.dtype == torch.bool or action.is_complex():
-            raise ValueError(f"('agents', 'action') has dtype {action.dtype}; expected an integer dtype")
-        if action.numel() and (action.min() < 0 or action.max() >= NUM_ACTIONS):
-            raise ValueError(f"('agents', 'action') holds values in [{int(action.min())}, {int(action.max())}]; "
-                             f"valid actions are 0..{NUM_ACTIONS - 1}")
-        return action.to(self.device).long()
-
     def _move(self, action: torch.Tensor, mover: torch.Tensor) -> None:
         heading = (self._heading + self._turns[action]) % 8
         dest = self._pos + self._dirs[heading]

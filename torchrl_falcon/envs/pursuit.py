@@ -252,6 +252,7 @@ class PursuitEnv(BatchedGridEnv):
     # ------------------------------------------------------------------ checkpoints and reset
     _STATE = ("_pos", "_prey", "_outcome", "_t", "_occ")
     _RNGS = ("_rng", "_prey_rng", "_action_rng")
+    _ACTION_HINT = " (8 = stay)"
 
     def _place(self, ids: torch.Tensor, *, predators: torch.Tensor, prey: torch.Tensor) -> None:
         self._pos[ids], self._prey[ids] = predators, prey
@@ -350,19 +351,6 @@ class PursuitEnv(BatchedGridEnv):
         won = (alive & (self._outcome == SUCCESS))[:, None]
         reward = torch.where(won, 1.0, torch.where(running, shaped, 0.0))
         return self._observe(reward=reward)
-
-    def _check_action(self, action: torch.Tensor | None) -> torch.Tensor:
-        shape = (*self.batch_size, self.num_predators)
-        if action is None:
-            raise ValueError("the input tensordict has no ('agents', 'action') entry")
-        if action.shape != shape:
-            raise ValueError(f"('agents', 'action') has shape {tuple(action.shape)}; expected {shape}")
-        if action.is_floating_point() or action.dtype == torch.bool or action.is_complex():
-            raise ValueError(f"('agents', 'action') has dtype {action.dtype}; expected an integer dtype")
-        if action.numel() and (action.min() < 0 or action.max() >= NUM_ACTIONS):
-            raise ValueError(f"('agents', 'action') holds values in [{int(action.min())}, {int(action.max())}]; "
-                             f"valid actions are 0..{NUM_ACTIONS - 1} (8 = stay)")
-        return action.to(self.device).long()
 
     def _predator_step(self, action, pos, prey_old, prey_new) -> torch.Tensor:
         dest = pos + self._board.moves[action]
