@@ -94,11 +94,13 @@ def test_forward_never_learns_and_writes_keys():
     env = MinefieldEnv(num_agents=3, batch_size=[2], seed=0)
     policy = TDFalconPolicy.for_env(env, "lab", seed=0)
     policy.update(env.rollout(10, policy, break_when_any_done=False))
-    before = {k: v.clone() for k, v in policy.state_dict().items()}
+    # every tensor of the state (weights, node counts, ε, trials); the extra state holds the
+    # exploration generator, which acting consumes by design
+    before = {k: v.clone() for k, v in policy.state_dict().items() if isinstance(v, torch.Tensor)}
     td = policy(env.reset())
     for _ in range(5):
         td = policy(td)
-    after = policy.state_dict()
+    after = {k: v for k, v in policy.state_dict().items() if isinstance(v, torch.Tensor)}
     assert before.keys() == after.keys() and all(torch.equal(before[k], after[k]) for k in before)
     assert td["agents", "action_value"].shape == (2, 3, A)
     assert td["agents", "action"].shape == (2, 3) and td["agents", "action"].dtype == torch.long
