@@ -38,18 +38,15 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
+from _machine import cpu_name  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+
 from torchrl_falcon.envs import MinefieldEnv, PursuitEnv
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
+    cpu = cpu_name()
     return (f"{cpu}, {os.cpu_count()} logical cores, torch {torch.__version__} "
             f"({torch.get_num_threads()} threads), Python {platform.python_version()}")
 
@@ -60,14 +57,12 @@ def _steps_for(B: int) -> int:
 
 def time_raw(env, T: int) -> float:
     td = env.reset()
-    B = env.batch_size[0]
     start = time.perf_counter()
     for _ in range(T):
         td = env._step(env.rand_action(td))
         done = td["done"]
         if done.any():
             td = env._reset(TensorDict({"_reset": done}, batch_size=env.batch_size))
-    del B
     return time.perf_counter() - start
 
 

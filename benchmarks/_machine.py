@@ -1,0 +1,12 @@
+"""The CPU model name, for the machine line every benchmark table states."""
+from __future__ import annotations
+
+import platform
+
+
+def cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        return platform.processor() or platform.machine()
