@@ -78,7 +78,6 @@ class TrialRecorder:
         self.num_runs, self.trials, self.window, self.summarize, self.group = num_runs, trials, window, summarize, group
         self.records: dict[str, torch.Tensor] = {}
         self.counts = torch.zeros(num_runs, dtype=torch.long)
-        self.steps = torch.zeros(num_runs, dtype=torch.long)  # agent-steps taken per run
         self._reported = 0
 
     def completed(self) -> torch.Tensor:
@@ -132,9 +131,9 @@ class TrialRecorder:
 
     def state_dict(self) -> dict:
         return {"records": {k: v.clone() for k, v in self.records.items()}, "counts": self.counts.clone(),
-                "steps": self.steps.clone(), "reported": self._reported}
+                "reported": self._reported}
 
     def load_state_dict(self, state: dict) -> None:
         self.records = {k: v.clone() for k, v in state["records"].items()}
-        self.counts, self.steps = state["counts"].clone(), state["steps"].clone()
+        self.counts = state["counts"].clone()
         self._reported = int(state["reported"])

@@ -28,7 +28,7 @@ from .metrics import TrialRecorder
 from .registry import ENVS, LEARNERS
 
 class _Progress:
-    """Counters that survive a resume: trials done, agent-steps, wall time."""
+    """Counters that survive a resume: agent-steps taken and wall time."""
 
     def __init__(self):
         self.agent_steps, self.wall = 0, 0.0
