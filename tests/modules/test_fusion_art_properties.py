@@ -85,3 +85,45 @@ def test_batched_networks_equal_separate_networks(p):
         assert batched.num_committed[g].item() == n
         for wb_k, ws_k in zip(batched.weights, net.weights):
             assert torch.equal(wb_k[g, :n], ws_k[0, :n])
+
+
+def test_stable_topk_is_the_head_of_a_stable_sort():
+    from torchrl_falcon.modules.fusion_art import _stable_topk
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(200):
+        G, N = int(torch.randint(1, 6, (1,), generator=gen)), int(torch.randint(2, 40, (1,), generator=gen))
+        T = (torch.rand(G, N, generator=gen) * 4).round() / 4  # many ties
+        T = T.masked_fill(torch.rand(G, N, generator=gen) < 0.3, float("-inf"))
+        k = int(torch.randint(1, N + 1, (1,), generator=gen))
+        Ts, order = _stable_topk(T, k)
+        full_T, full_order = T.sort(dim=-1, descending=True, stable=True)
+        assert torch.equal(order, full_order[:, :k]) and torch.equal(Ts, full_T[:, :k])
+
+
+@settings(max_examples=40, deadline=None)
+@given(params)
+def test_overlap_cache_and_search_prefix_change_nothing(p):
+    """The state-overlap cache and the ranked prefix of the match-tracking search are pure
+    speed-ups: a network without them (no cache, full sort) computes bit-identical values."""
+    fast, slow = make(p), make(p)
+    fast.search_prefix = 2  # most searches fall back to the full sort: both paths run
+    slow.overlap_cache_size, slow.search_prefix = 0, 10**9
+    gen = torch.Generator().manual_seed(p["seed"] + 1)
+    previous = None
+    for t, (x, mask) in enumerate(stream(p)):
+        if previous is not None and t % 3 == 0:  # present an earlier state again, in some networks
+            keep = torch.rand(p["G"], 1, generator=gen) < 0.5
+            x[0] = torch.where(keep, previous, x[0])
+        for net in (fast, slow):  # act on the state, read Q of (s, s') at once, then learn it
+            net.q_values([x[0], None, None])
+        q_fast = fast.q_values([torch.stack((x[0], 1 - x[0]), 1), None, None])
+        q_slow = slow.q_values([torch.stack((x[0], 1 - x[0]), 1), None, None])
+        assert torch.equal(q_fast, q_slow)
+        assert torch.equal(fast.learn(x, mask), slow.learn(x, mask))
+        if t % 7 == 6:  # a write outside learn must invalidate the cache
+            for net in (fast, slow):
+                net.weights_0[:, 0] = net.weights_0[:, 0] * 0.5
+        previous = x[0]
+        for wf, ws in zip(fast.weights, slow.weights):
+            assert torch.equal(wf, ws)
+        assert torch.equal(fast.activation([x[0], None, None]), slow.activation([x[0], None, None]))

@@ -21,6 +21,36 @@ def _overlap(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
 
 _COMPILED: dict[str, object] = {}
 
+#: how many recent state queries :class:`FusionART` keeps overlaps for.
+OVERLAP_CACHE_SIZE = 3
+
+
+def _stable_topk(T: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The first ``k`` of ``T.sort(dim=-1, descending=True, stable=True)`` for ``T`` ``[G, N]``.
+
+    ``torch.topk`` breaks ties in no fixed order; here the ``k``-th largest value ``v`` is
+    found by ``topk``, every value above it is taken, and of the values equal to it the
+    lowest-index ones fill the ``k`` places. Those ``k`` (ascending index) are then sorted
+    stably, which is what the full stable sort puts first.
+    """
+    v = T.topk(k, dim=-1).values[:, -1:]
+    above = T > v
+    tie = T == v
+    take = above | (tie & (tie.cumsum(-1) <= k - above.sum(-1, keepdim=True)))
+    idx = take.nonzero()[:, 1].view(T.shape[0], k)
+    Ts, o = T.gather(1, idx).sort(dim=-1, descending=True, stable=True)
+    return Ts, idx.gather(1, o)
+
+
+class _OverlapEntry:
+    """``|x ∧ w_j|`` ``[G, R]`` of one state query ``x`` ``[G, D]`` against rows ``0..R-1`` of
+    the weight tensor ``w`` as it was at in-place version ``version``."""
+
+    __slots__ = ("w", "version", "x", "ov")
+
+    def __init__(self, w: torch.Tensor, x: torch.Tensor, ov: torch.Tensor):
+        self.w, self.version, self.x, self.ov = w, w._version, x, ov
+
 
 def _overlap_compiled(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     # one fused kernel instead of materializing the [G, M, N, D] minimum: 2.5x at N=1000
@@ -189,6 +219,12 @@ class FusionART(nn.Module):
             self.register_buffer(f"weights_{k}", torch.ones(num_networks, cap, d, dtype=dtype, device=device))
         self.register_buffer("num_committed", torch.zeros(num_networks, dtype=torch.long, device=device))
         self._norm_cache: dict[int, tuple] = {}
+        # state-channel overlaps |x ∧ w_j| of recent queries (see _state_overlap).
+        self._overlap_cache: list[_OverlapEntry] = []
+        #: candidates ranked before a full sort under match tracking (see _tracked_search).
+        self.search_prefix = 32
+        #: recent state queries whose overlaps are kept (0 turns the cache off).
+        self.overlap_cache_size = OVERLAP_CACHE_SIZE
 
     # ------------------------------------------------------------------ storage
     @property
@@ -287,7 +323,8 @@ class FusionART(nn.Module):
                 overlap = norm_w = norm_w[:, None] if queries is not None else norm_w
             else:
                 xv = x if x.ndim == 3 else x[:, None]
-                overlap = self._overlap(xv, w)  # [G, M, N]
+                # [G, M, N]
+                overlap = self._state_overlap(xv, rows) if k == self.state_channel else self._overlap(xv, w)
                 if x.ndim == 2:
                     overlap = overlap[:, 0]
                 else:
@@ -303,6 +340,64 @@ class FusionART(nn.Module):
             shape = (w.shape[0], rows) if queries is None else (w.shape[0], queries, rows)
             T = torch.zeros(shape, dtype=w.dtype, device=w.device)
         return T, matches
+
+    def _state_overlap(self, x: torch.Tensor, rows: int) -> torch.Tensor:
+        """``|x_m ∧ w_j|`` ``[G, M, rows]`` on the state channel, reusing recent queries.
+
+        An agent presents the same state several times between two weight changes (to act
+        on it, to read ``Q(s, a)`` for its TD target, and to learn it) and :meth:`learn`
+        changes one row per network. So the overlaps of the last
+        :attr:`overlap_cache_size` queries are kept, per network: a network whose query
+        equals a kept one reads its row of overlaps; the others are computed. :meth:`learn`
+        recomputes the row it wrote in every kept entry; any other write to the weights
+        (their in-place version changes) drops the entries. The values are those of a fresh
+        computation: each is the same ``min``-then-``sum`` over one template.
+        """
+        w = getattr(self, f"weights_{self.state_channel}")
+        entries = [e for e in self._overlap_cache if e.w is w and e.version == w._version]
+        out = []
+        for m in range(x.shape[1]):
+            xm = x[:, m]
+            best, best_eq, best_n = None, None, 0
+            for e in entries:
+                eq = (e.x == xm).all(-1)
+                n = int(eq.sum())
+                if n > best_n:
+                    best, best_eq, best_n = e, eq, n
+            if best is None:
+                ov = self._overlap(xm[:, None], w[:, :rows])[:, 0]
+            else:
+                if best.ov.shape[1] < rows:  # new nodes since: extend every network's row
+                    extra = self._overlap(best.x[:, None], w[:, best.ov.shape[1]:rows])[:, 0]
+                    best.ov = torch.cat((best.ov, extra), 1)
+                ov = best.ov[:, :rows]
+                if best_n < xm.shape[0]:
+                    miss = (~best_eq).nonzero()[:, 0]
+                    ov = ov.clone()
+                    ov[miss] = self._overlap(xm[miss, None], w[miss, :rows])[:, 0]
+            if best is None or best_n < xm.shape[0]:
+                entries.insert(0, _OverlapEntry(w, xm.clone(), ov))
+                del entries[self.overlap_cache_size:]
+            out.append(ov)
+        self._overlap_cache = entries
+        return torch.stack(out, 1)
+
+    def _patch_overlaps(self, idx: torch.Tensor, row: torch.Tensor, version_before: int) -> None:
+        """After :meth:`learn` wrote ``row`` ``[G, D]`` at node ``idx`` ``[G]`` of the state
+        weights, recompute that node's overlap in every kept entry still current."""
+        w = getattr(self, f"weights_{self.state_channel}")
+        keep = []
+        for e in self._overlap_cache:
+            if e.w is not w or e.version != version_before:
+                continue
+            R = e.ov.shape[1]
+            col = self._overlap(e.x[:, None], row[:, None])[:, 0, 0]  # [G]
+            inside = idx < R
+            at = idx.clamp(max=R - 1)[:, None]
+            e.ov = e.ov.scatter(1, at, torch.where(inside, col, e.ov.gather(1, at)[:, 0])[:, None])
+            e.version = w._version
+            keep.append(e)
+        self._overlap_cache = keep
 
     def _valid_rows(self, rows: int, ndim: int, include_uncommitted: bool = True) -> torch.Tensor:
         j = torch.arange(rows, device=self.num_committed.device)
@@ -359,12 +454,12 @@ class FusionART(nn.Module):
         base, _ = self._terms(inputs, rows, need_match=False, skip=action_channel)
         wa = self.weights[action_channel][:, :rows]  # [G, N, A]
         scale = self.gamma[action_channel] / (self.alpha[action_channel] + self._norms(action_channel)[:, :rows, None])
+        # rows beyond n_g are masked on the [G, (M,) N] base: -inf + a finite term stays -inf.
+        base = base.masked_fill(~self._valid_rows(rows, base.ndim), float("-inf"))
         if base.ndim == 3:  # [G, M, N] -> [G, M, N, A]
             Ta = base[..., None] + (scale * wa)[:, None]
         else:
             Ta = base[..., None] + scale * wa
-        valid = self._valid_rows(rows, base.ndim)[..., None]
-        Ta = Ta.masked_fill(~valid, float("-inf"))
         if num_actions is not None and num_actions != wa.shape[-1]:
             raise ValueError(f"num_actions={num_actions} differs from the action channel's {wa.shape[-1]} dims")
         J = Ta.argmax(-2)  # [G, (M,) A]
@@ -376,6 +471,49 @@ class FusionART(nn.Module):
             n = self.num_committed.view(-1, *([1] * (J.ndim - 1)))
             q = torch.where(J >= n, torch.as_tensor(self.uncommitted_value, dtype=q.dtype, device=q.device), q)
         return q
+
+    # ------------------------------------------------------------------ search
+    def _tracked_search(self, T: torch.Tensor, m: list, n: torch.Tensor):
+        """The resonance search under match tracking: ``(stopped, J, overwrite)``, each ``[G]``.
+
+        The vigilance at a candidate depends on the candidates ranked before it, so the
+        candidates are taken in stable descending ``T`` order (equal ``T``: the lower index
+        first, like ``argmax`` in eq. 2) and scanned. Most searches stop within the first
+        few candidates, so only the first :attr:`search_prefix` are ranked (an exact
+        stable top-k); the networks that do not stop there are scanned again fully sorted.
+        """
+        rows = T.shape[1]
+        k = min(self.search_prefix, rows)
+        if k < rows:
+            Ts, order = _stable_topk(T, k)
+        else:
+            Ts, order = T.sort(dim=-1, descending=True, stable=True)
+        stopped, J, overwrite = self._tracked_scan(Ts, order, [mk.gather(1, order) for mk in m], n)
+        if k < rows and not bool(stopped.all()):
+            r = (~stopped).nonzero()[:, 0]
+            Ts, order = T[r].sort(dim=-1, descending=True, stable=True)
+            s_r, J_r, o_r = self._tracked_scan(Ts, order, [mk[r].gather(1, order) for mk in m], n[r])
+            stopped, J, overwrite = stopped.index_put((r,), s_r), J.index_put((r,), J_r), overwrite.index_put((r,), o_r)
+        return stopped, J, overwrite
+
+    def _tracked_scan(self, Ts: torch.Tensor, order: torch.Tensor, ms: list, n: torch.Tensor):
+        """Scan candidates ranked ``order`` (``T`` values ``Ts``, matches ``ms``) under match tracking."""
+        s = self.state_channel
+        ok = Ts > float("-inf")
+        for k, mk in enumerate(ms):
+            if k != s:
+                ok = ok & (mk >= self.rho[k])
+        raised = (ms[s] + self.match_tracking_step).clamp(max=1.0)
+        # vigilance at position i: baseline, raised by every earlier (rejected) candidate.
+        prev = torch.cat((torch.full_like(raised[:, :1], self.rho[s]), raised[:, :-1]), 1).cummax(1).values
+        accept = ok & (ms[s] >= torch.clamp(prev, min=self.rho[s]))
+        stop = accept
+        if self.overwrite_on_state_match:
+            perfect = (ms[s] >= 1.0 - 1e-6) & (order < n[:, None]) & (Ts > float("-inf"))
+            stop = accept | perfect
+        first = stop.int().argmax(1)  # 0 where nothing stops
+        at = first[:, None]
+        return stop.gather(1, at)[:, 0], order.gather(1, at)[:, 0], ~accept.gather(1, at)[:, 0]
 
     # ------------------------------------------------------------------ learning
     @torch.no_grad()
@@ -406,45 +544,33 @@ class FusionART(nn.Module):
         n = self.num_committed
         T = T.masked_fill(~self._valid_rows(rows, 2), float("-inf"))
         if self.match_tracking:
-            # the vigilance depends on the candidates ranked before: stable descending sort
-            # (equal T keeps the lower index first, like argmax in eq. 2), then a scan.
-            Ts, order = T.sort(dim=-1, descending=True, stable=True)
-            ms = [mk.gather(1, order) for mk in m]
+            stopped, J, overwrite = self._tracked_search(T, m, n)
+            found = stopped & mask
         else:
             # every test is local to a node: the first resonant candidate in T order is the
             # resonant node of highest T, so no sort is needed.
-            Ts, ms = T, m
-            order = torch.arange(rows, device=dev).expand(G, rows)
-        s = self.state_channel
-        ok = Ts > float("-inf")
-        for k, mk in enumerate(ms):
-            if k != s:
-                ok = ok & (mk >= self.rho[k])
-        if self.match_tracking:
-            raised = (ms[s] + self.match_tracking_step).clamp(max=1.0)
-            # vigilance at position i: baseline, raised by every earlier (rejected) candidate.
-            prev = torch.cat((torch.full_like(raised[:, :1], self.rho[s]), raised[:, :-1]), 1).cummax(1).values
-            state_ok = ms[s] >= torch.clamp(prev, min=self.rho[s])
-        else:
-            state_ok = ms[s] >= self.rho[s]
-        accept = ok & state_ok
-        stop = accept
-        if self.overwrite_on_state_match:
-            perfect = (ms[s] >= 1.0 - 1e-6) & (order < n[:, None]) & (Ts > float("-inf"))
-            stop = accept | perfect
-        if self.match_tracking:
-            first = stop.int().argmax(1)
-        else:
-            first = Ts.masked_fill(~stop, float("-inf")).argmax(1)
-        found = stop.gather(1, first[:, None])[:, 0] & mask
-        J = order.gather(1, first[:, None])[:, 0]
-        overwrite = ~accept.gather(1, first[:, None])[:, 0]  # stopped by the overwrite rule only
+            s = self.state_channel
+            ok = T > float("-inf")
+            for k, mk in enumerate(m):
+                if k != s:
+                    ok = ok & (mk >= self.rho[k])
+            accept = ok & (m[s] >= self.rho[s])
+            stop = accept
+            if self.overwrite_on_state_match:
+                j = torch.arange(rows, device=dev)
+                perfect = (m[s] >= 1.0 - 1e-6) & (j < n[:, None]) & (T > float("-inf"))
+                stop = accept | perfect
+            first = T.masked_fill(~stop, float("-inf")).argmax(1)
+            found = stop.gather(1, first[:, None])[:, 0] & mask
+            J = first
+            overwrite = ~accept.gather(1, first[:, None])[:, 0]  # stopped by the overwrite rule only
         new = found & (J == n)
         if self.max_nodes is not None and self.on_full == "error" and bool((new & (n >= self.max_nodes)).any()):
             raise RuntimeError(f"a network reached max_nodes={self.max_nodes} committed nodes and needs another; "
                                f"raise max_nodes or use on_full='skip'")
         idx = J.clamp(max=self.capacity - 1)
         for k, (x, w) in enumerate(zip(inputs, self.weights)):
+            version_before = w._version
             old = w.gather(1, idx[:, None, None].expand(-1, 1, w.shape[-1]))[:, 0]
             fuzzy = torch.minimum(x, old) if self.learning_rule[k] == "fuzzy_and" else x
             beta = torch.where(new, torch.ones((), dtype=w.dtype, device=w.device),
@@ -456,5 +582,7 @@ class FusionART(nn.Module):
             w.scatter_(1, idx[:, None, None].expand(-1, 1, w.shape[-1]), upd[:, None])
             norms.scatter_(1, idx[:, None], upd.sum(-1, keepdim=True))
             self._norm_cache[k] = ((w.data_ptr(), w._version, tuple(w.shape), w.device), norms)
+            if k == self.state_channel:
+                self._patch_overlaps(idx, upd, version_before)
         self.num_committed += new.long()
         return torch.where(found, J, -1)
