@@ -66,6 +66,26 @@ def test_resume_is_bit_exact(tmp_path):
     assert cols(tmp_path / "a" / "metrics.csv") == cols(tmp_path / "b" / "metrics.csv")
 
 
+def test_resume_after_a_hard_kill_logs_each_window_once(tmp_path):
+    """A run killed between checkpoints (no Ctrl-C, so no final checkpoint) has logged
+    windows past its last checkpoint; resuming logs them again exactly once."""
+    straight = Trainer(tiny(tmp_path, "learner=td_falcon", "trials=12", "checkpoint_every=6", name="a")).train()
+
+    def kill_at_ten(trainer, rows):
+        if int(trainer.recorder.completed().min()) >= 10:
+            raise RuntimeError("killed")
+
+    with pytest.raises(RuntimeError, match="killed"):
+        Trainer(tiny(tmp_path, "learner=td_falcon", "trials=12", "checkpoint_every=6", name="b"),
+                callbacks=[kill_at_ten]).train()
+    assert len((tmp_path / "b" / "metrics.csv").read_text().splitlines()) == 4  # windows 3, 6, 9 (checkpoint at 6)
+    resumed = Trainer(apply_overrides(ExperimentConfig(), [f"resume={tmp_path / 'b'}"])).train()
+    drop = ("wall_time_s", "agent_steps_per_s")
+    assert {k: v for k, v in resumed.items() if k not in drop} == {k: v for k, v in straight.items() if k not in drop}
+    trials = [line.split(",")[0] for line in (tmp_path / "b" / "metrics.csv").read_text().splitlines()[1:]]
+    assert trials == ["3", "6", "9", "12"]
+
+
 def test_csv_and_tensorboard_loggers(tmp_path):
     Trainer(tiny(tmp_path, "learner=random", "logging.loggers=csv,tensorboard")).train()
     scalars = tmp_path / "run" / "logs" / "scalars" / "train"

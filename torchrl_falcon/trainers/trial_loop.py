@@ -116,6 +116,8 @@ class Trainer:
             save_config(self.cfg, self.out / "config.json")
             (self.out / "metrics.csv").unlink(missing_ok=True)
         self._build()
+        if t.resume:
+            self._trim_metrics()
         bar = self._bar()
         previous = signal.signal(signal.SIGINT, self._on_sigint)
         interrupted = False
@@ -171,6 +173,22 @@ class Trainer:
 
         return tqdm(total=self.cfg.trainer.trials, initial=int(self.recorder.completed().min()),
                     desc=f"{self.cfg.learner} on {self.cfg.env}", unit="trial", mininterval=1.0)
+
+    def _trim_metrics(self) -> None:
+        """Drop the metrics.csv rows logged after the checkpoint being resumed.
+
+        A run killed without Ctrl-C (SIGKILL, a lost machine) has logged windows past its
+        last checkpoint; the resumed run logs them again, so the old copies go.
+        """
+        path = self.out / "metrics.csv"
+        if not path.exists():
+            return
+        with open(path, newline="") as f:
+            lines = f.read().splitlines(keepends=True)
+        keep = lines[: 1 + self.recorder._reported]
+        if len(keep) < len(lines):
+            with open(path, "w", newline="") as f:
+                f.writelines(keep)
 
     def _log(self, rows: list[dict]) -> None:
         path = self.out / "metrics.csv"
