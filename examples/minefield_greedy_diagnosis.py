@@ -8,6 +8,9 @@ counts, per vehicle-step:
   then a coin toss), and those where every allowed Q is exactly 0;
 * every mine hit: was the mine visible (the sonar on the chosen ray read 1, the next cell)?
   was a safe allowed move available? was the choice a tie?
+* every collision: did the vehicle's sonar show another vehicle at all (any of the 5
+  vehicle rays), on the ray it chose, or none (then its state could not tell it where the
+  other vehicle was)? was the choice a tie?
 
 It writes ``<run>/greedy_diagnosis.md`` (or ``--out``) and prints the table.
 
@@ -44,7 +47,7 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
     if not hasattr(policy, "q_values"):
         raise ValueError(f"{run}: learner {cfg.learner!r} has no q_values(); this diagnosis reads value learners")
     gen = torch.Generator().manual_seed(seed)
-    mine, success = OUTCOMES.index("mine"), OUTCOMES.index("success")
+    mine, success, collision = OUTCOMES.index("mine"), OUTCOMES.index("success"), OUTCOMES.index("collision")
     c: Counter = Counter()
     td = env.reset()
     ended = torch.zeros(env.batch_size[0], dtype=torch.long)
@@ -73,6 +76,13 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
             c["mine hits: a safe allowed move existed"] += int((hit & safe).sum())
             c["mine hits: in a tie"] += int((hit & tie).sum())
             c["mine hits: with every allowed Q 0"] += int((hit & zero).sum())
+            crash = (outcome == collision) & counted
+            seen = obs[..., 5:10]
+            c["collisions"] += int(crash.sum())
+            c["collisions: a vehicle on some vehicle sonar ray"] += int((crash & (seen > 0).any(-1)).sum())
+            c["collisions: a vehicle on the chosen ray"] += int((crash & (seen.gather(-1, pick[..., None])[..., 0] > 0)).sum())
+            c["collisions: no vehicle on any ray"] += int((crash & ~(seen > 0).any(-1)).sum())
+            c["collisions: in a tie"] += int((crash & tie).sum())
             c["successes"] += int(((outcome == success) & counted).sum())
             td = td["next"]
             done = td["done"][..., 0]
@@ -89,8 +99,10 @@ def table(run: str | Path, c: Counter) -> str:
     for key, value in c.items():
         if key == "trials":
             continue
-        base = c["mine hits"] if key.startswith("mine hits:") else c["vehicle-steps"]
-        share = f"{value / base:.1%}" if key not in ("vehicle-steps", "mine hits", "successes") and base else ""
+        base = c["mine hits"] if key.startswith("mine hits:") else \
+            c["collisions"] if key.startswith("collisions:") else c["vehicle-steps"]
+        share = f"{value / base:.1%}" if key not in ("vehicle-steps", "mine hits", "collisions", "successes") \
+            and base else ""
         lines.append(f"| {key} | {value} | {share} |")
     return "\n".join(lines) + "\n"
 
