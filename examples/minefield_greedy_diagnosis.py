@@ -8,6 +8,7 @@ counts, per vehicle-step:
   then a coin toss), and those where every allowed Q is exactly 0;
 * every mine hit: was the mine visible (the sonar on the chosen ray read 1, the next cell)?
   was a safe allowed move available? was the choice a tie?
+* every time-out: how far from the target did the vehicle end (Chebyshev distance)?
 * every collision: did the vehicle's sonar show another vehicle at all (any of the 5
   vehicle rays), on the ray it chose, or none (then its state could not tell it where the
   other vehicle was)? was the choice a tie?
@@ -48,6 +49,7 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
         raise ValueError(f"{run}: learner {cfg.learner!r} has no q_values(); this diagnosis reads value learners")
     gen = torch.Generator().manual_seed(seed)
     mine, success, collision = OUTCOMES.index("mine"), OUTCOMES.index("success"), OUTCOMES.index("collision")
+    timeout = OUTCOMES.index("timeout")
     c: Counter = Counter()
     td = env.reset()
     ended = torch.zeros(env.batch_size[0], dtype=torch.long)
@@ -83,6 +85,12 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
             c["collisions: a vehicle on the chosen ray"] += int((crash & (seen.gather(-1, pick[..., None])[..., 0] > 0)).sum())
             c["collisions: no vehicle on any ray"] += int((crash & ~(seen > 0).any(-1)).sum())
             c["collisions: in a tie"] += int((crash & tie).sum())
+            late = (outcome == timeout) & counted
+            dist = (env._pos - env._target[:, None]).abs().amax(-1)  # [B, K], after the move
+            c["time-outs"] += int(late.sum())
+            c["time-outs: ended next to the target (distance 1)"] += int((late & (dist == 1)).sum())
+            c["time-outs: ended at distance 2"] += int((late & (dist == 2)).sum())
+            c["time-outs: ended farther"] += int((late & (dist > 2)).sum())
             c["successes"] += int(((outcome == success) & counted).sum())
             td = td["next"]
             done = td["done"][..., 0]
@@ -100,8 +108,10 @@ def table(run: str | Path, c: Counter) -> str:
         if key == "trials":
             continue
         base = c["mine hits"] if key.startswith("mine hits:") else \
-            c["collisions"] if key.startswith("collisions:") else c["vehicle-steps"]
-        share = f"{value / base:.1%}" if key not in ("vehicle-steps", "mine hits", "collisions", "successes") \
+            c["collisions"] if key.startswith("collisions:") else \
+            c["time-outs"] if key.startswith("time-outs:") else c["vehicle-steps"]
+        share = f"{value / base:.1%}" if key not in ("vehicle-steps", "mine hits", "collisions", "time-outs",
+                                                      "successes") \
             and base else ""
         lines.append(f"| {key} | {value} | {share} |")
     return "\n".join(lines) + "\n"
