@@ -8,7 +8,8 @@ counts, per vehicle-step:
   then a coin toss), and those where every allowed Q is exactly 0;
 * every mine hit: was the mine visible (the sonar on the chosen ray read 1, the next cell)?
   was a safe allowed move available? was the choice a tie?
-* every time-out: how far from the target did the vehicle end (Chebyshev distance)?
+* every time-out: how far from the target did the vehicle end (Chebyshev distance), and,
+  next to it, was the target behind the vehicle's final heading?
 * every collision: did the vehicle's sonar show another vehicle at all (any of the 5
   vehicle rays), on the ray it chose, or none (then its state could not tell it where the
   other vehicle was)? was the choice a tie?
@@ -89,6 +90,10 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
             dist = (env._pos - env._target[:, None]).abs().amax(-1)  # [B, K], after the move
             c["time-outs"] += int(late.sum())
             c["time-outs: ended next to the target (distance 1)"] += int((late & (dist == 1)).sum())
+            bearing = td["next", "agents", "observation"][..., 10:18].argmax(-1)  # 0 ahead, 4 behind
+            behind = (bearing >= 3) & (bearing <= 5)
+            c["time-outs: ended next to the target, the target behind (bearing 135-225°)"] += \
+                int((late & (dist == 1) & behind).sum())
             c["time-outs: ended at distance 2"] += int((late & (dist == 2)).sum())
             c["time-outs: ended farther"] += int((late & (dist > 2)).sum())
             c["successes"] += int(((outcome == success) & counted).sum())
