@@ -498,22 +498,33 @@ class FusionART(nn.Module):
 
     def _tracked_scan(self, Ts: torch.Tensor, order: torch.Tensor, ms: list, n: torch.Tensor):
         """Scan candidates ranked ``order`` (``T`` values ``Ts``, matches ``ms``) under match tracking."""
+        accept, stop = self._resonance_tests(Ts, order, ms, n)
+        first = stop.int().argmax(1)  # 0 where nothing stops
+        at = first[:, None]
+        return stop.gather(1, at)[:, 0], order.gather(1, at)[:, 0], ~accept.gather(1, at)[:, 0]
+
+    def _resonance_tests(self, Ts: torch.Tensor, order: torch.Tensor, ms: list, n: torch.Tensor):
+        """``(accept, stop)`` per candidate ``[G, R]``: the vigilance tests (eq. 4) of candidates
+        ``order`` (choice ``Ts``, matches ``ms``); under match tracking the state vigilance at a
+        position is raised by every candidate ranked before it, so ``order`` must be the
+        stable descending ``T`` order then. ``stop`` adds the overwrite rule's stops."""
         s = self.state_channel
         ok = Ts > float("-inf")
         for k, mk in enumerate(ms):
             if k != s:
                 ok = ok & (mk >= self.rho[k])
-        raised = (ms[s] + self.match_tracking_step).clamp(max=1.0)
-        # vigilance at position i: baseline, raised by every earlier (rejected) candidate.
-        prev = torch.cat((torch.full_like(raised[:, :1], self.rho[s]), raised[:, :-1]), 1).cummax(1).values
-        accept = ok & (ms[s] >= torch.clamp(prev, min=self.rho[s]))
+        if self.match_tracking:
+            raised = (ms[s] + self.match_tracking_step).clamp(max=1.0)
+            # vigilance at position i: baseline, raised by every earlier (rejected) candidate.
+            prev = torch.cat((torch.full_like(raised[:, :1], self.rho[s]), raised[:, :-1]), 1).cummax(1).values
+            accept = ok & (ms[s] >= torch.clamp(prev, min=self.rho[s]))
+        else:
+            accept = ok & (ms[s] >= self.rho[s])
         stop = accept
         if self.overwrite_on_state_match:
             perfect = (ms[s] >= 1.0 - 1e-6) & (order < n[:, None]) & (Ts > float("-inf"))
             stop = accept | perfect
-        first = stop.int().argmax(1)  # 0 where nothing stops
-        at = first[:, None]
-        return stop.gather(1, at)[:, 0], order.gather(1, at)[:, 0], ~accept.gather(1, at)[:, 0]
+        return accept, stop
 
     # ------------------------------------------------------------------ learning
     @torch.no_grad()
@@ -549,17 +560,7 @@ class FusionART(nn.Module):
         else:
             # every test is local to a node: the first resonant candidate in T order is the
             # resonant node of highest T, so no sort is needed.
-            s = self.state_channel
-            ok = T > float("-inf")
-            for k, mk in enumerate(m):
-                if k != s:
-                    ok = ok & (mk >= self.rho[k])
-            accept = ok & (m[s] >= self.rho[s])
-            stop = accept
-            if self.overwrite_on_state_match:
-                j = torch.arange(rows, device=dev)
-                perfect = (m[s] >= 1.0 - 1e-6) & (j < n[:, None]) & (T > float("-inf"))
-                stop = accept | perfect
+            accept, stop = self._resonance_tests(T, torch.arange(rows, device=dev).expand(G, rows), m, n)
             first = T.masked_fill(~stop, float("-inf")).argmax(1)
             found = stop.gather(1, first[:, None])[:, 0] & mask
             J = first

@@ -123,6 +123,11 @@ class TrialRecorder:
             rows.append(row)
         return rows
 
+    @property
+    def reported(self) -> int:
+        """How many windows :meth:`new_windows` has handed out (and the trainer has logged)."""
+        return self._reported
+
     def new_windows(self) -> list[dict[str, float]]:
         """Windows completed since the last call."""
         rows = self.windows(self._reported)

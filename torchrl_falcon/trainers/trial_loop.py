@@ -185,7 +185,7 @@ class Trainer:
             return
         with open(path, newline="") as f:
             lines = f.read().splitlines(keepends=True)
-        keep = lines[: 1 + self.recorder._reported]
+        keep = lines[: 1 + self.recorder.reported]
         if len(keep) < len(lines):
             with open(path, "w", newline="") as f:
                 f.writelines(keep)
