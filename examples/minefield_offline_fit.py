@@ -496,6 +496,9 @@ def parse() -> Args:
     a = p.parse_args()
     kw = {name: getattr(a, name) for name in ("fields", "steps", "epochs", "full_batch_steps", "batch", "hidden",
                                               "probe_states", "eval_trials", "seed")}
+    for name, value in kw.items():
+        if name != "seed" and value < 1:
+            p.error(f"--{name.replace('_', '-')}={value} must be an int >= 1")
     if a.tiny:
         kw.update(fields=20, steps=40, epochs=1, full_batch_steps=10, probe_states=50, eval_trials=40)
     out = a.out or (tempfile.mkdtemp(prefix="offline_fit_") if a.tiny else d.out)
