@@ -114,6 +114,22 @@ def test_no_capture_with_one_free_neighbour():
     assert env._prey[0].tolist() == [2, 2] and out["outcome"].item() == ACTIVE
 
 
+def test_capture_neighbours_option():
+    """``capture_neighbours=n``: n predators next to the prey are a capture; n - 1 are not."""
+    two = [[2, 3], [4, 3], [0, 0]]  # N and S of the prey at (3, 3), one far away
+    for n, expected in ((2, SUCCESS), (3, ACTIVE)):
+        env = PursuitEnv(num_predators=3, size=7, prey_policy="stationary", capture_neighbours=n)
+        out = step(env, layout(env, two, [3, 3]), [STAY, STAY, STAY])
+        assert out["outcome"].item() == expected
+        assert (out["agents", "reward"] == 1.0).all() == (expected == SUCCESS)
+    # the default is the paper's: 7 of 8 neighbours held is no capture
+    env = PursuitEnv(num_predators=8, size=7, prey_policy="stationary")
+    assert env.capture_neighbours == 8
+    env = PursuitEnv(num_predators=8, size=7, prey_policy="stationary", capture_neighbours=7)
+    out = step(env, layout(env, RING, [3, 3]), [STAY] + CLOSE_IN[1:])
+    assert out["outcome"].item() == SUCCESS
+
+
 @pytest.mark.parametrize("state", STATES)
 def test_collision_fails_the_team(state):
     env = PursuitEnv(num_predators=3, size=7, state=state, prey_policy="stationary")
@@ -407,6 +423,10 @@ def test_bad_action_raises(action, match):
     (dict(other_bearings=0), "other_bearings"),
     (dict(swap_collision="yes"), "swap_collision"),
     (dict(vacated_prey_cell="open"), "vacated_prey_cell"),
+    (dict(capture_neighbours=0), "capture_neighbours"),
+    (dict(num_predators=3, capture_neighbours=4), "capture_neighbours"),
+    (dict(capture_neighbours=9), "capture_neighbours"),
+    (dict(capture_neighbours=2.0), "capture_neighbours"),
     (dict(batch_size=[2, 3]), "batch_size"),
 ])
 def test_bad_options_raise(kwargs, name):

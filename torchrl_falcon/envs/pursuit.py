@@ -41,7 +41,10 @@ class PursuitEnv(BatchedGridEnv):
 
     * **success** when the prey is surrounded: all 8 of its neighbour cells hold a
       predator, so it cannot move. A prey on an edge cell has already escaped (below),
-      so the walls never help; with ``K < 8`` success is impossible;
+      so the walls never help; with ``K < 8`` success is impossible. ``capture_neighbours=n``
+      (default 8, the paper) relaxes this to "at least ``n`` of the 8 neighbour cells hold
+      a predator", which defines a capture for smaller teams (``n <= K``; with ``n < 8`` the
+      prey is caught while it could still move: a changed rule, not the paper's);
     * **collision** when two predators share a cell after a move (and, with
       ``swap_collision=True``, when two swap cells);
     * **escape** when the prey stands on any edge cell of the field;
@@ -130,6 +133,9 @@ class PursuitEnv(BatchedGridEnv):
         swap_collision: also fail predators that swap cells (default False).
         vacated_prey_cell: with simultaneous moves, whether a predator may enter the cell
             the prey leaves in the same step: ``"blocked"`` (default) or ``"free"``.
+        capture_neighbours: how many of the prey's 8 neighbour cells must hold a predator
+            for a capture: an int in ``[1, min(8, num_predators)]``, or None (default: 8,
+            the paper's "completely surrounded").
         batch_size: ``[B]``, the number of independent fields.
         device: torch device of every tensor.
         seed: seeds the layout, prey and ``rand_action`` generators (None: at random).
@@ -159,6 +165,7 @@ class PursuitEnv(BatchedGridEnv):
         other_bearings: int | None = None,
         swap_collision: bool = False,
         vacated_prey_cell: Literal["blocked", "free"] = "blocked",
+        capture_neighbours: int | None = None,
         batch_size: int | tuple[int] | list[int] | torch.Size = (1,),
         device: str | torch.device | None = "cpu",
         seed: int | None = None,
@@ -186,6 +193,11 @@ class PursuitEnv(BatchedGridEnv):
                                            or not 1 <= other_bearings <= num_predators - 1):
             raise ValueError(f"other_bearings={other_bearings!r} must be None or an int in "
                              f"[1, num_predators-1={num_predators - 1}]")
+        if capture_neighbours is not None and (
+                isinstance(capture_neighbours, bool) or not isinstance(capture_neighbours, int)
+                or not 1 <= capture_neighbours <= min(8, num_predators)):
+            raise ValueError(f"capture_neighbours={capture_neighbours!r} must be None (all 8) or an int in "
+                             f"[1, min(8, num_predators)={min(8, num_predators)}]")
         if not isinstance(swap_collision, bool):
             raise ValueError(f"swap_collision={swap_collision!r} must be a bool")
         if isinstance(prey_policy, str):
@@ -203,6 +215,7 @@ class PursuitEnv(BatchedGridEnv):
         self.prey_policy, self.move_order, self.swap_collision = prey_policy, move_order, swap_collision
         self.prey_start, self.predator_start, self.bearing_rule = prey_start, predator_start, bearing_rule
         self.cat_position, self.vacated_prey_cell = cat_position, vacated_prey_cell
+        self.capture_neighbours = 8 if capture_neighbours is None else capture_neighbours
         # the prey's cell blocks a predator for sure unless it may be left in the same step
         self._follow_prey = move_order == "simultaneous" and vacated_prey_cell == "free"
         self.other_bearings = num_predators - 1 if other_bearings is None else other_bearings
@@ -352,7 +365,7 @@ class PursuitEnv(BatchedGridEnv):
             swap = (flat[:, :, None] == before[:, None, :]) & (before[:, :, None] == flat[:, None, :]) & ~eye
             crash |= swap.flatten(1).any(-1)
         escaped = ((self._prey == 0) | (self._prey == S - 1)).any(-1)
-        captured = (occ.gather(1, board.around(self._prey)[:, :STAY]) > 0).all(-1)
+        captured = (occ.gather(1, board.around(self._prey)[:, :STAY]) > 0).sum(-1) >= self.capture_neighbours
         outcome = torch.where(crash, COLLISION, torch.where(
             escaped, ESCAPE, torch.where(captured, SUCCESS, torch.where(self._t >= self.max_steps, TIMEOUT, ACTIVE))))
         self._outcome = torch.where(alive, outcome, self._outcome)

@@ -73,6 +73,7 @@ class PursuitConfig:
     other_bearings: int | None = None
     swap_collision: bool = False
     vacated_prey_cell: str = "blocked"
+    capture_neighbours: int | None = None
 
 
 @dataclass
