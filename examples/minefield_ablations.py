@@ -59,12 +59,19 @@ ROWS = [
     ("paper+rho_reward=0.9", "paper", ["learner.rho=0.5,0.2,0.9"], "reward vigilance 0.9 instead of 0.5"),
     ("lab+td_rho_reward=0.9", "lab", ["learner.reward_as_target=false", "learner.rho=0.2,0.2,0.9"],
      "the TD target (γ 0.5) with reward vigilance 0.9 (two switches: `learner.params=vigilant`, its Figs. 3-5 run)"),
+    ("paper+rho_reward=0.9+replace", "paper", ["learner.rho=0.5,0.2,0.9", "learner.value_learning=replace"],
+     "reward vigilance 0.9 and a node stores Q_new (two switches; they fix the pursuit learner, see "
+     "docs/results/pursuit/README.md)"),
+    ("lab+td_rho_reward=0.9+replace", "lab", ["learner.reward_as_target=false", "learner.rho=0.2,0.2,0.9",
+                                              "learner.value_learning=replace"],
+     "the vigilant set with a node storing Q_new (three switches)"),
 ]
 
 #: the order the rows are run in (most telling first); the table keeps the order of ROWS.
 RUN_ORDER = ["lab+heading=target", "lab+sequential", "lab+octant", "lab+lab_env", "lab+paper_exploration",
              "paper+rho_reward=0.9", "paper+reward_as_target", "lab+target_range", "lab+sonar_boundary",
-             "paper+match_tracking", "paper+heading=target"]
+             "paper+match_tracking", "paper+heading=target", "paper+rho_reward=0.9+replace",
+             "lab+td_rho_reward=0.9+replace"]
 
 #: rows whose run lives elsewhere (a longer run of the same config, started by its own
 #: command): never started here, read where it got to.
