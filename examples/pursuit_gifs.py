@@ -75,7 +75,9 @@ def play(run: str | Path, out: str | Path, trials: int = 10, fps: float = 3.0, c
     total = sum(counts.values())
     lines = [f"# Greedy play of `{run.name}` ({total} trials: {trials} per field × {B} fields)", "",
              f"Run: `{run}`; learner `{cfg.learner}`, state `{cfg.env_options.state}`, "
-             f"{cfg.env_options.num_predators} predators, {cfg.env_options.size}×{cfg.env_options.size}. "
+             f"{cfg.env_options.num_predators} predators, {cfg.env_options.size}×{cfg.env_options.size}, prey "
+             f"`{cfg.env_options.prey_policy}`, move order `{cfg.env_options.move_order}`, capture needs "
+             f"{cfg.env_options.capture_neighbours or 8} neighbours held. "
              f"Command: `python examples/pursuit_gifs.py {run} --trials {trials}`.", "",
              "| outcome | trials | share | GIF |", "|---|---:|---:|---|"]
     for code in OUTCOMES[1:]:
