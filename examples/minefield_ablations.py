@@ -183,7 +183,9 @@ def write_table(args: Args, rows, summaries, results: Path) -> None:
              "", "| row | change | success | Δ | normalized steps | mine | collision | time-out | nodes/agent | note |",
              "|---|---|---|---:|---|---:|---:|---:|---|---|"]
     for (name, base, change, what), s in zip(rows, summaries):
-        delta = s["success"] - base_success[base] if base in base_success and name != base else None
+        # a row stopped early is not compared with its base at the table's trial
+        delta = s["success"] - base_success[base] if base in base_success and name != base \
+            and "partial" not in s else None
         lines.append(f"| {name} | {what}{' (`' + ' '.join(change) + '`)' if change else ''} | "
                      f"{s['success']:.3f} ± {s['success_std']:.3f} | {'' if delta is None else f'{delta:+.3f}'} | "
                      f"{s['normalized_steps']:.2f} ± {s['normalized_steps_std']:.2f} | {s['mine']:.3f} | "
