@@ -108,6 +108,12 @@ def first_trial_at(run: Path, level: float = 0.95) -> int | None:
     return next((int(t) for t, s in zip(d["trial"], d["success"]) if s >= level), None)
 
 
+def steps_cell(summ: dict) -> str:
+    """Mean ± std steps to capture, or – when no window trial was a capture (NaN)."""
+    steps = summ.get("steps")
+    return "–" if steps is None or steps != steps else f"{steps:.2f} ± {summ['steps_std']:.2f}"
+
+
 def write_table(args: Args, states, summaries, results: Path) -> None:
     cols = ["success", "success_std", "steps", "steps_std", "collision", "escape", "timeout", "nodes", "nodes_std",
             "wall_time_s", "agent_steps_per_s"]
@@ -118,7 +124,8 @@ def write_table(args: Args, states, summaries, results: Path) -> None:
         for s, summ, r in zip(states, summaries, reach):
             w.writerow([s, *[summ.get(c) for c in cols], r])
     lines = [f"# Figs. 12-14: 8 TD-FALCON predators, 16×16 pursuit ({args.trials} trials, {args.seeds} seeds)", "",
-             f"Last {args.window}-trial window, mean ± std over seeds; steps are those of captures. "
+             f"Last {args.window}-trial window, mean ± std over seeds; steps are those of captures (– when there were "
+             "none). "
              "Command: `python examples/pursuit_figs12_14.py`" + (f" {' '.join(args.extra)}" if args.extra else "")
              + ".", "",
              "| state | success | steps to capture | collision | escape | time-out | nodes/agent | 95% reached at "
@@ -126,7 +133,7 @@ def write_table(args: Args, states, summaries, results: Path) -> None:
              "|---|---|---|---:|---:|---:|---|---:|---:|---:|---|---|"]
     for s, summ, r in zip(states, summaries, reach):
         lines.append(f"| {s} | {summ['success']:.3f} ± {summ['success_std']:.3f} | "
-                     f"{summ['steps']:.2f} ± {summ['steps_std']:.2f} | {summ['collision']:.3f} | "
+                     f"{steps_cell(summ)} | {summ['collision']:.3f} | "
                      f"{summ['escape']:.3f} | {summ['timeout']:.3f} | {summ['nodes']:.0f} ± {summ['nodes_std']:.0f} | "
                      f"{'never' if r is None else r} | {summ['wall_time_s']:.0f} | "
                      f"{summ['agent_steps_per_s']:,.0f} | {PAPER[s]} | "
