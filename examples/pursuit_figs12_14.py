@@ -34,13 +34,12 @@ from __future__ import annotations
 import argparse
 import csv
 import hashlib
-import json
 import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from torchrl_falcon.trainers.sweep import run_many
+from torchrl_falcon.trainers.sweep import run_many, summary_on_disk
 
 ROOT = Path(__file__).resolve().parents[1]
 STATES = ("non_cooperative", "all_bearing", "cat")
@@ -82,22 +81,13 @@ def main(args: Args) -> None:
     states = list(args.states)
     if args.report_only:
         states = [s for s in states if (run_dir(args, s) / "metrics.csv").exists()]
-        summaries = [on_disk(run_dir(args, s)) for s in states]
+        summaries = [summary_on_disk(run_dir(args, s)) for s in states]
     else:
         summaries = run_many([overrides(args, s) for s in states], jobs=args.jobs)
     results = Path(args.results)
     results.mkdir(parents=True, exist_ok=True)
     write_table(args, states, summaries, results)
     write_figures(args, states, results)
-
-
-def on_disk(run: Path) -> dict:
-    from torchrl_falcon.trainers.plots import read_metrics
-
-    if (run / "summary.json").exists():
-        return json.loads((run / "summary.json").read_text())
-    last = {k: v[-1] for k, v in read_metrics(run).items()}
-    return dict(last, wall_time_s=last["wall_time"], partial=int(last["trial"]))
 
 
 def first_trial_at(run: Path, level: float = 0.95) -> int | None:

@@ -29,13 +29,12 @@ from __future__ import annotations
 import argparse
 import csv
 import hashlib
-import json
 import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from torchrl_falcon.trainers.sweep import run_many
+from torchrl_falcon.trainers.sweep import run_many, summary_on_disk
 
 ROOT = Path(__file__).resolve().parents[1]
 LEARNERS = ("td_falcon", "rprop")
@@ -74,20 +73,11 @@ def overrides(args: Args, learner: str) -> list[str]:
             f"out={run_dir(args, learner)}", *args.extra]
 
 
-def on_disk(run: Path) -> dict:
-    from torchrl_falcon.trainers.plots import read_metrics
-
-    if (run / "summary.json").exists():
-        return json.loads((run / "summary.json").read_text())
-    last = {k: v[-1] for k, v in read_metrics(run).items()}
-    return dict(last, wall_time_s=last["wall_time"], partial=int(last["trial"]))
-
-
 def main(args: Args) -> None:
     learners = list(LEARNERS)
     if args.report_only:
         learners = [x for x in learners if (run_dir(args, x) / "metrics.csv").exists()]
-        summaries = [on_disk(run_dir(args, x)) for x in learners]
+        summaries = [summary_on_disk(run_dir(args, x)) for x in learners]
     else:
         summaries = run_many([overrides(args, x) for x in learners], jobs=args.jobs)
     results = Path(args.results)

@@ -29,13 +29,12 @@ from __future__ import annotations
 import argparse
 import csv
 import hashlib
-import json
 import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from torchrl_falcon.trainers.sweep import run_many
+from torchrl_falcon.trainers.sweep import run_many, summary_on_disk
 
 ROOT = Path(__file__).resolve().parents[1]
 PREYS = ("escape", "random", "stationary")
@@ -77,20 +76,11 @@ def overrides(args: Args, learner: str, k: int, size: int) -> list[str]:
             "logging.figures=false", f"out={run_dir(args, learner, k, size)}", *args.extra]
 
 
-def on_disk(run: Path) -> dict:
-    from torchrl_falcon.trainers.plots import read_metrics
-
-    if (run / "summary.json").exists():
-        return json.loads((run / "summary.json").read_text())
-    last = {k: v[-1] for k, v in read_metrics(run).items()}
-    return dict(last, wall_time_s=last["wall_time"], partial=int(last["trial"]))
-
-
 def main(args: Args) -> None:
     jobs = [(x, k, s) for (k, s) in args.cells() for x in LEARNERS]
     if args.report_only:
         jobs = [j for j in jobs if (run_dir(args, *j) / "metrics.csv").exists()]
-        summaries = [on_disk(run_dir(args, *j)) for j in jobs]
+        summaries = [summary_on_disk(run_dir(args, *j)) for j in jobs]
     else:
         summaries = run_many([overrides(args, *j) for j in jobs], jobs=args.jobs)
     results = Path(args.results)

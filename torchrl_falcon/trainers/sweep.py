@@ -63,3 +63,26 @@ def run_many(runs: Sequence[Sequence[str]], jobs: int = 1, verbose: bool = True)
         return [run_one(items, verbose) for items in runs]
     with mp.get_context("spawn").Pool(min(jobs, len(runs))) as pool:
         return pool.map(functools.partial(run_one, verbose=verbose), [list(r) for r in runs], chunksize=1)
+
+
+def summary_on_disk(run: str | Path) -> dict:
+    """The summary of the run folder ``run``: its ``summary.json`` when it finished, else its
+    last metrics window with ``partial`` (the trial it reached) and ``wall_time_s`` added.
+
+    Examples:
+        >>> import tempfile
+        >>> out = tempfile.mkdtemp()
+        >>> _ = run_one(["learner=random", "trials=2", "seeds=2", "window=1", "progress=false",
+        ...              "logging.figures=false", f"out={out}/a"], verbose=False)
+        >>> summary_on_disk(f"{out}/a")["trials"]
+        2
+    """
+    from .plots import read_metrics
+
+    run = Path(run)
+    if (run / "summary.json").exists():
+        return json.loads((run / "summary.json").read_text())
+    if not (run / "metrics.csv").exists():
+        raise FileNotFoundError(f"{run} holds neither summary.json nor metrics.csv")
+    last = {k: v[-1] for k, v in read_metrics(run).items()}
+    return dict(last, wall_time_s=last["wall_time"], partial=int(last["trial"]))
