@@ -1,0 +1,88 @@
+"""What the trained TD-FALCON networks of run folders hold: how many actions share a state template.
+
+Loads each run's learner from its checkpoint and, per agent network, groups the committed
+nodes by their state template (rounded to 1e-3). It reports, averaged over the networks:
+nodes, distinct state templates, and templates held by nodes of more than one action. A
+network that can tell actions apart in a state needs several nodes on that state's
+template; one node per template means the Q of the other actions in that state is read
+from other nodes (other states).
+
+Writes ``--out`` (default ``docs/results/node_census.md``) and prints the table.
+
+Usage::
+
+    python examples/falcon_node_census.py runs/minefield_figs3_5/lab_immediate_1av runs/pursuit_figs12_14/cat
+    python examples/falcon_node_census.py --tiny
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def census(run: str | Path) -> dict:
+    from torchrl_falcon.trainers.config import read_config
+    from torchrl_falcon.trainers.trial_loop import Trainer
+
+    run = Path(run)
+    cfg = read_config(run / "config.json")
+    if cfg.learner != "td_falcon":
+        raise ValueError(f"{run} is a {cfg.learner!r} run; the census reads TD-FALCON networks")
+    if not (run / "checkpoint").exists():
+        raise FileNotFoundError(f"{run} has no checkpoint/ to load the networks from")
+    cfg.trainer.resume = cfg.trainer.out = str(run)
+    trainer = Trainer(cfg)
+    trainer._build()  # the learner, loaded from the checkpoint
+    net = trainer.learner.policy.net
+    states, actions, counts = net.weights_0, net.weights_1, net.num_committed
+    G = states.shape[0]
+    nodes = templates = shared = 0
+    for g in range(G):
+        k = int(counts[g])
+        held: dict[tuple, set] = {}
+        for i in range(k):
+            key = tuple((states[g, i] * 1000).round().int().tolist())
+            held.setdefault(key, set()).add(int(actions[g, i].argmax()))
+        nodes, templates = nodes + k, templates + len(held)
+        shared += sum(len(a) > 1 for a in held.values())
+    return dict(run=str(run), env=cfg.env, params=cfg.learner_options.params, nodes=nodes / G,
+                templates=templates / G, shared=shared / G, networks=G)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="*", help="TD-FALCON run folders with a checkpoint")
+    parser.add_argument("--out", default=str(ROOT / "docs" / "results" / "node_census.md"))
+    parser.add_argument("--tiny", action="store_true", help="train a tiny run in a temp dir, then count it")
+    a = parser.parse_args()
+    if a.tiny:
+        from torchrl_falcon.trainers.sweep import run_one
+
+        tmp = Path(tempfile.mkdtemp(prefix="node_census_"))
+        run_one(["learner.params=lab", "agents=2", "trials=4", "seeds=2", "window=2", "progress=false",
+                 "logging.figures=false", f"out={tmp / 'run'}"], verbose=False)
+        a.runs, a.out = [str(tmp / "run")], str(tmp / "node_census.md")
+    if not a.runs:
+        parser.error("give run folders, or --tiny")
+    rows = [census(r) for r in a.runs]
+    lines = ["# TD-FALCON node census: how many actions share a state template", "",
+             "Per agent network, averaged over the networks of each run: committed nodes, distinct state "
+             "templates (rounded to 1e-3), and templates held by nodes of more than one action. Command: "
+             f"`python examples/falcon_node_census.py {' '.join(a.runs)}`.", "",
+             "| run | env | parameter set | networks | nodes | distinct state templates | templates with > 1 action |",
+             "|---|---|---|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| `{r['run']}` | {r['env']} | {r['params']} | {r['networks']} | {r['nodes']:.1f} | "
+                     f"{r['templates']:.1f} | {r['shared']:.1f} |")
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.out).write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    main()
