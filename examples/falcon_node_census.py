@@ -25,18 +25,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def census(run: str | Path) -> dict:
-    from torchrl_falcon.trainers.config import read_config
     from torchrl_falcon.trainers.trial_loop import Trainer
 
     run = Path(run)
-    cfg = read_config(run / "config.json")
+    trainer = Trainer.from_run(run)  # the learner, loaded from the checkpoint
+    cfg = trainer.cfg
     if cfg.learner != "td_falcon":
         raise ValueError(f"{run} is a {cfg.learner!r} run; the census reads TD-FALCON networks")
-    if not (run / "checkpoint").exists():
-        raise FileNotFoundError(f"{run} has no checkpoint/ to load the networks from")
-    cfg.trainer.resume = cfg.trainer.out = str(run)
-    trainer = Trainer(cfg)
-    trainer._build()  # the learner, loaded from the checkpoint
     net = trainer.learner.policy.net
     states, actions, counts = net.weights_0, net.weights_1, net.num_committed
     G = states.shape[0]

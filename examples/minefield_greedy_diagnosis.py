@@ -35,16 +35,13 @@ from torchrl_falcon.envs.minefield import OUTCOMES
 
 
 def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
-    from torchrl_falcon.trainers.config import read_config
     from torchrl_falcon.trainers.trial_loop import Trainer
 
     run = Path(run)
-    cfg = read_config(run / "config.json")
+    trainer = Trainer.from_run(run)  # the env and the learner, loaded from the checkpoint
+    cfg = trainer.cfg
     if cfg.env != "minefield":
         raise ValueError(f"{run} is a {cfg.env!r} run; this diagnosis reads minefield runs")
-    cfg.trainer.resume = cfg.trainer.out = str(run)
-    trainer = Trainer(cfg)
-    trainer._build()  # the env and the learner, loaded from the checkpoint
     env, policy = trainer.env, trainer.learner.policy
     if not hasattr(policy, "q_values"):
         raise ValueError(f"{run}: learner {cfg.learner!r} has no q_values(); this diagnosis reads value learners")

@@ -37,18 +37,13 @@ def play(run: str | Path, out: str | Path, trials: int = 10, fps: float = 3.0, c
 
     from torchrl_falcon.envs._grid import write_gif
     from torchrl_falcon.envs.pursuit import OUTCOMES, SUCCESS
-    from torchrl_falcon.trainers.config import read_config
     from torchrl_falcon.trainers.trial_loop import Trainer
 
     run, out = Path(run), Path(out)
-    cfg = read_config(run / "config.json")
+    trainer = Trainer.from_run(run)  # the env and the learner, loaded from the checkpoint
+    cfg = trainer.cfg
     if cfg.env != "pursuit":
         raise ValueError(f"{run} is a {cfg.env!r} run; this script plays pursuit runs")
-    if not (run / "checkpoint").exists():
-        raise FileNotFoundError(f"{run} has no checkpoint/ to load the trained learner from")
-    cfg.trainer.resume = cfg.trainer.out = str(run)
-    trainer = Trainer(cfg)
-    trainer._build()  # the env and the learner, loaded from the checkpoint
     env, policy = trainer.env, trainer.learner.policy
     B = env.batch_size[0]
     out.mkdir(parents=True, exist_ok=True)

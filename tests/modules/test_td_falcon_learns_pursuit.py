@@ -7,21 +7,12 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl_falcon.envs import PursuitEnv
 from torchrl_falcon.modules import TDFalconPolicy
 
+from .test_td_falcon_learns import run_trials
+
 
 def capture_rate(env, policy, trials: int, learn: bool, random: bool = False) -> float:
-    """Play until every field has ended ``trials`` trials; the share of them that were captures."""
-    B = env.batch_size[0]
-    results = [[] for _ in range(B)]
-    td = env.reset()
-    while min(len(r) for r in results) < trials:
-        td = env.rand_action(td) if random else policy(td)
-        td, nxt = env.step_and_maybe_reset(td)
-        if learn:
-            policy.update(td)
-        for b in td["next", "done"].reshape(-1).nonzero().flatten().tolist():
-            results[b].append(bool(td["next", "agents", "success"][b, 0, 0]))
-        td = nxt
-    return torch.tensor([r[:trials] for r in results], dtype=torch.float32).mean().item()
+    """The share of captures over ``trials`` trials per field (the minefield test's loop)."""
+    return run_trials(env, policy, trials, learn, random).mean().item()
 
 
 def test_cat_team_learns_to_beat_a_random_team():

@@ -70,6 +70,27 @@ class Trainer:
         self.out = Path(cfg.trainer.out)
         self._stop = False
 
+    @classmethod
+    def from_run(cls, run: str | Path) -> Trainer:
+        """The trainer of run folder ``run`` with its env and learner restored from the
+        checkpoint, ready to inspect or play (nothing is trained). Raises ``ValueError``
+        when the folder holds no ``config.json`` and ``checkpoint/``.
+
+        Examples:
+            >>> import tempfile
+            >>> from torchrl_falcon.trainers.config import apply_overrides, ExperimentConfig
+            >>> out = tempfile.mkdtemp()
+            >>> _ = Trainer(apply_overrides(ExperimentConfig(), ["learner=random", "agents=2", "trials=2",
+            ...     "seeds=2", "window=1", "progress=false", "logging.figures=false", f"out={out}"])).train()
+            >>> Trainer.from_run(out).env.batch_size
+            torch.Size([2])
+        """
+        cfg = ExperimentConfig()
+        cfg.trainer.resume = str(run)
+        trainer = cls(cfg)
+        trainer._build()
+        return trainer
+
     # ------------------------------------------------------------------ building
     def _build(self):
         cfg, t = self.cfg, self.cfg.trainer
