@@ -65,13 +65,17 @@ ROWS = [
     ("lab+td_rho_reward=0.9+replace", "lab", ["learner.reward_as_target=false", "learner.rho=0.2,0.2,0.9",
                                               "learner.value_learning=replace"],
      "the vigilant set with a node storing Q_new (three switches)"),
+    ("lab+turns", "lab", ["env.move_order=turns"],
+     "vehicles take turns, each sensing the field after the vehicles before it moved"),
+    ("lab+overwrite=state_action", "lab", ["learner.overwrite_match=state_action"],
+     "the overwrite rule fires only on a node of the same state and action (one node per exact (state, action))"),
 ]
 
 #: the order the rows are run in (most telling first); the table keeps the order of ROWS.
 RUN_ORDER = ["lab+heading=target", "lab+sequential", "lab+octant", "lab+lab_env", "lab+paper_exploration",
              "paper+rho_reward=0.9", "paper+reward_as_target", "lab+target_range", "lab+sonar_boundary",
              "paper+match_tracking", "paper+heading=target", "paper+rho_reward=0.9+replace",
-             "lab+td_rho_reward=0.9+replace"]
+             "lab+td_rho_reward=0.9+replace", "lab+overwrite=state_action", "lab+turns"]
 
 #: rows whose run lives elsewhere (a longer run of the same config, started by its own
 #: command): never started here, read where it got to.

@@ -40,7 +40,7 @@ def test_check_env_specs(B, K, reward_scheme, preset):
     check_env_specs(env, seed=0)
 
 
-@pytest.mark.parametrize("options", [dict(move_order="sequential"), dict(swap_collision=True),
+@pytest.mark.parametrize("options", [dict(move_order="sequential"), dict(move_order="turns"), dict(swap_collision=True),
                                      dict(target_range=True), dict(initial_heading="target"),
                                      dict(bearing_rule="octant"), dict(vehicle_sonar="vehicles_or_boundary")])
 def test_check_env_specs_options(options):
@@ -203,6 +203,29 @@ def test_sequential_and_swap_collisions():
         env = MinefieldEnv(num_agents=3, size=7, num_mines=0, swap_collision=swap)
         td = layout(env, [], target=[0, 0], positions=pos, headings=heads)
         assert step(env, td, [AHEAD, AHEAD, AHEAD])["agents", "outcome"][0, :, 0].tolist() == expected
+
+
+def test_turns_one_vehicle_moves_per_step_and_senses_the_others_moves():
+    E_ = E
+    env = MinefieldEnv(num_agents=3, size=7, num_mines=0, move_order="turns", max_steps=2)
+    # 0 at (2, 1) facing east, 1 at (2, 3) facing west: one free cell between them.
+    td = layout(env, [], target=[0, 6], positions=[[2, 1], [2, 3], [6, 6]], headings=[E_, W, N])
+    assert td["agents", "mask"][0].tolist() == [True, False, False]
+    td = step(env, td, [AHEAD, AHEAD, AHEAD])  # only vehicle 0 moves, to (2, 2)
+    a = td["agents"]
+    assert env._pos[0].tolist() == [[2, 2], [2, 3], [6, 6]] and a["steps"][0, :, 0].tolist() == [1, 0, 0]
+    assert a["mask"][0].tolist() == [False, True, False]
+    assert a["reward"][0, :, 0].tolist() == [pytest.approx(1 / 5), 0.0, 0.0]  # U = 1 / (1 + 4) for the mover
+    # vehicle 1 now senses vehicle 0 right ahead (the cell it would enter) ...
+    assert a["vehicle_sonar"][0, 1, 2].item() == 1.0
+    td = step(env, td, [AHEAD, AHEAD, AHEAD])  # ... and steps into it: both fail
+    assert td["agents", "outcome"][0, :, 0].tolist() == [COLLISION, COLLISION, 0]
+    assert td["agents", "mask"][0].tolist() == [False, False, True] and not td["done"].item()
+    td = step(env, td, [AHEAD, AHEAD, AHEAD])  # vehicle 2, then a new round: vehicle 2 again
+    assert td["agents", "mask"][0].tolist() == [False, False, True]
+    td = step(env, td, [AHEAD, AHEAD, AHEAD])  # its own second move: a time-out
+    assert td["agents", "outcome"][0, 2, 0].item() == TIMEOUT and td["done"].item()
+    assert td["step_count"].item() == 4
 
 
 def test_timeout_and_reward_schemes():
@@ -368,9 +391,10 @@ def test_serial_env_and_collector():
     assert batches[0]["next", "agents", "reward"].shape == (4, 10, 2, 1)
 
 
-def test_state_dict_resumes_mid_trial_bit_exactly():
+@pytest.mark.parametrize("move_order", ["simultaneous", "turns"])
+def test_state_dict_resumes_mid_trial_bit_exactly(move_order):
     def make():
-        return MinefieldEnv(num_agents=3, batch_size=[6], seed=11)
+        return MinefieldEnv(num_agents=3, batch_size=[6], seed=11, move_order=move_order)
     ref = make()
     td = ref.reset()
     for _ in range(7):

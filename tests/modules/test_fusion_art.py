@@ -129,6 +129,33 @@ def test_match_tracking_and_overwrite_hand_computed():
     assert no_ow.learn(x).tolist() == [1]
 
 
+def test_overwrite_channels_state_action_keeps_one_node_per_state_and_action():
+    def net(**kw):
+        # 4 actions: the uncommitted node's T (0.36) is below the same-state node's (0.45)
+        n = FusionART((2, 4, 2), alpha=0.1, beta=1.0, gamma=(0.5, 0.5, 0.0), rho=(0.5, 0.5, 0.5),
+                      overwrite_on_state_match=True, **kw)
+        n.weights[0][0, 0], n.weights[1][0, 0], n.weights[2][0, 0] = T([0.5, 0.5]), T([1.0, 0, 0, 0]), T([0.9, 0.1])
+        n.num_committed[0] = 1
+        return n
+    other_action = [T([[0.5, 0.5]]), T([[0.0, 1.0, 0, 0]]), T([[0.2, 0.8]])]
+    # the state alone: the node of action 0 is overwritten with action 1.
+    state = net()
+    assert state.learn(other_action).tolist() == [0] and state.num_committed.tolist() == [1]
+    torch.testing.assert_close(state.weights[1][0, 0], T([0.0, 1.0, 0, 0]))
+    # state and action: action 1 gets a node of its own; action 0's node is kept.
+    sa = net(overwrite_channels=(0, 1))
+    assert sa.learn(other_action).tolist() == [1] and sa.num_committed.tolist() == [2]
+    torch.testing.assert_close(sa.weights[1][0, 0], T([1.0, 0, 0, 0]))
+    torch.testing.assert_close(sa.weights[2][0, 0], T([0.9, 0.1]))
+    # the same state and action, failing the reward test (0.3 < 0.5): overwritten, Q replaced.
+    same_action = [T([[0.5, 0.5]]), T([[1.0, 0, 0, 0]]), T([[0.2, 0.8]])]
+    assert sa.learn(same_action).tolist() == [0] and sa.num_committed.tolist() == [2]
+    torch.testing.assert_close(sa.weights[2][0, 0], T([0.2, 0.8]))
+    for bad in ((), (0, 0), (3,), (True,), 0):
+        with pytest.raises(ValueError, match="overwrite_channels"):
+            FusionART((2, 2, 2), 0.1, 1.0, (0.5, 0.5, 0.0), 0.5, overwrite_channels=bad)
+
+
 def test_q_values_one_shot_equals_per_action_prediction():
     torch.manual_seed(0)
     G, A = 3, 4

@@ -16,13 +16,15 @@ params = st.fixed_dictionaries(dict(
     beta=st.floats(0.0, 1.0),
     match_tracking=st.booleans(),
     overwrite=st.booleans(),
+    overwrite_action=st.booleans(),
 ))
 
 
 def make(p, G=None, beta=None):
     return FusionART((6, 3, 2), p["alpha"], p["beta"] if beta is None else beta, (0.5, 0.5, 0.0), p["rho"],
                      num_networks=p["G"] if G is None else G, initial_capacity=2,
-                     match_tracking=p["match_tracking"], overwrite_on_state_match=p["overwrite"])
+                     match_tracking=p["match_tracking"], overwrite_on_state_match=p["overwrite"],
+                     overwrite_channels=(0, 1) if p["overwrite_action"] else None)
 
 
 def stream(p):

@@ -36,7 +36,7 @@ NUM_ACTIONS = len(TURNS)
 _OPTIONS = {
     "reward_scheme": ("immediate", "delayed"),
     "initial_heading": ("random", "target"),
-    "move_order": ("simultaneous", "sequential"),
+    "move_order": ("simultaneous", "sequential", "turns"),
     "bearing_rule": BEARING_RULES,
     "vehicle_sonar": ("vehicles", "vehicles_or_boundary"),
 }
@@ -96,7 +96,16 @@ class MinefieldEnv(BatchedGridEnv):
     * ``move_order`` [``"simultaneous"``]: all vehicles move at once and collide when
       they share a cell afterwards; ``"sequential"``: vehicles move one after another
       in index order (a Python loop over the K vehicles, each a batched op), each
-      colliding with whoever stands on its new cell at that moment.
+      colliding with whoever stands on its new cell at that moment (every vehicle chose
+      its action from the field as it was before anyone moved); ``"turns"``: the
+      vehicles take turns, one move per env step, and each senses the field as the
+      vehicles before it left it (the paper's "every individual AV repeats the cycles of
+      sense, act, and learn"). The vehicle whose turn it is is the lowest-index active
+      one that has not moved in this round; ``mask`` is True for it alone, so a learner
+      learns its transition only and the others' actions are ignored. It collides with
+      a vehicle on the cell it enters (always a cell on its own vehicle-sonar rays), it
+      times out after its own ``max_steps``-th move, and a trial takes up to
+      ``K · max_steps`` env steps (``step_count`` counts env steps).
     * ``swap_collision`` [False]: also fail two vehicles that swap cells in one step.
     * ``bearing_rule`` [``"round"``]: the angle rounded to the nearest 45°, or the lab
       code's ``"octant"`` rule (see :func:`~torchrl_falcon.envs._grid.compass_bearing`).
@@ -138,7 +147,7 @@ class MinefieldEnv(BatchedGridEnv):
         reward_scheme: Literal["immediate", "delayed"] = "immediate",
         preset: str | None = None,
         initial_heading: Literal["random", "target"] = "random",
-        move_order: Literal["simultaneous", "sequential"] = "simultaneous",
+        move_order: Literal["simultaneous", "sequential", "turns"] = "simultaneous",
         swap_collision: bool = False,
         bearing_rule: Literal["round", "octant"] = "round",
         vehicle_sonar: Literal["vehicles", "vehicles_or_boundary"] = "vehicles",
@@ -195,6 +204,7 @@ class MinefieldEnv(BatchedGridEnv):
         self._dirs = DIRECTIONS.to(self.device)
         self._turns = torch.tensor(TURNS, device=self.device)
         self._eye = torch.eye(num_agents, dtype=torch.bool, device=self.device)
+        self._agent_index = torch.arange(num_agents, device=self.device)
         self._make_specs()
         self._init_state()
         self.set_seed(int(torch.empty((), dtype=torch.int64).random_().item()) if seed is None else seed)
@@ -221,7 +231,8 @@ class MinefieldEnv(BatchedGridEnv):
             outcome=Categorical(len(OUTCOMES), shape=(K, 1), dtype=torch.int64, device=dev),
             shortest_path=count(S - 1, K, 1), steps=count(self.max_steps, K, 1), shape=(K,),
         )
-        self.full_observation_spec_unbatched = Composite(agents=agents, step_count=count(self.max_steps, 1))
+        self.full_observation_spec_unbatched = Composite(agents=agents, step_count=count(
+            self.max_steps * (K if self.move_order == "turns" else 1), 1))
         self.full_action_spec_unbatched = Composite(
             agents=Composite(action=Categorical(NUM_ACTIONS, shape=(K,), dtype=torch.int64, device=dev),
                              shape=(K,)))
@@ -243,6 +254,9 @@ class MinefieldEnv(BatchedGridEnv):
         self._steps = torch.zeros(B, K, dtype=torch.long, device=dev)
         self._shortest = torch.zeros(B, K, dtype=torch.long, device=dev)
         self._t = torch.zeros(B, dtype=torch.long, device=dev)
+        self._turn = torch.zeros(B, dtype=torch.long, device=dev)  # move_order="turns": who moves next
+        if self.move_order == "turns":
+            self._STATE = type(self)._STATE + ("_turn",)
         self._init_runtime(K, NUM_ACTIONS)
 
     def _set_seed(self, seed: int | None) -> None:
@@ -291,6 +305,7 @@ class MinefieldEnv(BatchedGridEnv):
         self._outcome[ids] = ACTIVE
         self._steps[ids] = 0
         self._t[ids] = 0
+        self._turn[ids] = 0
         self._shortest[ids] = chebyshev(positions, target[:, None])
 
     def reset_from_layout(
@@ -375,6 +390,8 @@ class MinefieldEnv(BatchedGridEnv):
         alive = self._outcome == ACTIVE
         pos_before = self._pos.clone() if self.swap_collision else self._pos
         self._t += (alive.any(-1)).long()
+        if self.move_order == "turns":
+            return self._step_turn(action, alive, pos_before)
         if self.move_order == "simultaneous":
             self._move(action, alive)
             ended = self._resolve(alive, pos_before)
@@ -387,14 +404,33 @@ class MinefieldEnv(BatchedGridEnv):
                 ended |= self._resolve(mover, pos_before, others=alive & ~ended)
         self._steps += alive.long()
         timeout = alive & ~ended & (self._t >= self.max_steps)[:, None]
+        return self._observe(reward=self._reward(alive, timeout))
+
+    def _step_turn(self, action, alive, pos_before) -> TensorDictBase:
+        """``move_order="turns"``: the vehicle whose turn it is moves; the turn passes on."""
+        index = self._agent_index
+        mover = alive & (index == self._turn[:, None])
+        self._move(action, mover)
+        ended = self._resolve(mover, pos_before, others=alive)
+        self._steps += mover.long()
+        timeout = mover & ~ended & (self._steps >= self.max_steps)
+        reward = self._reward(mover | ended, timeout)
+        still = self._outcome == ACTIVE
+        later = still & (index > self._turn[:, None])
+        # the next active vehicle after this one, or the first of a new round.
+        self._turn = torch.where(later.any(-1), later.int().argmax(-1), still.int().argmax(-1))
+        return self._observe(reward=reward)
+
+    def _reward(self, moved: torch.Tensor, timeout: torch.Tensor) -> torch.Tensor:
+        """Rewards ``[B, K]`` of the vehicles that ``moved`` (or were hit) this step."""
         self._outcome[timeout] = TIMEOUT
         outcome = self._outcome
         utility = 1.0 / (1.0 + chebyshev(self._pos, self._target[:, None]).float())
-        running = alive & (outcome == ACTIVE)
+        running = moved & (outcome == ACTIVE)
         step_u = utility if self.reward_scheme == "immediate" else torch.zeros_like(utility)
-        reward = torch.where(alive & (outcome == SUCCESS), 1.0,
+        reward = torch.where(moved & (outcome == SUCCESS), 1.0,
                              torch.where(timeout, utility, torch.where(running, step_u, 0.0)))
-        return self._observe(reward=reward)
+        return reward
 
     def _move(self, action: torch.Tensor, mover: torch.Tensor) -> None:
         heading = (self._heading + self._turns[action]) % 8
@@ -449,7 +485,8 @@ class MinefieldEnv(BatchedGridEnv):
         agents = dict(
             observation=torch.cat(list(parts.values()), -1), **parts, action_mask=action_mask,
             # clones: these would otherwise be views of state buffers that change in place.
-            mask=active, success=(outcome == SUCCESS)[..., None], outcome=outcome[..., None].clone(),
+            mask=active & (self._agent_index == self._turn[ids][:, None]) if self.move_order == "turns" else active,
+            success=(outcome == SUCCESS)[..., None], outcome=outcome[..., None].clone(),
             shortest_path=self._shortest[ids][..., None].clone(), steps=self._steps[ids][..., None].clone(),
             done=done, terminated=terminated, truncated=truncated,
         )

@@ -107,6 +107,11 @@ class FusionART(nn.Module):
     * ``overwrite_on_state_match`` [False]: a committed candidate whose state template
       matches perfectly (``m_state ≥ 1 - 1e-6``) but fails another test is overwritten with
       the input, instead of being reset (the lab code's rule).
+    * ``overwrite_channels`` [None]: the channels that must match perfectly for the
+      overwrite rule; None is the state channel alone. With one-hot actions, (state,
+      action) overwrites only a node of the same state *and* action, so that another
+      action in the same state gets a node of its own ("one node per exact (state,
+      action)"); with the state alone, that node is overwritten with the new action.
     * ``uncommitted_value`` [None]: the value :meth:`q_values` reads when the uncommitted
       node wins; None reads its template verbatim (eq. 3), which gives 1.0.
     * ``learning_rule`` [``"fuzzy_and"``], per channel: ``"fuzzy_and"`` is eq. (5),
@@ -131,8 +136,8 @@ class FusionART(nn.Module):
         on_full: at the cap, ``"error"`` raises; ``"skip"`` removes the uncommitted node
             from the search, so the input either resonates with a committed node or is not
             learned (winner ``-1``).
-        match_tracking, match_tracking_step, overwrite_on_state_match, uncommitted_value,
-            learning_rule: the switches above (``learning_rule`` is one name or one per channel).
+        match_tracking, match_tracking_step, overwrite_on_state_match, overwrite_channels,
+            uncommitted_value, learning_rule: the switches above (``learning_rule`` is one name or one per channel).
         state_channel: the channel that match tracking and the overwrite rule look at.
         compile: fuse the fuzzy-AND overlap ``|x ∧ w_j|`` with ``torch.compile`` (a few
             seconds of compilation once per process, then about 2.5x faster at 1,000
@@ -163,6 +168,7 @@ class FusionART(nn.Module):
         match_tracking: bool = False,
         match_tracking_step: float = 0.001,
         overwrite_on_state_match: bool = False,
+        overwrite_channels: Sequence[int] | None = None,
         uncommitted_value: float | None = None,
         learning_rule: str | Sequence[str] = "fuzzy_and",
         value_readout: Literal["first", "center"] = "first",
@@ -214,6 +220,15 @@ class FusionART(nn.Module):
         self.overwrite_on_state_match = bool(overwrite_on_state_match)
         self.uncommitted_value = None if uncommitted_value is None else float(uncommitted_value)
         self.state_channel = state_channel % C
+        if overwrite_channels is None:
+            overwrite_channels = (self.state_channel,)
+        oc = tuple(overwrite_channels) if isinstance(overwrite_channels, (tuple, list)) else None
+        if (not oc or len(set(oc)) != len(oc)
+                or any(isinstance(c, bool) or not isinstance(c, int) or not -C <= c < C for c in oc)):
+            raise ValueError(f"overwrite_channels={overwrite_channels!r} must be None or a non-empty sequence of "
+                             f"distinct channel indices in [{-C}, {C})")
+        oc = tuple(sorted(c % C for c in oc))
+        self.overwrite_channels = oc
         cap = initial_capacity if max_nodes is None else min(initial_capacity, max_nodes + 1)
         for k, d in enumerate(dims):
             self.register_buffer(f"weights_{k}", torch.ones(num_networks, cap, d, dtype=dtype, device=device))
@@ -522,7 +537,9 @@ class FusionART(nn.Module):
             accept = ok & (ms[s] >= self.rho[s])
         stop = accept
         if self.overwrite_on_state_match:
-            perfect = (ms[s] >= 1.0 - 1e-6) & (order < n[:, None]) & (Ts > float("-inf"))
+            perfect = (order < n[:, None]) & (Ts > float("-inf"))
+            for k in self.overwrite_channels:
+                perfect = perfect & (ms[k] >= 1.0 - 1e-6)
             stop = accept | perfect
         return accept, stop
 

@@ -26,6 +26,11 @@ class TDFalconConfig:
             ``epsilon_decay`` at the end of every trial, down to ``epsilon_min``.
         match_tracking, match_tracking_step, overwrite_on_state_match: FusionART switches
             (off in the paper's sets; see :class:`~torchrl_falcon.modules.FusionART`).
+        overwrite_match: which channels must match a node perfectly for the overwrite rule:
+            ``"state"`` (the rule as the notes word it; a node of the same state and another
+            action is overwritten with the new action, so a state keeps one action's node)
+            or ``"state_action"`` (only a node of the same state and action is overwritten;
+            another action gets a node of its own: one node per exact (state, action)).
         td_rule: ``"q_learning"`` (eq. 7) or ``"sarsa"`` (``Q(s', a')`` of the next action).
         bootstrap_truncated: bootstrap ``γ max Q(s')`` at a time-out. False: the paper gives
             a final reward at a time-out (Section V-B), so the trial is over.
@@ -62,6 +67,7 @@ class TDFalconConfig:
     match_tracking: bool = False
     match_tracking_step: float = 0.001
     overwrite_on_state_match: bool = False
+    overwrite_match: Literal["state", "state_action"] = "state"
     td_rule: Literal["q_learning", "sarsa"] = "q_learning"
     bootstrap_truncated: bool = False
     reward_as_target: bool = False
@@ -82,6 +88,9 @@ class TDFalconConfig:
             raise ValueError(f"td_rule={self.td_rule!r} is not valid; expected 'q_learning' or 'sarsa'")
         if self.value_learning not in ("fuzzy_and", "replace"):
             raise ValueError(f"value_learning={self.value_learning!r} is not valid; expected 'fuzzy_and' or 'replace'")
+        if self.overwrite_match not in ("state", "state_action"):
+            raise ValueError(f"overwrite_match={self.overwrite_match!r} is not valid; expected 'state' or "
+                             f"'state_action'")
         if self.value_readout not in ("first", "center"):
             raise ValueError(f"value_readout={self.value_readout!r} is not valid; expected 'first' or 'center'")
         for name in ("match_tracking", "overwrite_on_state_match", "bootstrap_truncated", "reward_as_target"):

@@ -43,6 +43,7 @@ class TDFalconLearnerConfig:
     match_tracking: bool | None = None
     match_tracking_step: float | None = None
     overwrite_on_state_match: bool | None = None
+    overwrite_match: str | None = None
     td_rule: str | None = None
     bootstrap_truncated: bool | None = None
     reward_as_target: bool | None = None
