@@ -56,6 +56,11 @@ ROWS = [
      dict(rho=(1.0, 1.0, 0.0), value_learning="replace", td_learning_rate=0.05), "random"),
     ("ρ=(1, 1, 0.9) + overwrite (one node per exact state)", "pursuit",
      dict(rho=(1.0, 1.0, 0.9), overwrite_on_state_match=True), "random"),
+    ("ρ=(1, 1, 0.9) + overwrite=state_action (one node per exact (state, action))", "pursuit",
+     dict(rho=(1.0, 1.0, 0.9), overwrite_on_state_match=True, overwrite_match="state_action"), "random"),
+    ("ρ=(1, 1, 0.9) + overwrite=state_action + replace", "pursuit",
+     dict(rho=(1.0, 1.0, 0.9), overwrite_on_state_match=True, overwrite_match="state_action",
+          value_learning="replace"), "random"),
 ]
 
 

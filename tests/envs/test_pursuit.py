@@ -48,7 +48,7 @@ def test_check_env_specs(B, K, state):
     dict(prey_policy="random"), dict(prey_policy="stationary"), dict(move_order="predators_first"),
     dict(swap_collision=True), dict(bearing_rule="octant"), dict(cat_position="mean", state="cat"),
     dict(other_bearings=3, state="all_bearing"), dict(predator_start="random", prey_start="random"),
-    dict(vacated_prey_cell="free"),
+    dict(vacated_prey_cell="free"), dict(move_order="turns"), dict(move_order="turns", state="all_bearing"),
 ])
 def test_check_env_specs_options(options):
     check_env_specs(PursuitEnv(batch_size=[8], seed=0, **options), break_when_any_done="both")
@@ -140,6 +140,29 @@ def test_collision_fails_the_team(state):
     # stepping onto a predator that stays put collides too
     out = step(env, layout(env, [[0, 0], [0, 1], [5, 5]], [3, 3]), [E, STAY, STAY])
     assert out["outcome"].item() == COLLISION
+
+
+def test_turns_one_predator_per_step_then_the_prey():
+    class East:  # a prey that always steps east
+        def __call__(self, prey, predators, legal, generator):
+            return torch.full(prey.shape[:1], E)
+    env = PursuitEnv(num_predators=3, size=9, prey_policy=East(), move_order="turns", max_steps=2)
+    td = layout(env, [[0, 0], [0, 2], [8, 8]], [4, 3])
+    assert td["agents", "mask"][0].tolist() == [True, False, False]
+    out = step(env, td, [E, E, E])  # predator 0 moves to (0, 1); nobody else moves
+    assert env._pos[0].tolist() == [[0, 1], [0, 2], [8, 8]] and env._prey[0].tolist() == [4, 3]
+    assert out["agents", "mask"][0].tolist() == [False, True, False] and out["outcome"].item() == ACTIVE
+    r = out["agents", "reward"][0, :, 0]
+    assert r[0] > 0 and (r[1:] == 0).all()  # the mover's hybrid reward only
+    assert out["agents", "sonar"][0, 1, W].item() == 1.0  # predator 1 senses 0 to its west
+    out = step(env, out, [W, STAY, W])  # predator 1 stays; mask keeps the others' actions out
+    assert env._pos[0, 0].tolist() == [0, 1] and out["step_count"].item() == 0
+    out = step(env, out, [W, W, W])  # predator 2, the last of the round; then the prey moves east
+    assert env._pos[0, 2].tolist() == [8, 7] and env._prey[0].tolist() == [4, 4]
+    assert out["step_count"].item() == 1 and out["agents", "mask"][0].tolist() == [True, False, False]
+    out = step(env, out, [E, E, E])  # predator 0 steps into predator 1: the team fails
+    assert out["outcome"].item() == COLLISION and out["done"].item()
+    assert (out["agents", "reward"] == 0).all()
 
 
 def test_swap_collision_option():
@@ -479,9 +502,10 @@ def test_serial_env_and_collector():
     assert len(batches) == 2 and batches[0]["next", "agents", "reward"].shape == (4, 10, 8, 1)
 
 
-def test_state_dict_resumes_mid_trial_bit_exactly():
+@pytest.mark.parametrize("move_order", ["simultaneous", "turns"])
+def test_state_dict_resumes_mid_trial_bit_exactly(move_order):
     def make():
-        return PursuitEnv(state="cat", batch_size=[6], seed=11)
+        return PursuitEnv(state="cat", batch_size=[6], seed=11, move_order=move_order)
     ref = make()
     td = ref.reset()
     for _ in range(7):

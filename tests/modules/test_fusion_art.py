@@ -123,7 +123,7 @@ def test_match_tracking_and_overwrite_hand_computed():
     _insert(ow, rows_perfect)
     assert ow.learn(x).tolist() == [0]
     torch.testing.assert_close(ow.weights[1][0, 0], T([1.0, 0.0]))
-    assert ow.num_committed.tolist() == [2]
+    assert ow.num_committed.tolist() == [2] and ow.overwrites.tolist() == [1]
     no_ow = _search_net()
     _insert(no_ow, rows_perfect)
     assert no_ow.learn(x).tolist() == [1]
@@ -149,7 +149,9 @@ def test_overwrite_channels_state_action_keeps_one_node_per_state_and_action():
     torch.testing.assert_close(sa.weights[2][0, 0], T([0.9, 0.1]))
     # the same state and action, failing the reward test (0.3 < 0.5): overwritten, Q replaced.
     same_action = [T([[0.5, 0.5]]), T([[1.0, 0, 0, 0]]), T([[0.2, 0.8]])]
+    assert sa.overwrites.tolist() == [0]
     assert sa.learn(same_action).tolist() == [0] and sa.num_committed.tolist() == [2]
+    assert sa.overwrites.tolist() == [1] and "overwrites" not in sa.state_dict()
     torch.testing.assert_close(sa.weights[2][0, 0], T([0.2, 0.8]))
     for bad in ((), (0, 0), (3,), (True,), 0):
         with pytest.raises(ValueError, match="overwrite_channels"):

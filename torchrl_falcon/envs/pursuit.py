@@ -23,7 +23,7 @@ STATES = ("non_cooperative", "all_bearing", "cat")
 
 _OPTIONS = {
     "state": STATES,
-    "move_order": ("simultaneous", "predators_first"),
+    "move_order": ("simultaneous", "predators_first", "turns"),
     "prey_start": ("center", "random"),
     "predator_start": ("spread", "random"),
     "bearing_rule": BEARING_RULES,
@@ -64,6 +64,13 @@ class PursuitEnv(BatchedGridEnv):
     nobody may enter), and the escape prey never stays next to a capturable ring
     (``benchmarks/pursuit_oracle.py --census``), so against it capture is impossible.
     ``"predators_first"``: predators move, then the prey reacts to where they went.
+    ``"turns"``: the predators take turns, one move per env step in index order, each
+    sensing the field as the predators before it left it, and the prey moves after the
+    last predator of each round; ``mask`` is True for the predator whose turn it is alone,
+    so a learner learns its transition only. A predator that enters another's cell
+    collides (always a neighbour cell its sonar shows), a capture counts as soon as a move
+    completes the ring, and ``step_count`` counts rounds (``max_steps`` rounds per trial,
+    ``K`` env steps each).
     The prey policy is pluggable (``prey_policy``): ``"escape"``
     (:class:`~torchrl_falcon.envs.prey.EscapePrey`: the legal move maximizing the total
     Chebyshev distance to the predators, ties uniformly at random from a seeded
@@ -124,7 +131,7 @@ class PursuitEnv(BatchedGridEnv):
         state: ``"non_cooperative"``, ``"all_bearing"`` or ``"cat"`` (Table II).
         prey_policy: a name in :data:`~torchrl_falcon.envs.prey.PREY_POLICIES` or a callable
             (default ``"escape"``).
-        move_order: ``"simultaneous"`` (default) or ``"predators_first"``.
+        move_order: ``"simultaneous"`` (default), ``"predators_first"`` or ``"turns"``.
         prey_start: ``"center"`` (default) or ``"random"``.
         predator_start: ``"spread"`` (default) or ``"random"``.
         bearing_rule: ``"round"`` (default: nearest 45°) or the lab code's ``"octant"``.
@@ -157,7 +164,7 @@ class PursuitEnv(BatchedGridEnv):
         max_steps: int = 30,
         state: Literal["non_cooperative", "all_bearing", "cat"] = "non_cooperative",
         prey_policy: Literal["escape", "random", "stationary"] | PreyPolicy = "escape",
-        move_order: Literal["simultaneous", "predators_first"] = "simultaneous",
+        move_order: Literal["simultaneous", "predators_first", "turns"] = "simultaneous",
         prey_start: Literal["center", "random"] = "center",
         predator_start: Literal["spread", "random"] = "spread",
         bearing_rule: Literal["round", "octant"] = "round",
@@ -237,6 +244,10 @@ class PursuitEnv(BatchedGridEnv):
         self._prey = torch.zeros(B, 2, dtype=torch.long, device=dev)
         self._outcome = torch.zeros(B, dtype=torch.long, device=dev)
         self._t = torch.zeros(B, dtype=torch.long, device=dev)
+        self._turn = torch.zeros(B, dtype=torch.long, device=dev)  # move_order="turns": who moves next
+        self._agent_index = idx
+        if move_order == "turns":
+            self._STATE = type(self)._STATE + ("_turn",)
         self._init_runtime(num_predators, NUM_ACTIONS)
         self.set_seed(int(torch.empty((), dtype=torch.int64).random_().item()) if seed is None else seed)
 
@@ -282,7 +293,7 @@ class PursuitEnv(BatchedGridEnv):
 
     def _place(self, ids: torch.Tensor, *, predators: torch.Tensor, prey: torch.Tensor) -> None:
         self._pos[ids], self._prey[ids] = predators, prey
-        self._outcome[ids], self._t[ids] = ACTIVE, 0
+        self._outcome[ids], self._t[ids], self._turn[ids] = ACTIVE, 0, 0
         self._occ[ids] = self._board.occupancy(self._pos[ids])
 
     def _random_layout(self, n: int) -> dict:
@@ -348,6 +359,8 @@ class PursuitEnv(BatchedGridEnv):
         action = self._check_action(tensordict.get(("agents", "action"), None))
         alive = self._outcome == ACTIVE
         pos, prey, keep = self._pos, self._prey, alive[:, None, None]
+        if self.move_order == "turns":
+            return self._step_turn(action, alive)
         if self.move_order == "simultaneous":
             new_prey = self._prey_step(prey, pos, self._occ)
             self._pos = torch.where(keep, self._predator_step(action, pos, prey, new_prey), pos)
@@ -365,6 +378,29 @@ class PursuitEnv(BatchedGridEnv):
             swap = (flat[:, :, None] == before[:, None, :]) & (before[:, :, None] == flat[:, None, :]) & ~eye
             crash |= swap.flatten(1).any(-1)
         escaped = ((self._prey == 0) | (self._prey == S - 1)).any(-1)
+        return self._settle(alive, alive[:, None].expand_as(flat), crash, escaped)
+
+    def _step_turn(self, action: torch.Tensor, alive: torch.Tensor) -> TensorDictBase:
+        """``move_order="turns"``: the predator whose turn it is moves; after the last one, the prey."""
+        board, K, S = self._board, self.num_predators, self.size
+        mover = alive[:, None] & (self._agent_index == self._turn[:, None])
+        moved = self._predator_step(action, self._pos, self._prey, self._prey)
+        self._pos = torch.where(mover[..., None], moved, self._pos)
+        self._occ = occ = board.occupancy(self._pos)
+        crash = (occ.gather(1, board.flat(self._pos)) > 1).any(-1)
+        captured = (occ.gather(1, board.around(self._prey)[:, :STAY]) > 0).sum(-1) >= self.capture_neighbours
+        end_of_round = alive & (self._turn == K - 1)
+        prey_moves = end_of_round & ~crash & ~captured
+        if bool(prey_moves.any()):
+            self._prey = torch.where(prey_moves[:, None], self._prey_step(self._prey, self._pos, occ), self._prey)
+        self._t += end_of_round.long()
+        self._turn = torch.where(alive, (self._turn + 1) % K, self._turn)
+        escaped = prey_moves & ((self._prey == 0) | (self._prey == S - 1)).any(-1)
+        return self._settle(alive, mover, crash, escaped)
+
+    def _settle(self, alive, mover, crash, escaped) -> TensorDictBase:
+        """Outcomes after the moves of a step, and the rewards of the predators in ``mover``."""
+        board, occ = self._board, self._occ
         captured = (occ.gather(1, board.around(self._prey)[:, :STAY]) > 0).sum(-1) >= self.capture_neighbours
         outcome = torch.where(crash, COLLISION, torch.where(
             escaped, ESCAPE, torch.where(captured, SUCCESS, torch.where(self._t >= self.max_steps, TIMEOUT, ACTIVE))))
@@ -373,8 +409,8 @@ class PursuitEnv(BatchedGridEnv):
         shaped = 1.0 / (1.0 + d_i)
         if self.state != "non_cooperative":
             shaped = shaped / (1.0 + board.cat(self._pos, self._prey)[1][:, None])
-        running = (alive & (self._outcome == ACTIVE))[:, None]
-        won = (alive & (self._outcome == SUCCESS))[:, None]
+        running = (alive & (self._outcome == ACTIVE))[:, None] & mover
+        won = (alive & (self._outcome == SUCCESS))[:, None] & mover
         reward = torch.where(won, 1.0, torch.where(running, shaped, 0.0))
         return self._observe(reward=reward)
 
@@ -416,13 +452,19 @@ class PursuitEnv(BatchedGridEnv):
         team = lambda x: x[:, None].expand(n, K, 1).clone()  # noqa: E731
         agents = dict(
             observation=obs, **parts, action_mask=action_mask,
-            mask=(outcome == ACTIVE)[:, None].expand(n, K).clone(), success=team(code == SUCCESS),
+            mask=self._mask(outcome, ids), success=team(code == SUCCESS),
             outcome=team(code), done=team(terminated | truncated), terminated=team(terminated),
             truncated=team(truncated),
         )
         root = dict(outcome=code.clone(), step_count=self._t[ids][:, None].clone(), done=terminated | truncated,
                     terminated=terminated, truncated=truncated)
         return agents, root
+
+    def _mask(self, outcome: torch.Tensor, ids) -> torch.Tensor:
+        active = (outcome == ACTIVE)[:, None].expand(-1, self.num_predators)
+        if self.move_order == "turns":
+            return active & (self._agent_index == self._turn[ids][:, None])
+        return active.clone()
 
     # ------------------------------------------------------------------ helpers
     def render(self, mode: str = "rgb_array", env_index: int = 0, cell: int = 16) -> np.ndarray:

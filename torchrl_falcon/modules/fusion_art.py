@@ -233,6 +233,9 @@ class FusionART(nn.Module):
         for k, d in enumerate(dims):
             self.register_buffer(f"weights_{k}", torch.ones(num_networks, cap, d, dtype=dtype, device=device))
         self.register_buffer("num_committed", torch.zeros(num_networks, dtype=torch.long, device=device))
+        #: learns per network that the overwrite rule stopped (a diagnostic; not saved).
+        self.register_buffer("overwrites", torch.zeros(num_networks, dtype=torch.long, device=device),
+                             persistent=False)
         self._norm_cache: dict[int, tuple] = {}
         # state-channel overlaps |x ∧ w_j| of recent queries (see _state_overlap).
         self._overlap_cache: list[_OverlapEntry] = []
@@ -603,4 +606,5 @@ class FusionART(nn.Module):
             if k == self.state_channel:
                 self._patch_overlaps(idx, upd, version_before)
         self.num_committed += new.long()
+        self.overwrites += (overwrite & found).long()
         return torch.where(found, J, -1)
