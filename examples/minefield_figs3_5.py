@@ -14,8 +14,11 @@ Parameter sets (``--params``): ``paper`` is Section V-C as printed; ``lab`` is t
 own code (see ``torchrl_falcon.modules.td_falcon_config``), which under immediate reward
 learns ``Q = r`` and under delayed reward uses the TD target with ``γ = 0.9``; ``vigilant``
 is the lab set with the TD target under both schemes and a reward vigilance of 0.9 (the
-switch that ends the collapse, docs/results/minefield/README.md). ``vigilant`` is run only
-when asked for (``--params vigilant``).
+switch that ends the collapse, docs/results/minefield/README.md). ``lab_turns`` and
+``vigilant_turns`` are those sets with the vehicles taking turns (``env.move_order=turns``:
+each vehicle senses the field after the vehicles before it moved, the paper's "every
+individual AV repeats the cycles of sense, act, and learn"), a named deviation from the
+env's default simultaneous moves. These three are run only when asked for (``--params``).
 
 Usage::
 
@@ -38,7 +41,9 @@ from torchrl_falcon.trainers.sweep import run_many
 ROOT = Path(__file__).resolve().parents[1]
 
 #: what the paper reports after 3000 trials (Section V-D, Figs. 3-5), where it gives a number.
-PARAMS = ("lab", "paper", "vigilant")
+PARAMS = ("lab", "paper", "vigilant", "lab_turns", "vigilant_turns")
+#: rows that are a parameter set plus env switches: name -> (parameter set, overrides).
+VARIANTS = {"lab_turns": ("lab", ["env.move_order=turns"]), "vigilant_turns": ("vigilant", ["env.move_order=turns"])}
 
 PAPER = {("immediate", 4): "98% success, 1.95 normalized steps", ("delayed", 4): "2.34 normalized steps",
          ("immediate", 8): "95% success (Fig. 9)", ("immediate", 1): "> 90% success (Fig. 8)"}
@@ -61,8 +66,9 @@ class Args:
 
 
 def overrides(args: Args, params: str, reward: str, agents: int) -> list[str]:
-    learner = [f"learner.params={params}"]
-    if params in ("lab", "vigilant") and reward == "delayed":
+    base, env = VARIANTS.get(params, (params, []))
+    learner = [f"learner.params={base}", *env]
+    if base in ("lab", "vigilant") and reward == "delayed":
         # the lab code uses the TD target (not Q = r) and γ = 0.9 under delayed reward
         learner += ["learner.reward_as_target=false", "learner.td_discount=0.9"]
     return ["config=minefield_" + reward, f"agents={agents}", f"trials={args.trials}", f"seeds={args.seeds}",

@@ -10,7 +10,8 @@ counts, per vehicle-step:
   was a safe allowed move available? was the choice a tie?
 * every time-out: how far from the target did the vehicle end (Chebyshev distance), and,
   next to it, was the target behind the vehicle's final heading?
-* every collision: did the vehicle's sonar show another vehicle at all (any of the 5
+* every collision of a vehicle that moved (under ``env.move_order=turns``, the vehicle it hit
+  is counted apart): did the vehicle's sonar show another vehicle at all (any of the 5
   vehicle rays), on the ray it chose, or none (then its state could not tell it where the
   other vehicle was)? was the choice a tie?
 
@@ -54,6 +55,7 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
     with torch.no_grad():
         while bool((ended < trials).any()):
             obs, mask, active = td["agents", "observation"], td["agents", "action_mask"], td["agents", "mask"]
+            running = (td["agents", "outcome"][..., 0] == OUTCOMES.index("active")) & (ended < trials)[:, None]
             q = policy.q_values(obs.reshape(-1, obs.shape[-1])).reshape(mask.shape)
             qm = q.masked_fill(~mask, -1.0)
             top = qm.amax(-1, keepdim=True)
@@ -83,6 +85,9 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
             c["collisions: a vehicle on the chosen ray"] += int((crash & (seen.gather(-1, pick[..., None])[..., 0] > 0)).sum())
             c["collisions: no vehicle on any ray"] += int((crash & ~(seen > 0).any(-1)).sum())
             c["collisions: in a tie"] += int((crash & tie).sum())
+            # under env.move_order=turns only the mover is counted above; the vehicle it hit is this
+            c["vehicles hit while another moved (move_order=turns)"] += \
+                int(((outcome == collision) & running & ~active).sum())
             late = (outcome == timeout) & counted
             dist = (env._pos - env._target[:, None]).abs().amax(-1)  # [B, K], after the move
             c["time-outs"] += int(late.sum())
