@@ -18,7 +18,9 @@ switch that ends the collapse, docs/results/minefield/README.md). ``lab_turns`` 
 ``vigilant_turns`` are those sets with the vehicles taking turns (``env.move_order=turns``:
 each vehicle senses the field after the vehicles before it moved, the paper's "every
 individual AV repeats the cycles of sense, act, and learn"), a named deviation from the
-env's default simultaneous moves. These three are run only when asked for (``--params``).
+env's default simultaneous moves; ``lab_turns_facing`` adds the lab code's start facing the
+target (``env.initial_heading=target``), the two env switches that gained most in the
+ablations. These four are run only when asked for (``--params``).
 
 Usage::
 
@@ -41,9 +43,10 @@ from torchrl_falcon.trainers.sweep import run_many
 ROOT = Path(__file__).resolve().parents[1]
 
 #: what the paper reports after 3000 trials (Section V-D, Figs. 3-5), where it gives a number.
-PARAMS = ("lab", "paper", "vigilant", "lab_turns", "vigilant_turns")
+PARAMS = ("lab", "paper", "vigilant", "lab_turns", "vigilant_turns", "lab_turns_facing")
 #: rows that are a parameter set plus env switches: name -> (parameter set, overrides).
-VARIANTS = {"lab_turns": ("lab", ["env.move_order=turns"]), "vigilant_turns": ("vigilant", ["env.move_order=turns"])}
+VARIANTS = {"lab_turns": ("lab", ["env.move_order=turns"]), "vigilant_turns": ("vigilant", ["env.move_order=turns"]),
+            "lab_turns_facing": ("lab", ["env.move_order=turns", "env.initial_heading=target"])}
 
 PAPER = {("immediate", 4): "98% success, 1.95 normalized steps", ("delayed", 4): "2.34 normalized steps",
          ("immediate", 8): "95% success (Fig. 9)", ("immediate", 1): "> 90% success (Fig. 8)"}
