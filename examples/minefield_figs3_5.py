@@ -149,10 +149,16 @@ def write_figures(args: Args, grid, results: Path) -> None:
         for i, p in enumerate(args.params):
             for j, r in enumerate(args.rewards):
                 ax = axes[i][j]
-                for k in [k for (pp, rr, k) in grid if (pp, rr) == (p, r)]:
+                cells = [k for (pp, rr, k) in grid if (pp, rr) == (p, r)]
+                for k in cells:
                     draw_curve(ax, Path(args.runs) / f"{p}_{r}_{k}av", metric, f"{k} AV")
                 ax.set_title(f"({'ab'[j]}) {r} reward, {p} parameters", fontsize=10)
-                ax.legend(fontsize=8)
+                if cells:
+                    ax.legend(fontsize=8)
+                else:
+                    ax.text(0.5, 0.5, "not run", ha="center", va="center", transform=ax.transAxes, color="grey")
+                    ax.set_xticks([])
+                    ax.set_yticks([])
         fig.tight_layout()
         fig.savefig(results / f"{fig_name}.png", dpi=110)
         plt.close(fig)
