@@ -74,6 +74,7 @@ def main() -> None:
              f"{'' if (trials, seeds) == (300, 4) else f' --trials {trials} --seeds {seeds}'}`.", "",
              "| run | learns | overwrites | per 1,000 learns | nodes/agent | success |",
              "|---|---:|---:|---:|---:|---|"]
+    print("\n".join(lines[-2:]), flush=True)
     for i, (name, items) in enumerate(ROWS):
         r = probe([*items, f"trials={trials}", f"seeds={seeds}", f"seed={a.seed}", f"window={window}",
                    "threads=1", "progress=false", "logging.figures=false", f"out={tmp / str(i)}"])
