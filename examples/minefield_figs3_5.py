@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import os
 import tempfile
 from dataclasses import dataclass, field
@@ -94,20 +93,12 @@ def main(args: Args) -> None:
 
 def on_disk(args: Args, grid):
     """The cells with results on disk: a finished run's summary, or a partial run's last window."""
-    from torchrl_falcon.trainers.plots import read_metrics
+    from torchrl_falcon.trainers.sweep import summary_on_disk
 
-    kept, summaries = [], []
-    for p, r, k in grid:
-        run = Path(args.runs) / f"{p}_{r}_{k}av"
-        if (run / "summary.json").exists():
-            summaries.append(json.loads((run / "summary.json").read_text()))
-        elif (run / "metrics.csv").exists():
-            last = {name: values[-1] for name, values in read_metrics(run).items()}
-            summaries.append(dict(last, wall_time_s=last["wall_time"], partial=int(last["trial"])))
-        else:
-            continue
-        kept.append((p, r, k))
-    return kept, summaries
+    runs = [Path(args.runs) / f"{cell[0]}_{cell[1]}_{cell[2]}av" for cell in grid]
+    kept = [(cell, run) for cell, run in zip(grid, runs)
+            if (run / "summary.json").exists() or (run / "metrics.csv").exists()]
+    return [cell for cell, _ in kept], [summary_on_disk(run) for _, run in kept]
 
 
 def write_tables(args: Args, grid, summaries, results: Path) -> None:
