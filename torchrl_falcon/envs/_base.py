@@ -26,6 +26,18 @@ class BatchedGridEnv(EnvBase):
         self._obs_cache: tuple[dict, dict] | None = None
         self._resume = False
 
+    def _init_turns(self, turns: bool, n_agents: int) -> None:
+        """State of ``move_order="turns"``: ``_turn [B]``, the agent that moves next in each
+        field (saved with the env state only in that mode, so older checkpoints still load)."""
+        self._turn = torch.zeros(self.batch_size[0], dtype=torch.long, device=self.device)
+        self._agent_index = torch.arange(n_agents, device=self.device)
+        if turns:
+            self._STATE = type(self)._STATE + ("_turn",)
+
+    def _turn_mask(self, active: torch.Tensor, ids) -> torch.Tensor:
+        """``active [n, K]`` restricted to the agent whose turn it is in fields ``ids``."""
+        return active & (self._agent_index == self._turn[ids][:, None])
+
     # ------------------------------------------------------------------ checkpoints
     def get_extra_state(self) -> dict:
         """The whole simulation state and every generator, for ``state_dict()``."""

@@ -204,7 +204,6 @@ class MinefieldEnv(BatchedGridEnv):
         self._dirs = DIRECTIONS.to(self.device)
         self._turns = torch.tensor(TURNS, device=self.device)
         self._eye = torch.eye(num_agents, dtype=torch.bool, device=self.device)
-        self._agent_index = torch.arange(num_agents, device=self.device)
         self._make_specs()
         self._init_state()
         self.set_seed(int(torch.empty((), dtype=torch.int64).random_().item()) if seed is None else seed)
@@ -254,9 +253,7 @@ class MinefieldEnv(BatchedGridEnv):
         self._steps = torch.zeros(B, K, dtype=torch.long, device=dev)
         self._shortest = torch.zeros(B, K, dtype=torch.long, device=dev)
         self._t = torch.zeros(B, dtype=torch.long, device=dev)
-        self._turn = torch.zeros(B, dtype=torch.long, device=dev)  # move_order="turns": who moves next
-        if self.move_order == "turns":
-            self._STATE = type(self)._STATE + ("_turn",)
+        self._init_turns(self.move_order == "turns", K)
         self._init_runtime(K, NUM_ACTIONS)
 
     def _set_seed(self, seed: int | None) -> None:
@@ -409,7 +406,7 @@ class MinefieldEnv(BatchedGridEnv):
     def _step_turn(self, action, alive, pos_before) -> TensorDictBase:
         """``move_order="turns"``: the vehicle whose turn it is moves; the turn passes on."""
         index = self._agent_index
-        mover = alive & (index == self._turn[:, None])
+        mover = self._turn_mask(alive, slice(None))
         self._move(action, mover)
         ended = self._resolve(mover, pos_before, others=alive)
         self._steps += mover.long()
@@ -485,7 +482,7 @@ class MinefieldEnv(BatchedGridEnv):
         agents = dict(
             observation=torch.cat(list(parts.values()), -1), **parts, action_mask=action_mask,
             # clones: these would otherwise be views of state buffers that change in place.
-            mask=active & (self._agent_index == self._turn[ids][:, None]) if self.move_order == "turns" else active,
+            mask=self._turn_mask(active, ids) if self.move_order == "turns" else active,
             success=(outcome == SUCCESS)[..., None], outcome=outcome[..., None].clone(),
             shortest_path=self._shortest[ids][..., None].clone(), steps=self._steps[ids][..., None].clone(),
             done=done, terminated=terminated, truncated=truncated,

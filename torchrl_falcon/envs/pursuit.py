@@ -244,10 +244,7 @@ class PursuitEnv(BatchedGridEnv):
         self._prey = torch.zeros(B, 2, dtype=torch.long, device=dev)
         self._outcome = torch.zeros(B, dtype=torch.long, device=dev)
         self._t = torch.zeros(B, dtype=torch.long, device=dev)
-        self._turn = torch.zeros(B, dtype=torch.long, device=dev)  # move_order="turns": who moves next
-        self._agent_index = idx
-        if move_order == "turns":
-            self._STATE = type(self)._STATE + ("_turn",)
+        self._init_turns(move_order == "turns", K)
         self._init_runtime(num_predators, NUM_ACTIONS)
         self.set_seed(int(torch.empty((), dtype=torch.int64).random_().item()) if seed is None else seed)
 
@@ -383,12 +380,12 @@ class PursuitEnv(BatchedGridEnv):
     def _step_turn(self, action: torch.Tensor, alive: torch.Tensor) -> TensorDictBase:
         """``move_order="turns"``: the predator whose turn it is moves; after the last one, the prey."""
         board, K, S = self._board, self.num_predators, self.size
-        mover = alive[:, None] & (self._agent_index == self._turn[:, None])
+        mover = self._turn_mask(alive[:, None], slice(None))
         moved = self._predator_step(action, self._pos, self._prey, self._prey)
         self._pos = torch.where(mover[..., None], moved, self._pos)
         self._occ = occ = board.occupancy(self._pos)
         crash = (occ.gather(1, board.flat(self._pos)) > 1).any(-1)
-        captured = (occ.gather(1, board.around(self._prey)[:, :STAY]) > 0).sum(-1) >= self.capture_neighbours
+        captured = self._captured()
         end_of_round = alive & (self._turn == K - 1)
         prey_moves = end_of_round & ~crash & ~captured
         if bool(prey_moves.any()):
@@ -400,8 +397,7 @@ class PursuitEnv(BatchedGridEnv):
 
     def _settle(self, alive, mover, crash, escaped) -> TensorDictBase:
         """Outcomes after the moves of a step, and the rewards of the predators in ``mover``."""
-        board, occ = self._board, self._occ
-        captured = (occ.gather(1, board.around(self._prey)[:, :STAY]) > 0).sum(-1) >= self.capture_neighbours
+        board, captured = self._board, self._captured()
         outcome = torch.where(crash, COLLISION, torch.where(
             escaped, ESCAPE, torch.where(captured, SUCCESS, torch.where(self._t >= self.max_steps, TIMEOUT, ACTIVE))))
         self._outcome = torch.where(alive, outcome, self._outcome)
@@ -460,11 +456,14 @@ class PursuitEnv(BatchedGridEnv):
                     terminated=terminated, truncated=truncated)
         return agents, root
 
+    def _captured(self) -> torch.Tensor:
+        """``[B]``: at least ``capture_neighbours`` of the prey's 8 neighbour cells hold a predator."""
+        around = self._board.around(self._prey)[:, :STAY]
+        return (self._occ.gather(1, around) > 0).sum(-1) >= self.capture_neighbours
+
     def _mask(self, outcome: torch.Tensor, ids) -> torch.Tensor:
         active = (outcome == ACTIVE)[:, None].expand(-1, self.num_predators)
-        if self.move_order == "turns":
-            return active & (self._agent_index == self._turn[ids][:, None])
-        return active.clone()
+        return self._turn_mask(active, ids) if self.move_order == "turns" else active.clone()
 
     # ------------------------------------------------------------------ helpers
     def render(self, mode: str = "rgb_array", env_index: int = 0, cell: int = 16) -> np.ndarray:

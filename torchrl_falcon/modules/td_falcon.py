@@ -126,7 +126,8 @@ class TDFalconPolicy(TensorDictModuleBase):
             num_networks=num_networks, initial_capacity=initial_capacity, max_nodes=cfg.max_nodes,
             on_full=cfg.on_full, match_tracking=cfg.match_tracking, match_tracking_step=cfg.match_tracking_step,
             overwrite_on_state_match=cfg.overwrite_on_state_match,
-            overwrite_channels=(0,) if cfg.overwrite_match == "state" else (0, 1), uncommitted_value=cfg.initial_q, compile=compile,
+            overwrite_channels=(0,) if cfg.overwrite_match == "state" else (0, 1),
+            uncommitted_value=cfg.initial_q, compile=compile,
             learning_rule=("fuzzy_and", "fuzzy_and", cfg.value_learning), value_readout=cfg.value_readout,
             dtype=dtype, device=device)
         self.register_buffer("epsilon", torch.full((num_networks,), float(cfg.epsilon), device=device))
