@@ -2,10 +2,14 @@
 
 Loads each run's learner from its checkpoint and, per agent network, groups the committed
 nodes by their state template (rounded to 1e-3). It reports, averaged over the networks:
-nodes, distinct state templates, and templates held by nodes of more than one action. A
-network that can tell actions apart in a state needs several nodes on that state's
-template; one node per template means the Q of the other actions in that state is read
-from other nodes (other states).
+nodes, distinct state templates, and templates held by nodes of more than one action.
+
+Read it only for networks whose nodes stay near points (a high state vigilance, as in the
+pursuit runs). Fuzzy AND shrinks each template to the box of the states it absorbed, so
+in a network that generalizes (the minefield lab set, state vigilance 0.2) two nodes share
+a template only if they absorbed exactly the same states: there one action per template
+says nothing about how many actions a state can tell apart
+(``docs/results/minefield/README.md``, "A lead that did not hold").
 
 Writes ``--out`` (default ``docs/results/node_census.md``) and prints the table.
 
