@@ -93,10 +93,18 @@ def _train(args: argparse.Namespace) -> int:
     cfg = load_config(named[0].split("=", 1)[1] if named else None)
     rest = [o for o in overrides if not o.startswith("config=")]
     resume = [o for o in rest if o.split("=", 1)[0] == "resume"]
-    if resume and len(rest) > 1:
-        raise ValueError("resume= continues a run with its saved config; give no other option beside it")
+    trials = None
+    if resume:
+        extra = [o for o in rest if o.split("=", 1)[0] not in ("resume", "trials", "trainer.trials")]
+        if extra or named:
+            raise ValueError("resume= continues a run with its saved config; beside it give only trials=N (to "
+                             f"extend the run to N trials), not {(named + extra)}")
+        length = [o for o in rest if o not in resume]
+        if length:
+            trials = apply_overrides(cfg, length).trainer.trials
+            rest = resume
     cfg = apply_overrides(cfg, rest)
-    summary = Trainer(cfg).train()
+    summary = Trainer(cfg, trials=trials).train()
     width = max(len(k) for k in summary)
     for key, value in summary.items():
         print(f"{key:<{width}}  {value:.4f}" if isinstance(value, float) else f"{key:<{width}}  {value}")
@@ -119,7 +127,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr = sub.add_parser("train", help="run an experiment: key=value overrides over a named config",
                         formatter_class=argparse.RawDescriptionHelpFormatter, epilog=_options_help(),
                         description="example: torchrl-falcon train env=minefield learner=td_falcon agents=4 "
-                                    "trials=3000 seeds=10 reward=immediate seed=0 out=runs/x")
+                                    "trials=3000 seeds=10 reward=immediate seed=0 out=runs/x\n"
+                                    "resume:  torchrl-falcon train resume=runs/x [trials=N]  (continue bit-exactly; "
+                                    "trials=N extends the run to N trials)")
     tr.add_argument("overrides", nargs="*", metavar="key=value")
     tr.set_defaults(func=_train)
     pl = sub.add_parser("plot", help="overlay the learning curves of run folders")

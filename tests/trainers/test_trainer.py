@@ -86,6 +86,48 @@ def test_resume_after_a_hard_kill_logs_each_window_once(tmp_path):
     assert trials == ["3", "6", "9", "12"]
 
 
+def _learner_state(run):
+    return Trainer.from_run(run).learner.state_dict()
+
+
+def test_extending_a_finished_run_equals_a_straight_run(tmp_path):
+    straight = Trainer(tiny(tmp_path, "learner=td_falcon", "trials=12", name="a")).train()
+    Trainer(tiny(tmp_path, "learner=td_falcon", "trials=6", name="b")).train()
+    resume = apply_overrides(ExperimentConfig(), [f"resume={tmp_path / 'b'}"])
+    before = _learner_state(tmp_path / "b")
+    again = Trainer(resume).train()  # a finished run resumed as it is: no extra batch is learned
+    assert again["trials"] == 6
+    after = _learner_state(tmp_path / "b")
+    assert all(torch.equal(before[k], after[k]) for k in before if isinstance(before[k], torch.Tensor))
+    extended = Trainer(resume, trials=12).train()
+    drop = ("wall_time_s", "agent_steps_per_s")
+    assert {k: v for k, v in extended.items() if k not in drop} == {k: v for k, v in straight.items() if k not in drop}
+    cols = lambda p: [line.split(",")[:15] for line in p.read_text().splitlines()]  # noqa: E731
+    assert cols(tmp_path / "a" / "metrics.csv") == cols(tmp_path / "b" / "metrics.csv")
+    assert read_config(tmp_path / "b" / "config.json").trainer.trials == 12
+    a, b = _learner_state(tmp_path / "a"), _learner_state(tmp_path / "b")
+    assert all(torch.equal(a[k], b[k]) for k in a if isinstance(a[k], torch.Tensor))
+    with pytest.raises(ValueError, match="below the 12 trials"):
+        Trainer(resume, trials=9).train()
+    with pytest.raises(ValueError, match="cfg.trainer.resume is not set"):
+        Trainer(tiny(tmp_path, name="c"), trials=9)
+    with pytest.raises(ValueError, match="trials=0 must be None or an int >= 1"):
+        Trainer(resume, trials=0)
+
+
+def test_sweep_extends_a_shorter_run_of_the_same_config(tmp_path):
+    from torchrl_falcon.trainers.sweep import run_one
+
+    base = ["learner=td_falcon", "agents=2", "seeds=2", "window=3", "progress=false", "logging.figures=false"]
+    straight = run_one(base + ["trials=9", f"out={tmp_path / 'a'}"], verbose=False)
+    run_one(base + ["trials=6", f"out={tmp_path / 'b'}"], verbose=False)
+    extended = run_one(base + ["trials=9", f"out={tmp_path / 'b'}"], verbose=False)
+    drop = ("wall_time_s", "agent_steps_per_s")
+    assert {k: v for k, v in extended.items() if k not in drop} == {k: v for k, v in straight.items() if k not in drop}
+    again = run_one(base + ["trials=9", f"out={tmp_path / 'b'}"], verbose=False)  # reused as it is
+    assert json.dumps(again) == json.dumps(extended)
+
+
 def test_csv_and_tensorboard_loggers(tmp_path):
     Trainer(tiny(tmp_path, "learner=random", "logging.loggers=csv,tensorboard")).train()
     scalars = tmp_path / "run" / "logs" / "scalars" / "train"
@@ -151,6 +193,12 @@ def test_cli_train_plot_and_errors(tmp_path):
     out = subprocess.run(run + ["plot", str(tmp_path / "r"), "--out", str(tmp_path / "p.png")],
                          capture_output=True, text=True)
     assert out.returncode == 0 and (tmp_path / "p.png").exists()
+    out = subprocess.run(run + ["train", f"resume={tmp_path / 'r'}", "trials=6"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert read_config(tmp_path / "r" / "config.json").trainer.trials == 6
+    assert (tmp_path / "r" / "metrics.csv").read_text().splitlines()[-1].startswith("6,")
+    out = subprocess.run(run + ["train", f"resume={tmp_path / 'r'}", "agents=3"], capture_output=True, text=True)
+    assert out.returncode == 2 and "beside it give only trials=N" in out.stderr
     out = subprocess.run(run + ["train", "trialz=3"], capture_output=True, text=True)
     assert out.returncode == 2 and "unknown option 'trialz'" in out.stderr
     out = subprocess.run(run + ["train", "--help"], capture_output=True, text=True)

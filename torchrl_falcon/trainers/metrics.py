@@ -56,7 +56,10 @@ class TrialRecorder:
 
     Args:
         num_runs: ``B``, the parallel runs (fields).
-        trials: trials recorded per run; later ones are ignored.
+        trials: trials per run that count as completed (:meth:`completed`, :meth:`windows`).
+            A run that ends a trial or two past it (other fields were still finishing
+            theirs) keeps those records too, so a resumed run extended to more trials
+            (``Trainer(..., trials=N)``) reports the same windows as a straight run.
         window: trials per window.
         summarize: ``final_td -> {name: [n] tensor}`` for the fields that just ended
             a trial (e.g. :func:`minefield_trial_summary`).
@@ -102,10 +105,17 @@ class TrialRecorder:
             if epsilon is not None:
                 values["epsilon"] = epsilon.detach().float().reshape(self.num_runs, -1).mean(-1).cpu()[idx]
             slot = self.counts[idx]
-            keep = slot < self.trials
+            width = int(slot.max()) + 1
             for name, value in values.items():
-                store = self.records.setdefault(name, torch.full((self.num_runs, self.trials), math.nan))
-                store[idx[keep], slot[keep]] = value[keep]
+                store = self.records.get(name)
+                if store is None:
+                    store = torch.full((self.num_runs, max(self.trials, width)), math.nan)
+                elif store.shape[1] < width:  # past `trials`, or a run extended to more trials
+                    grown = torch.full((self.num_runs, max(2 * store.shape[1], width)), math.nan)
+                    grown[:, :store.shape[1]] = store
+                    store = grown
+                self.records[name] = store
+                store[idx, slot] = value
             self.counts[idx] += 1
         return any_ended
 

@@ -3,11 +3,13 @@
 A run is a list of ``key=value`` overrides (``config=NAME`` first if any), exactly what
 ``torchrl-falcon train`` takes. A run whose folder holds a ``summary.json`` made with the
 same config is reused; one whose folder holds a checkpoint of the same config is resumed
-bit-exactly; anything else starts afresh. So a sweep interrupted half-way costs only the
+bit-exactly, and one of the same config but fewer trials is extended to the new number
+(the same numbers as a straight run of that length); anything else starts afresh. So a sweep interrupted half-way costs only the
 trials it had not checkpointed.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import multiprocessing as mp
@@ -32,13 +34,18 @@ def run_one(items: Sequence[str], verbose: bool = True) -> dict:
 
     cfg = config_of(items)
     out = Path(cfg.trainer.out)
-    same = (out / "config.json").exists() and read_config(out / "config.json") == cfg
+    saved = read_config(out / "config.json") if (out / "config.json").exists() else None
+    same = saved == cfg
     if same and (out / "summary.json").exists():
         return json.loads((out / "summary.json").read_text())
-    if same and (out / "checkpoint").exists():
+    trials = None
+    if saved is not None and (out / "checkpoint").exists() and (
+            same or dataclasses.replace(saved, trainer=dataclasses.replace(saved.trainer, trials=cfg.trainer.trials))
+            == cfg):
         cfg.trainer.resume = str(out)
+        trials = cfg.trainer.trials  # the same experiment, longer (or not yet as long): extend it
     start = time.time()
-    summary = Trainer(cfg).train()
+    summary = Trainer(cfg, trials=trials).train()
     if verbose:
         print(f"done {out}: success {summary['success']:.3f} in {time.time() - start:.0f} s", flush=True)
     return summary

@@ -13,6 +13,7 @@ and ``curves.png``.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import signal
@@ -48,6 +49,10 @@ class Trainer:
             folder is used instead and the run continues where its checkpoint left it.
         callbacks: callables ``(trainer, rows)`` called after each batch with the
             windows completed in it (e.g. to stop early or to test interruption).
+        trials: with ``cfg.trainer.resume`` only: continue to this many trials instead of
+            the saved number, e.g. to extend a finished 3000-trial run to 5000 (its
+            ``config.json`` is updated). The extended run equals a straight run of that
+            length. It must not be below the trials the run has already completed.
 
     Examples:
         >>> import tempfile
@@ -59,13 +64,21 @@ class Trainer:
         (4, True)
     """
 
-    def __init__(self, cfg: ExperimentConfig, callbacks=()):
+    def __init__(self, cfg: ExperimentConfig, callbacks=(), trials: int | None = None):
+        if trials is not None and (isinstance(trials, bool) or not isinstance(trials, int) or trials < 1):
+            raise ValueError(f"trials={trials!r} must be None or an int >= 1")
+        self._extend = False
         if cfg.trainer.resume:
             folder = Path(cfg.trainer.resume)
             if not (folder / "config.json").exists() or not (folder / "checkpoint").exists():
                 raise ValueError(f"resume={cfg.trainer.resume!r} holds no config.json and checkpoint/ to resume from")
             cfg = read_config(folder / "config.json")
             cfg.trainer.out, cfg.trainer.resume = str(folder), str(folder)
+            if trials is not None and trials != cfg.trainer.trials:
+                cfg.trainer.trials, self._extend = trials, True
+        elif trials is not None:
+            raise ValueError(f"trials={trials} extends a resumed run, but cfg.trainer.resume is not set; "
+                             "set cfg.trainer.trials for a new run")
         self.cfg, self.callbacks = cfg, list(callbacks)
         self.out = Path(cfg.trainer.out)
         self._stop = False
@@ -138,7 +151,18 @@ class Trainer:
             (self.out / "metrics.csv").unlink(missing_ok=True)
         self._build()
         if t.resume:
+            completed = int(self.recorder.counts.min())
+            if self._extend and completed > t.trials:
+                self.collector.shutdown()
+                raise ValueError(f"trials={t.trials} is below the {completed} trials that {self.out} has already "
+                                 f"completed; give trials >= {completed}")
             self._trim_metrics()
+            if self._extend:  # the folder's config as a straight run of the new length would have saved it
+                save_config(dataclasses.replace(self.cfg, trainer=dataclasses.replace(t, resume=None)),
+                            self.out / "config.json")
+            if completed >= t.trials:  # finished: nothing to train (no extra batch), the summary is rewritten
+                self.collector.shutdown()
+                return self._finish()
         bar = self._bar()
         previous = signal.signal(signal.SIGINT, self._on_sigint)
         interrupted = False
