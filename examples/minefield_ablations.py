@@ -69,13 +69,19 @@ ROWS = [
      "vehicles take turns, each sensing the field after the vehicles before it moved"),
     ("lab+overwrite=state_action", "lab", ["learner.overwrite_match=state_action"],
      "the overwrite rule fires only on a node of the same state and action (one node per exact (state, action))"),
+    ("lab+rho_reward=0.9", "lab", ["learner.rho=0.2,0.2,0.9"],
+     "reward vigilance 0.9 under the lab's Q = r: a 0 (mine, collision) no longer matches a node holding the "
+     "step utility, so match tracking makes a narrower node"),
+    ("lab+replace", "lab", ["learner.value_learning=replace"],
+     "a node stores the new Q instead of the fuzzy AND of eq. (5), so a node's Q can rise again"),
 ]
 
 #: the order the rows are run in (most telling first); the table keeps the order of ROWS.
 RUN_ORDER = ["lab+heading=target", "lab+sequential", "lab+octant", "lab+lab_env", "lab+paper_exploration",
              "paper+rho_reward=0.9", "paper+reward_as_target", "lab+target_range", "lab+sonar_boundary",
              "paper+match_tracking", "paper+heading=target", "paper+rho_reward=0.9+replace",
-             "lab+td_rho_reward=0.9+replace", "lab+overwrite=state_action", "lab+turns"]
+             "lab+td_rho_reward=0.9+replace", "lab+overwrite=state_action", "lab+turns", "lab+rho_reward=0.9",
+             "lab+replace"]
 
 #: rows whose run lives elsewhere (a longer run of the same config, started by its own
 #: command): never started here, read where it got to.
@@ -96,6 +102,7 @@ class Args:
     window: int = 100
     extra: list[str] = field(default_factory=list)
     report_only: bool = False
+    rows: tuple[str, ...] = ()  # run only these rows (empty: every row not yet run); the table shows all
 
 
 def run_dir(args: Args, name: str, base: str) -> Path:
@@ -139,7 +146,8 @@ def reached(args: Args, row) -> bool:
 def main(args: Args) -> None:
     rows = [r for r in ROWS if r[1] in args.only]
     if not args.report_only:
-        todo = [r for r in rows if not reached(args, r) and not (r[0] in FOLDERS and args.agents == 4)]
+        todo = [r for r in rows if not reached(args, r) and not (r[0] in FOLDERS and args.agents == 4)
+                and (not args.rows or r[0] in args.rows)]
         todo.sort(key=lambda r: RUN_ORDER.index(r[0]) if r[0] in RUN_ORDER else -1)
         run_many([overrides(args, *r[:3]) for r in todo], jobs=args.jobs)
     rows, summaries = at_trial(args, rows)
@@ -231,14 +239,20 @@ def parse() -> Args:
     parser.add_argument("--results", default=d.results)
     parser.add_argument("--tiny", action="store_true", help="a smoke run in a temporary folder")
     parser.add_argument("--report-only", action="store_true", help="tabulate what is on disk, run nothing")
+    parser.add_argument("--rows", default="", help="comma-separated row names to run (default: every row not yet "
+                        "run); the table shows every row on disk")
     parser.add_argument("overrides", nargs="*", metavar="key=value", help="extra trainer overrides for every run")
     a = parser.parse_args()
     only = tuple(a.only.split(","))
     bad = sorted(set(only) - {"paper", "lab"})
     if bad:
         parser.error(f"--only={a.only!r}: unknown base(s) {bad}; valid are 'paper' and 'lab'")
+    rows = tuple(r for r in a.rows.split(",") if r)
+    bad = sorted(set(rows) - {r[0] for r in ROWS})
+    if bad:
+        parser.error(f"--rows={a.rows!r}: unknown row(s) {bad}; valid are {[r[0] for r in ROWS]}")
     args = Args(trials=a.trials, seeds=a.seeds, seed=a.seed, agents=a.agents, jobs=a.jobs, only=only, runs=a.runs,
-                results=a.results, extra=a.overrides, report_only=a.report_only)
+                results=a.results, extra=a.overrides, report_only=a.report_only, rows=rows)
     if a.tiny:
         tmp = Path(tempfile.mkdtemp(prefix="ablations_"))
         args = Args(trials=3, base_trials=3, seeds=2, window=1, agents=2, only=("lab",), runs=str(tmp / "runs"),
