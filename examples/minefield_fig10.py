@@ -76,18 +76,41 @@ def main(args: Args) -> None:
             writer.writerow([p, r, fld] + [s.get(c) for c in cols[3:]])
     lines = [f"# Fig. 10: {args.agents} TD-FALCON vehicles on the four fields ({args.trials} trials, "
              f"{args.seeds} seeds)", "", f"Last {args.window}-trial window, mean ± std over seeds; "
-             f"max_steps {'30' if args.fixed_steps else '30 × size / 16'}. "
-             "Command: `python examples/minefield_fig10.py`.", "",
+             f"max_steps {'30' if args.fixed_steps else '30 × size / 16'}. \"90% of final\" is the first "
+             "window whose success reaches 90% of the last window's (the paper: peak performance at 500 "
+             f"trials on 16x16, 1000 on 64x64). Command: `{command(args)}`.", "",
              "| params | reward | field | success | normalized steps | mine | collision | time-out | nodes/agent "
-             "| paper |", "|---|---|---|---|---|---:|---:|---:|---:|---|"]
+             "| 90% of final at | wall s | paper |", "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---|"]
     for (p, r, fld), s in zip(grid, summaries):
         lines.append(f"| {p} | {r} | {fld} | {s['success']:.3f} ± {s['success_std']:.3f} | "
                      f"{s['normalized_steps']:.2f} ± {s['normalized_steps_std']:.2f} | {s['mine']:.3f} | "
                      f"{s['collision']:.3f} | {s['timeout']:.3f} | {s['nodes']:.0f} | "
+                     f"{near_final(Path(args.runs) / f'{p}_{r}_{fld}')} | {s['wall_time_s']:.0f} | "
                      f"{PAPER.get(fld, '') if r == 'immediate' else ''} |")
     (results / "fig10.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     figure(args, results)
+
+
+def command(args: Args) -> str:
+    """The command line that reproduces this table (its non-default options)."""
+    d, parts = Args(), ["python examples/minefield_fig10.py"]
+    for name in ("params", "rewards", "fields"):
+        if getattr(args, name) != getattr(d, name):
+            parts.append(f"--{name} {','.join(getattr(args, name))}")
+    for name in ("trials", "seeds", "seed", "agents"):
+        if getattr(args, name) != getattr(d, name):
+            parts.append(f"--{name} {getattr(args, name)}")
+    return " ".join(parts + (["--fixed-steps"] if args.fixed_steps else []) + list(args.extra))
+
+
+def near_final(run: Path, share: float = 0.9) -> str:
+    """The first window whose success reaches ``share`` of the last window's."""
+    from torchrl_falcon.trainers.plots import read_metrics
+
+    m = read_metrics(run)
+    goal = share * m["success"][-1]
+    return next(f"{t:.0f}" for t, v in zip(m["trial"], m["success"]) if v >= goal)
 
 
 def figure(args: Args, results: Path) -> None:
