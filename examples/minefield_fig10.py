@@ -13,6 +13,7 @@ the side, ``max_steps = 30 * size / 16`` (30, 60, 90, 120); ``--fixed-steps`` ke
 Usage::
 
     python examples/minefield_fig10.py --params lab --jobs 2
+    python examples/minefield_fig10.py --params lab --report-only   # tabulate what is on disk
     python examples/minefield_fig10.py --tiny        # smoke run (seconds), writes to a temp dir
 """
 from __future__ import annotations
@@ -48,6 +49,7 @@ class Args:
     runs: str = str(ROOT / "runs" / "minefield_fig10")
     results: str = str(ROOT / "docs" / "results" / "minefield")
     extra: list[str] = field(default_factory=list)
+    report_only: bool = False   # tabulate what is on disk (finished, shorter or partial runs), run nothing
 
 
 def overrides(args: Args, params: str, reward: str, preset: str) -> list[str]:
@@ -64,7 +66,10 @@ def overrides(args: Args, params: str, reward: str, preset: str) -> list[str]:
 
 def main(args: Args) -> None:
     grid = [(p, r, f) for p in args.params for r in args.rewards for f in args.fields]
-    summaries = run_many([overrides(args, *cell) for cell in grid], jobs=args.jobs)
+    if args.report_only:
+        grid, summaries = on_disk(args, grid)
+    else:  # finished runs are reused, interrupted ones resumed, shorter ones extended
+        summaries = run_many([overrides(args, *cell) for cell in grid], jobs=args.jobs)
     results = Path(args.results)
     results.mkdir(parents=True, exist_ok=True)
     cols = ["params", "reward", "field", "success", "success_std", "normalized_steps", "normalized_steps_std",
@@ -80,16 +85,32 @@ def main(args: Args) -> None:
              "window whose success reaches 90% of the last window's (the paper: peak performance at 500 "
              f"trials on 16x16, 1000 on 64x64). Command: `{command(args)}`.", "",
              "| params | reward | field | success | normalized steps | mine | collision | time-out | nodes/agent "
-             "| 90% of final at | wall s | paper |", "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---|"]
+             "| 90% of final at | wall s | paper | note |", "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---|---|"]
     for (p, r, fld), s in zip(grid, summaries):
         lines.append(f"| {p} | {r} | {fld} | {s['success']:.3f} ± {s['success_std']:.3f} | "
                      f"{s['normalized_steps']:.2f} ± {s['normalized_steps_std']:.2f} | {s['mine']:.3f} | "
                      f"{s['collision']:.3f} | {s['timeout']:.3f} | {s['nodes']:.0f} | "
                      f"{near_final(Path(args.runs) / f'{p}_{r}_{fld}')} | {s['wall_time_s']:.0f} | "
-                     f"{PAPER.get(fld, '') if r == 'immediate' else ''} |")
+                     f"{PAPER.get(fld, '') if r == 'immediate' else ''} | {note(args, s)} |")
     (results / "fig10.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     figure(args, results)
+
+
+def on_disk(args: Args, grid):
+    """The cells with results on disk: a finished run's summary, or a partial run's last window."""
+    from torchrl_falcon.trainers.sweep import summary_on_disk
+
+    runs = [Path(args.runs) / f"{p}_{r}_{f}" for p, r, f in grid]
+    kept = [(cell, run) for cell, run in zip(grid, runs)
+            if (run / "summary.json").exists() or (run / "metrics.csv").exists()]
+    return [cell for cell, _ in kept], [summary_on_disk(run) for _, run in kept]
+
+
+def note(args: Args, s: dict) -> str:
+    if "partial" in s:
+        return f"stopped at trial {s['partial']}"
+    return f"{s['trials']} trials" if s.get("trials", args.trials) != args.trials else ""
 
 
 def command(args: Args) -> str:
@@ -101,7 +122,8 @@ def command(args: Args) -> str:
     for name in ("trials", "seeds", "seed", "agents"):
         if getattr(args, name) != getattr(d, name):
             parts.append(f"--{name} {getattr(args, name)}")
-    return " ".join(parts + (["--fixed-steps"] if args.fixed_steps else []) + list(args.extra))
+    parts += ["--fixed-steps"] if args.fixed_steps else []
+    return " ".join(parts + (["--report-only"] if args.report_only else []) + list(args.extra))
 
 
 def near_final(run: Path, share: float = 0.9) -> str:
@@ -127,7 +149,9 @@ def figure(args: Args, results: Path) -> None:
         for j, r in enumerate(args.rewards):
             ax = axes[i][j]
             for fld in args.fields:
-                draw_curve(ax, Path(args.runs) / f"{p}_{r}_{fld}", "success", fld)
+                run = Path(args.runs) / f"{p}_{r}_{fld}"
+                if (run / "metrics.csv").exists():
+                    draw_curve(ax, run, "success", fld)
             ax.set_title(f"({'ab'[j]}) {r} reward, {p} parameters", fontsize=10)
             ax.legend(fontsize=8)
     fig.tight_layout()
@@ -150,11 +174,13 @@ def parse() -> Args:
     parser.add_argument("--runs", default=d.runs)
     parser.add_argument("--results", default=d.results)
     parser.add_argument("--tiny", action="store_true", help="a smoke run in a temporary folder")
+    parser.add_argument("--report-only", action="store_true",
+                        help="run nothing: tabulate the finished, shorter and partial runs found on disk")
     parser.add_argument("overrides", nargs="*", metavar="key=value", help="extra trainer overrides for every run")
     a = parser.parse_args()
     args = Args(trials=a.trials, seeds=a.seeds, seed=a.seed, agents=a.agents, fields=tuple(a.fields.split(",")),
                 rewards=tuple(a.rewards.split(",")), params=tuple(a.params.split(",")), fixed_steps=a.fixed_steps,
-                jobs=a.jobs, runs=a.runs, results=a.results, extra=a.overrides)
+                jobs=a.jobs, runs=a.runs, results=a.results, extra=a.overrides, report_only=a.report_only)
     if a.tiny:
         tmp = Path(tempfile.mkdtemp(prefix="fig10_"))
         args = Args(trials=2, seeds=2, window=1, agents=2, fields=("16x16", "32x32"), params=("lab",),
