@@ -152,6 +152,7 @@ def figure(args: Args, results: Path) -> None:
                 run = Path(args.runs) / f"{p}_{r}_{fld}"
                 if (run / "metrics.csv").exists():
                     draw_curve(ax, run, "success", fld)
+            ax.set_ylim(0, 1)  # one scale for both panels: a collapsed run reads as one
             ax.set_title(f"({'ab'[j]}) {r} reward, {p} parameters", fontsize=10)
             ax.legend(fontsize=8)
     fig.tight_layout()
