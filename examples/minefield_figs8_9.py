@@ -118,12 +118,9 @@ def main(args: Args) -> None:
 
 def on_disk(args: Args, grid):
     """The cells with results on disk: a finished run's summary, or a partial run's last window."""
-    from torchrl_falcon.trainers.sweep import summary_on_disk
+    from torchrl_falcon.trainers.sweep import cells_on_disk
 
-    runs = [run_dir(args, *cell) for cell in grid]
-    kept = [(cell, run) for cell, run in zip(grid, runs)
-            if (run / "summary.json").exists() or (run / "metrics.csv").exists()]
-    return [cell for cell, _ in kept], [summary_on_disk(run) for _, run in kept]
+    return cells_on_disk(grid, [run_dir(args, *cell) for cell in grid])
 
 
 def write_tables(args: Args, grid, summaries, results: Path) -> None:

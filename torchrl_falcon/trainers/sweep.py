@@ -4,8 +4,8 @@ A run is a list of ``key=value`` overrides (``config=NAME`` first if any), exact
 ``torchrl-falcon train`` takes. A run whose folder holds a ``summary.json`` made with the
 same config is reused; one whose folder holds a checkpoint of the same config is resumed
 bit-exactly, and one of the same config but fewer trials is extended to the new number
-(the same numbers as a straight run of that length); anything else starts afresh. So a sweep interrupted half-way costs only the
-trials it had not checkpointed.
+(the same numbers as a straight run of that length); anything else starts afresh. So a
+sweep interrupted half-way costs only the trials it had not checkpointed.
 """
 from __future__ import annotations
 
@@ -40,10 +40,10 @@ def run_one(items: Sequence[str], verbose: bool = True) -> dict:
         return json.loads((out / "summary.json").read_text())
     trials = None
     if saved is not None and (out / "checkpoint").exists() and (
-            same or dataclasses.replace(saved, trainer=dataclasses.replace(saved.trainer, trials=cfg.trainer.trials))
-            == cfg):
+            dataclasses.replace(saved, trainer=dataclasses.replace(saved.trainer, trials=cfg.trainer.trials)) == cfg):
+        # the same experiment, perhaps of another length: resume it to cfg's trials
         cfg.trainer.resume = str(out)
-        trials = cfg.trainer.trials  # the same experiment, longer (or not yet as long): extend it
+        trials = cfg.trainer.trials
     start = time.time()
     summary = Trainer(cfg, trials=trials).train()
     if verbose:
@@ -93,3 +93,21 @@ def summary_on_disk(run: str | Path) -> dict:
         raise FileNotFoundError(f"{run} holds neither summary.json nor metrics.csv")
     last = {k: v[-1] for k, v in read_metrics(run).items()}
     return dict(last, wall_time_s=last["wall_time"], partial=int(last["trial"]))
+
+
+def cells_on_disk(cells: Sequence, runs: Sequence[str | Path]) -> tuple[list, list[dict]]:
+    """Of ``cells`` (any labels) and their run folders ``runs``, the cells that have results
+    on disk (a ``summary.json`` or a ``metrics.csv``) and their :func:`summary_on_disk`.
+
+    Examples:
+        >>> import tempfile
+        >>> out = tempfile.mkdtemp()
+        >>> _ = run_one(["learner=random", "trials=2", "seeds=2", "window=1", "progress=false",
+        ...              "logging.figures=false", f"out={out}/a"], verbose=False)
+        >>> cells, summaries = cells_on_disk(["a", "b"], [f"{out}/a", f"{out}/b"])
+        >>> cells, summaries[0]["trials"]
+        (['a'], 2)
+    """
+    kept = [(cell, Path(run)) for cell, run in zip(cells, runs, strict=True)
+            if (Path(run) / "summary.json").exists() or (Path(run) / "metrics.csv").exists()]
+    return [cell for cell, _ in kept], [summary_on_disk(run) for _, run in kept]
