@@ -130,6 +130,30 @@ def test_capture_neighbours_option():
     assert out["outcome"].item() == SUCCESS
 
 
+@pytest.mark.parametrize("state", ["all_bearing", "cat"])
+def test_prey_distance_option(state):
+    """``prey_distance=True`` puts ``D = (1/(1+d), 1 - 1/(1+d))`` in front of the state and changes nothing else."""
+    plain = PursuitEnv(num_predators=3, size=7, state=state, prey_policy="stationary")
+    with_d = PursuitEnv(num_predators=3, size=7, state=state, prey_policy="stationary", prey_distance=True)
+    assert with_d.observation_dim == plain.observation_dim + 2
+    predators = [[0, 0], [1, 3], [6, 6]]  # Chebyshev distances 3, 2 and 3 to the prey at (3, 3)
+    a, b = layout(plain, predators, [3, 3]), layout(with_d, predators, [3, 3])
+    d = torch.tensor([3.0, 2.0, 3.0])
+    expect = torch.stack((1 / (1 + d), 1 - 1 / (1 + d)), -1)
+    assert torch.allclose(b["agents", "prey_distance"][0], expect)
+    assert torch.equal(b["agents", "observation"][..., :2], b["agents", "prey_distance"])
+    assert torch.equal(b["agents", "observation"][..., 2:], a["agents", "observation"])
+    a, b = step(plain, a, [SE, STAY, NW]), step(with_d, b, [SE, STAY, NW])
+    assert torch.equal(a["agents", "reward"], b["agents", "reward"])
+    d = torch.tensor([2.0, 2.0, 2.0])
+    assert torch.allclose(b["agents", "prey_distance"][0, :, 0], 1 / (1 + d))
+    check_env_specs(with_d)
+    with pytest.raises(ValueError, match="prey_distance"):
+        PursuitEnv(state="non_cooperative", prey_distance=True)
+    with pytest.raises(ValueError, match="prey_distance"):
+        PursuitEnv(state="cat", prey_distance=1)
+
+
 @pytest.mark.parametrize("state", STATES)
 def test_collision_fails_the_team(state):
     env = PursuitEnv(num_predators=3, size=7, state=state, prey_policy="stationary")

@@ -12,11 +12,18 @@ import torch
 from ._grid import chebyshev, compass_bearing
 from .prey import MOVES, STAY
 
-def part_dims(state: str, n_others: int) -> dict[str, int]:
-    """The parts of a state strategy's observation, in order, and their sizes."""
-    return {"non_cooperative": dict(prey_distance=2, sonar=16, prey_bearing=8),
-            "all_bearing": dict(sonar=16, prey_bearing=8, other_bearings=8 * n_others),
-            "cat": dict(sonar=16, prey_bearing=8, cat_bearing=9)}[state]
+def part_dims(state: str, n_others: int, prey_distance: bool = False) -> dict[str, int]:
+    """The parts of a state strategy's observation, in order, and their sizes.
+
+    ``prey_distance`` puts the non-cooperative state's ``D`` in front of the others' parts.
+
+    >>> part_dims("cat", 7, prey_distance=True)
+    {'prey_distance': 2, 'sonar': 16, 'prey_bearing': 8, 'cat_bearing': 9}
+    """
+    parts = {"non_cooperative": dict(prey_distance=2, sonar=16, prey_bearing=8),
+             "all_bearing": dict(sonar=16, prey_bearing=8, other_bearings=8 * n_others),
+             "cat": dict(sonar=16, prey_bearing=8, cat_bearing=9)}[state]
+    return {"prey_distance": 2, **parts} if prey_distance else parts
 
 
 class Board:
@@ -88,10 +95,10 @@ class Board:
         near = occ.gather(1, self.around(pos)[..., :STAY].flatten(1)).view(n, K, STAY) > 0
         parts["sonar"][..., :STAY], parts["sonar"][..., STAY:] = near, ~near
         parts["prey_bearing"].copy_(self.eye[b_idx, :8])
-        if state == "non_cooperative":
+        if "prey_distance" in parts:
             s0 = 1.0 / (1.0 + chebyshev(pos, prey[:, None]).float())
             parts["prey_distance"][..., 0], parts["prey_distance"][..., 1] = s0, 1.0 - s0
-        elif state == "all_bearing":
+        if state == "all_bearing":
             others = others.expand(n, K, K - 1)
             if nearest:
                 dist = chebyshev(pos[:, :, None], pos[:, None]).gather(2, others)
@@ -99,6 +106,6 @@ class Board:
                 others = others.gather(2, order)
             theirs = b_idx[:, None].expand(n, K, K).gather(2, others)
             parts["other_bearings"].copy_(self.eye[theirs, :8].flatten(-2))
-        else:
+        elif state == "cat":
             parts["cat_bearing"].copy_(self.eye[self.cat(pos, prey)[0]][:, None])
         return obs, parts

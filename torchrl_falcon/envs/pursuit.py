@@ -93,7 +93,8 @@ class PursuitEnv(BatchedGridEnv):
     **Observation** (Table II), ``("agents", "observation")`` ``[B, K, D]`` in ``[0, 1]``,
     the concatenation of the parts below, each also under its own key:
 
-    * ``prey_distance`` (2, ``"non_cooperative"`` only): ``D = (1/(1+d), 1 − 1/(1+d))``;
+    * ``prey_distance`` (2, ``"non_cooperative"``, or any state with ``prey_distance=True``):
+      ``D = (1/(1+d), 1 − 1/(1+d))``;
     * ``sonar`` (16): ``S^i``, ``a_j = 1`` when a predator stands on the neighbour cell in
       direction ``j`` (``d_j = 1``), then the 8 complements ``1 − a_j``. The sonar sees
       predators only, not the prey nor the walls;
@@ -108,7 +109,10 @@ class PursuitEnv(BatchedGridEnv):
     * ``cat_bearing`` (9, ``"cat"``): ``B^c``, one-hot of the bearing from the CAT to the
       prey, index 8 when the CAT is on the prey.
 
-    So ``D`` = 26 (non-cooperative), ``24 + 8(K−1)`` (all-bearing) or 33 (CAT).
+    So ``D`` = 26 (non-cooperative), ``24 + 8(K−1)`` (all-bearing) or 33 (CAT), 2 more with
+    ``prey_distance=True``. That switch is a deviation: Table II gives the cooperative states
+    no distance, while their hybrid reward depends on it (the pursuit README measures what
+    that does to the Q values).
 
     **Reward** per predator, after the move: ``1/(1+d^i)`` (non-cooperative) or the
     hybrid ``1/((1+d^i)(1+d^c))`` (all-bearing, CAT) while the trial runs; 1 to all on
@@ -143,6 +147,8 @@ class PursuitEnv(BatchedGridEnv):
         capture_neighbours: how many of the prey's 8 neighbour cells must hold a predator
             for a capture: an int in ``[1, min(8, num_predators)]``, or None (default: 8,
             the paper's "completely surrounded").
+        prey_distance: add the non-cooperative state's ``D`` to the ``"all_bearing"`` or
+            ``"cat"`` state (default False, Table II).
         batch_size: ``[B]``, the number of independent fields.
         device: torch device of every tensor.
         seed: seeds the layout, prey and ``rand_action`` generators (None: at random).
@@ -173,6 +179,7 @@ class PursuitEnv(BatchedGridEnv):
         swap_collision: bool = False,
         vacated_prey_cell: Literal["blocked", "free"] = "blocked",
         capture_neighbours: int | None = None,
+        prey_distance: bool = False,
         batch_size: int | tuple[int] | list[int] | torch.Size = (1,),
         device: str | torch.device | None = "cpu",
         seed: int | None = None,
@@ -207,6 +214,11 @@ class PursuitEnv(BatchedGridEnv):
                              f"[1, min(8, num_predators)={min(8, num_predators)}]")
         if not isinstance(swap_collision, bool):
             raise ValueError(f"swap_collision={swap_collision!r} must be a bool")
+        if not isinstance(prey_distance, bool):
+            raise ValueError(f"prey_distance={prey_distance!r} must be a bool")
+        if prey_distance and state == "non_cooperative":
+            raise ValueError("prey_distance=True adds D to the 'all_bearing' or 'cat' state; the "
+                             "'non_cooperative' state already holds it")
         if isinstance(prey_policy, str):
             if prey_policy not in PREY_POLICIES:
                 raise ValueError(f"prey_policy={prey_policy!r} is not valid; expected one of "
@@ -229,7 +241,8 @@ class PursuitEnv(BatchedGridEnv):
         self._nearest_others = other_bearings is not None
         self.agent_names = [f"predator_{i}" for i in range(num_predators)]
         self.group_map = {"agents": self.agent_names}
-        self.part_dims = part_dims(state, self.other_bearings)
+        self.prey_distance = prey_distance
+        self.part_dims = part_dims(state, self.other_bearings, prey_distance)
         self.observation_dim = sum(self.part_dims.values())
         self._rng, self._prey_rng, self._action_rng = (torch.Generator(device=self.device) for _ in range(3))
         K, dev = num_predators, self.device

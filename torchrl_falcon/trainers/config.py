@@ -74,6 +74,7 @@ class PursuitConfig:
     swap_collision: bool = False
     vacated_prey_cell: str = "blocked"
     capture_neighbours: int | None = None
+    prey_distance: bool = False
 
 
 @dataclass

@@ -1,0 +1,213 @@
+"""Where greedy pursuit teams fail: how close they get, how much of the ring they hold, and who leaves it.
+
+Loads the learner of a pursuit run folder (finished or checkpointed), plays ``--trials``
+greedy trials per field (no exploration, no learning) and measures, besides the outcomes:
+
+* **at the end of each trial that did not capture:** how many of the prey's 8 neighbour
+  cells a predator holds (the ring), how many predators are next to the prey, and the
+  predators' mean Chebyshev distance to it;
+* **the most ring cells held** at any moment of the trial;
+* **moves**, for each predator that moved (under ``move_order="turns"`` only the one whose
+  turn it is), split by where it stood: a predator *away* from the prey (distance >= 2)
+  moves *closer* or not; a predator *on the ring* (distance 1) *stays on it* (stays, or
+  steps to another ring cell) or *leaves* it; either may *stay in place* (the stay action,
+  or a move blocked by the edge or the prey). The prey position before the step is the
+  reference, so a fleeing prey does not count against the predator.
+
+Writes ``--out`` (default ``docs/results/pursuit/greedy_diagnosis_<run>.md``) and prints it.
+
+Usage::
+
+    python examples/pursuit_greedy_diagnosis.py runs/pursuit_turns/stationary_k8_replace_fast_rho095 --trials 20
+    python examples/pursuit_greedy_diagnosis.py --tiny
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+from collections import Counter
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def chebyshev(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return (a - b).abs().max(-1).values
+
+
+def ring_held(pos: torch.Tensor, prey: torch.Tensor) -> torch.Tensor:
+    """``[B]``: distinct neighbour cells of the prey that hold a predator."""
+    off = pos - prey[:, None]  # [B, K, 2]
+    adjacent = chebyshev(pos, prey[:, None]) == 1
+    code = (off[..., 0] + 1) * 3 + (off[..., 1] + 1)  # 0..8, 4 is the prey's cell
+    held = torch.zeros(pos.shape[0], 9, dtype=torch.bool)
+    held.scatter_(1, torch.where(adjacent, code, 4), adjacent)
+    return held.sum(-1)
+
+
+class MaskedRandom:
+    """A team that picks uniformly among each predator's allowed moves (the comparison row)."""
+
+    def __init__(self, seed: int = 0):
+        self.gen = torch.Generator().manual_seed(seed)
+
+    def __call__(self, td):
+        mask = td["agents", "action_mask"]
+        noise = torch.rand(mask.shape, generator=self.gen).masked_fill(~mask, -1.0)
+        td["agents", "action"] = noise.argmax(-1)
+        return td
+
+
+def diagnose(run: str | Path, trials: int = 10, random_team: bool = False) -> dict:
+    from tensordict.nn import InteractionType, set_interaction_type
+    from torchrl.envs.utils import step_mdp
+
+    from torchrl_falcon.envs.pursuit import OUTCOMES, STAY
+    from torchrl_falcon.trainers.trial_loop import Trainer
+
+    run = Path(run)
+    trainer = Trainer.from_run(run)  # the env and the learner, loaded from the checkpoint
+    cfg = trainer.cfg
+    if cfg.env != "pursuit":
+        raise ValueError(f"{run} is a {cfg.env!r} run; this script diagnoses pursuit runs")
+    env, policy = trainer.env, (MaskedRandom() if random_team else trainer.learner.policy)
+    B, K = env.batch_size[0], env.num_predators
+    outcomes: Counter = Counter()
+    end_ring: dict[str, list] = {}
+    end_adjacent: dict[str, list] = {}
+    end_distance: dict[str, list] = {}
+    best_ring: list[int] = []
+    moves = Counter()
+    with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
+        for _ in range(trials):
+            td = env.reset()
+            ended = torch.zeros(B, dtype=torch.bool)
+            most = ring_held(env._pos, env._prey)
+            while not ended.all():
+                pos0, prey0 = env._pos.clone(), env._prey.clone()
+                movers = td["agents", "mask"].clone() & ~ended[:, None]
+                td = policy(td)
+                if not random_team:
+                    q, allowed = td["agents", "action_value"], td["agents", "action_mask"]
+                    dest = pos0[:, :, None] + env._board.moves  # [B, K, A, 2]
+                    nearer = allowed & (chebyshev(dest, prey0[:, None, None]) < chebyshev(pos0, prey0[:, None])[..., None])
+                    judged = movers & (chebyshev(pos0, prey0[:, None]) >= 2) & nearer.any(-1)
+                    best_near = q.masked_fill(~nearer, -1.0).max(-1).values
+                    q_stay = q[..., STAY]
+                    lo, hi = q.masked_fill(~allowed, 2.0).min(-1).values, q.masked_fill(~allowed, -1.0).max(-1).values
+                    moves["judged"] += int(judged.sum())
+                    moves["stay_above"] += int((judged & (q_stay > best_near)).sum())
+                    moves["stay_equal"] += int((judged & (q_stay == best_near)).sum())
+                    moves["tie"] += int((movers & (lo == hi)).sum())
+                    moves["movers"] += int(movers.sum())
+                td = env.step(td)
+                d0, d1 = chebyshev(pos0, prey0[:, None]), chebyshev(env._pos, prey0[:, None])
+                away, ring = movers & (d0 >= 2), movers & (d0 == 1)
+                moves["away"] += int(away.sum())
+                moves["closer"] += int((away & (d1 < d0)).sum())
+                moves["away_put"] += int((away & (env._pos == pos0).all(-1)).sum())
+                moves["ring"] += int(ring.sum())
+                moves["left"] += int((ring & (d1 >= 2)).sum())
+                moves["stayed_put"] += int((ring & (env._pos == pos0).all(-1)).sum())
+                most = torch.where(ended, most, torch.maximum(most, ring_held(env._pos, env._prey)))
+                now = td["next", "done"][:, 0] & ~ended
+                held, dist = ring_held(env._pos, env._prey), chebyshev(env._pos, env._prey[:, None]).float()
+                for b in now.nonzero()[:, 0].tolist():
+                    name = OUTCOMES[int(td["next", "outcome"][b, 0])]
+                    outcomes[name] += 1
+                    end_ring.setdefault(name, []).append(int(held[b]))
+                    end_adjacent.setdefault(name, []).append(int((dist[b] == 1).sum()))
+                    end_distance.setdefault(name, []).append(float(dist[b].mean()))
+                    best_ring.append(int(most[b]))
+                ended |= now
+                td = step_mdp(td)
+    return dict(run=run, cfg=cfg, trials=trials, B=B, K=K, outcomes=outcomes, end_ring=end_ring,
+                end_adjacent=end_adjacent, end_distance=end_distance, best_ring=best_ring, moves=moves)
+
+
+def report(d: dict, r: dict, command: str) -> str:
+    from torchrl_falcon.envs.pursuit import OUTCOMES
+
+    cfg, total = d["cfg"], sum(d["outcomes"].values())
+    e = cfg.env_options
+    mean = lambda xs: sum(xs) / len(xs) if xs else float("nan")  # noqa: E731
+    lines = [f"# Greedy diagnosis of `{d['run'].name}` ({total} trials: {d['trials']} per field × {d['B']} fields)",
+             "", f"Run: `{d['run']}`; learner `{cfg.learner}`, state `{e.state}`, {d['K']} predators, "
+             f"{e.size}×{e.size}, prey `{e.prey_policy}`, move order `{e.move_order}`, capture needs "
+             f"{e.capture_neighbours or 8} neighbours held. Greedy play: no exploration, no learning. "
+             f"Command: `{command}`.", "",
+             "At the end of the trial, by outcome:", "",
+             "| outcome | trials | share | ring cells held at the end | predators next to the prey | "
+             "mean distance to the prey |", "|---|---:|---:|---:|---:|---:|"]
+    for name in OUTCOMES[1:]:
+        n = d["outcomes"][name]
+        if n:
+            lines.append(f"| {name} | {n} | {n / total:.1%} | {mean(d['end_ring'][name]):.2f} | "
+                         f"{mean(d['end_adjacent'][name]):.2f} | {mean(d['end_distance'][name]):.2f} |")
+        else:
+            lines.append(f"| {name} | 0 | 0.0% | – | – | – |")
+    hist = Counter(d["best_ring"])
+    lines += ["", f"Most ring cells held at any moment of a trial (of 8; capture needs {e.capture_neighbours or 8}):", "",
+              "| most ring cells held | " + " | ".join(str(i) for i in range(9)) + " |",
+              "|---|" + "---:|" * 9,
+              "| trials | " + " | ".join(str(hist[i]) for i in range(9)) + " |"]
+    m = d["moves"]
+    lines += ["", "Moves of the predators that moved:", "",
+              "| where the predator stood | moves | share that went closer | share that left the ring | "
+              "share that stayed in place |", "|---|---:|---:|---:|---:|",
+              f"| away from the prey (distance ≥ 2) | {m['away']} | {m['closer'] / max(m['away'], 1):.1%} | – | "
+              f"{m['away_put'] / max(m['away'], 1):.1%} |",
+              f"| on the ring (distance 1) | {m['ring']} | – | {m['left'] / max(m['ring'], 1):.1%} | "
+              f"{m['stayed_put'] / max(m['ring'], 1):.1%} |"]
+    j = max(m["judged"], 1)
+    lines += ["", "The learner's Q values at its moves:", "",
+              "| measure | share |", "|---|---:|",
+              f"| moves where every allowed action reads the same Q (a random tie) | {m['tie'] / max(m['movers'], 1):.1%} |",
+              f"| away from the prey with a closer move allowed ({m['judged']} moves): Q(stay) above every closer "
+              f"move | {m['stay_above'] / j:.1%} |",
+              f"| the same moves: Q(stay) equal to the best closer move | {m['stay_equal'] / j:.1%} |"]
+    rm, rt = r["moves"], sum(r["outcomes"].values())
+    lines += ["", f"The same env played by a masked-random team ({rt} trials: each predator picks uniformly among "
+              "its allowed moves):", "",
+              "| team | success | collision | escape | time-out | mean most ring cells held | away: went closer | "
+              "ring: left it |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for name, x, mv, n in (("greedy learner", d, m, total), ("masked random", r, rm, rt)):
+        shares = " | ".join(f"{x['outcomes'][o] / max(n, 1):.1%}" for o in OUTCOMES[1:])
+        lines.append(f"| {name} | {shares} | {mean(x['best_ring']):.2f} | {mv['closer'] / max(mv['away'], 1):.1%} | "
+                     f"{mv['left'] / max(mv['ring'], 1):.1%} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run", nargs="?", help="a pursuit run folder with a checkpoint")
+    parser.add_argument("--trials", type=int, default=10, help="greedy trials per field")
+    parser.add_argument("--out", help="output file (default docs/results/pursuit/greedy_diagnosis_<run name>.md)")
+    parser.add_argument("--tiny", action="store_true", help="train a tiny run in a temp dir, then diagnose it")
+    a = parser.parse_args()
+    if a.trials < 1:
+        parser.error(f"--trials={a.trials} must be >= 1")
+    if a.tiny:
+        from torchrl_falcon.trainers.sweep import run_one
+
+        tmp = Path(tempfile.mkdtemp(prefix="pursuit_diag_"))
+        run_one(["config=pursuit_cat", "env.num_predators=3", "env.size=8", "env.move_order=turns", "trials=4",
+                 "seeds=2", "window=2", "progress=false", "logging.figures=false", f"out={tmp / 'run'}"],
+                verbose=False)
+        a.run, a.out, a.trials = str(tmp / "run"), str(tmp / "diag.md"), 2
+    if a.run is None:
+        parser.error("give a run folder, or --tiny")
+    out = Path(a.out) if a.out else ROOT / "docs" / "results" / "pursuit" / f"greedy_diagnosis_{Path(a.run).name}.md"
+    text = report(diagnose(a.run, a.trials), diagnose(a.run, a.trials, random_team=True),
+                  f"python examples/pursuit_greedy_diagnosis.py {a.run} --trials {a.trials}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    main()
