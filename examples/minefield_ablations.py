@@ -74,6 +74,9 @@ ROWS = [
      "step utility, so match tracking makes a narrower node"),
     ("lab+replace", "lab", ["learner.value_learning=replace"],
      "a node stores the new Q instead of the fuzzy AND of eq. (5), so a node's Q can rise again"),
+    ("lab+rho_reward=0.9+target_range", "lab", ["learner.rho=0.2,0.2,0.9", "env.target_range=true"],
+     "reward vigilance 0.9 under Q = r, with the target range in the state (two switches): the step utility "
+     "U = 1/(1 + r) the nodes are split by is then a function of the state the choice function sees"),
 ]
 
 #: the order the rows are run in (most telling first); the table keeps the order of ROWS.
@@ -81,7 +84,7 @@ RUN_ORDER = ["lab+heading=target", "lab+sequential", "lab+octant", "lab+lab_env"
              "paper+rho_reward=0.9", "paper+reward_as_target", "lab+target_range", "lab+sonar_boundary",
              "paper+match_tracking", "paper+heading=target", "paper+rho_reward=0.9+replace",
              "lab+td_rho_reward=0.9+replace", "lab+overwrite=state_action", "lab+turns", "lab+rho_reward=0.9",
-             "lab+replace"]
+             "lab+replace", "lab+rho_reward=0.9+target_range"]
 
 #: rows whose run lives elsewhere (a longer run of the same config, started by its own
 #: command): never started here, read where it got to.
