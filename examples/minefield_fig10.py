@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from torchrl_falcon.envs import PRESETS
-from torchrl_falcon.trainers.sweep import run_many
+from torchrl_falcon.trainers.sweep import minefield_params, run_many
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -55,9 +55,7 @@ class Args:
 def overrides(args: Args, params: str, reward: str, preset: str) -> list[str]:
     size, _ = PRESETS[preset]
     steps = 30 if args.fixed_steps else 30 * size // 16
-    learner = [f"learner.params={params}"]
-    if params == "lab" and reward == "delayed":
-        learner += ["learner.reward_as_target=false", "learner.td_discount=0.9"]
+    learner = minefield_params(params, reward)  # a learner set, or a MINEFIELD_VARIANTS name
     return ["config=minefield_" + reward, f"env.preset={preset}", f"env.max_steps={steps}",
             f"agents={args.agents}", f"trials={args.trials}", f"seeds={args.seeds}", f"seed={args.seed}",
             f"window={args.window}", "threads=1", "progress=false",

@@ -37,16 +37,13 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from torchrl_falcon.trainers.sweep import run_many
+from torchrl_falcon.trainers.sweep import minefield_params, run_many
 
 ROOT = Path(__file__).resolve().parents[1]
 
 #: what the paper reports after 3000 trials (Section V-D, Figs. 3-5), where it gives a number.
 PARAMS = ("lab", "paper", "vigilant", "lab_turns", "vigilant_turns", "lab_turns_facing")
 #: rows that are a parameter set plus env switches: name -> (parameter set, overrides).
-VARIANTS = {"lab_turns": ("lab", ["env.move_order=turns"]), "vigilant_turns": ("vigilant", ["env.move_order=turns"]),
-            "lab_turns_facing": ("lab", ["env.move_order=turns", "env.initial_heading=target"])}
-
 PAPER = {("immediate", 4): "98% success, 1.95 normalized steps", ("delayed", 4): "2.34 normalized steps",
          ("immediate", 8): "95% success (Fig. 9)", ("immediate", 1): "> 90% success (Fig. 8)"}
 
@@ -68,11 +65,7 @@ class Args:
 
 
 def overrides(args: Args, params: str, reward: str, agents: int) -> list[str]:
-    base, env = VARIANTS.get(params, (params, []))
-    learner = [f"learner.params={base}", *env]
-    if base in ("lab", "vigilant") and reward == "delayed":
-        # the lab code uses the TD target (not Q = r) and γ = 0.9 under delayed reward
-        learner += ["learner.reward_as_target=false", "learner.td_discount=0.9"]
+    learner = minefield_params(params, reward)  # a learner set, or a MINEFIELD_VARIANTS name
     return ["config=minefield_" + reward, f"agents={agents}", f"trials={args.trials}", f"seeds={args.seeds}",
             f"seed={args.seed}", f"window={args.window}", "threads=1", "progress=false",
             f"out={Path(args.runs) / f'{params}_{reward}_{agents}av'}", *learner, *args.extra]

@@ -111,3 +111,34 @@ def cells_on_disk(cells: Sequence, runs: Sequence[str | Path]) -> tuple[list, li
     kept = [(cell, Path(run)) for cell, run in zip(cells, runs, strict=True)
             if (Path(run) / "summary.json").exists() or (Path(run) / "metrics.csv").exists()]
     return [cell for cell, _ in kept], [summary_on_disk(run) for _, run in kept]
+
+
+#: named minefield parameter sets of the example scripts: a learner parameter set plus env
+#: switches. Any other name is a plain ``learner.params`` set.
+MINEFIELD_VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "lab_turns": ("lab", ("env.move_order=turns",)),
+    "vigilant_turns": ("vigilant", ("env.move_order=turns",)),
+    "lab_turns_facing": ("lab", ("env.move_order=turns", "env.initial_heading=target")),
+}
+
+
+def minefield_params(params: str, reward: str) -> list[str]:
+    """The overrides of a minefield parameter set (or :data:`MINEFIELD_VARIANTS` name) under ``reward``.
+
+    The lab code learns ``Q = r`` under immediate reward but uses the TD target with γ 0.9
+    under delayed reward; the lab-based sets follow it.
+
+    Examples:
+        >>> minefield_params("lab_turns_facing", "delayed")  # doctest: +NORMALIZE_WHITESPACE
+        ['learner.params=lab', 'env.move_order=turns', 'env.initial_heading=target',
+         'learner.reward_as_target=false', 'learner.td_discount=0.9']
+        >>> minefield_params("paper", "immediate")
+        ['learner.params=paper']
+    """
+    if reward not in ("immediate", "delayed"):
+        raise ValueError(f"reward={reward!r} is not valid; expected 'immediate' or 'delayed'")
+    base, env = MINEFIELD_VARIANTS.get(params, (params, ()))
+    out = [f"learner.params={base}", *env]
+    if base in ("lab", "vigilant") and reward == "delayed":
+        out += ["learner.reward_as_target=false", "learner.td_discount=0.9"]
+    return out
