@@ -2,7 +2,8 @@
 
 Loads each run's learner from its checkpoint and, per agent network, groups the committed
 nodes by their state template (rounded to 1e-3). It reports, averaged over the networks:
-nodes, distinct state templates, and templates held by nodes of more than one action.
+nodes, distinct state templates, and templates held by nodes of more than one action. A second table describes the value templates: how many are
+points, how many read 0, and (minefield) from how far away the step utility they read came.
 
 Read it only for networks whose nodes stay near points (a high state vigilance, as in the
 pursuit runs). Fuzzy AND shrinks each template to the box of the states it absorbed, so
@@ -25,6 +26,8 @@ import os
 import tempfile
 from pathlib import Path
 
+import torch
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -38,8 +41,15 @@ def census(run: str | Path) -> dict:
         raise ValueError(f"{run} is a {cfg.learner!r} run; the census reads TD-FALCON networks")
     net = trainer.learner.policy.net
     states, actions, counts = net.weights_0, net.weights_1, net.num_committed
+    values = net.weights_2  # complement-coded (lo, 1 - hi): the interval of values a node absorbed
     G = states.shape[0]
     nodes = templates = shared = 0
+    lo = torch.cat([values[g, :int(counts[g]), 0] for g in range(G)])
+    width = torch.cat([1 - values[g, :int(counts[g]), 1] for g in range(G)]) - lo
+    inner = lo[(lo > 1e-6) & (lo < 0.99)]
+    far = float(((1 / inner - 1).round() >= 10).float().mean()) if inner.numel() else float("nan")
+    value = dict(point=float((width < 0.01).float().mean()), width=float(width.median()),
+                 zero=float((lo <= 1e-6).float().mean()), one=float((lo >= 0.99).float().mean()), far=far)
     for g in range(G):
         k = int(counts[g])
         held: dict[tuple, set] = {}
@@ -49,7 +59,7 @@ def census(run: str | Path) -> dict:
         nodes, templates = nodes + k, templates + len(held)
         shared += sum(len(a) > 1 for a in held.values())
     return dict(run=str(run), env=cfg.env, params=cfg.learner_options.params, nodes=nodes / G,
-                templates=templates / G, shared=shared / G, networks=G)
+                templates=templates / G, shared=shared / G, networks=G, **value)
 
 
 def main() -> None:
@@ -77,6 +87,16 @@ def main() -> None:
     for r in rows:
         lines.append(f"| `{r['run']}` | {r['env']} | {r['params']} | {r['networks']} | {r['nodes']:.1f} | "
                      f"{r['templates']:.1f} | {r['shared']:.1f} |")
+    lines += ["", "Value templates, over all nodes of each run. A node's value template is the interval "
+              "`[lo, hi]` of the values it absorbed (eq. 5 with β = 1), and Q is read from `lo`. \"Point\": "
+              "interval width below 0.01. For the minefield, `lo` strictly between 0 and 0.99 is a step "
+              "utility `U = 1/(1 + d)` under `Q = r`, and the last column is the share of those with "
+              "`d ≥ 10` cells (for a TD target or the pursuit reward it has no such meaning).", "",
+              "| run | point nodes | median width | reading 0 | reading ≥ 0.99 | other lo with 1/lo − 1 ≥ 10 |",
+              "|---|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| `{r['run']}` | {r['point']:.1%} | {r['width']:.3f} | {r['zero']:.1%} | {r['one']:.1%} | "
+                     f"{r['far']:.1%} |")
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
