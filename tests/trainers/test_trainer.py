@@ -128,6 +128,35 @@ def test_sweep_extends_a_shorter_run_of_the_same_config(tmp_path):
     assert json.dumps(again) == json.dumps(extended)
 
 
+def test_an_interrupted_extension_is_resumed_not_reused(tmp_path):
+    """Extending a finished run and stopping it part-way leaves no finished-looking summary:
+    the sweep then resumes it to the full length, equal to a straight run."""
+    from torchrl_falcon.trainers.sweep import run_one, summary_on_disk
+
+    base = ["learner=td_falcon", "agents=2", "seeds=2", "window=3", "progress=false", "logging.figures=false"]
+    straight = run_one(base + ["trials=12", f"out={tmp_path / 'a'}"], verbose=False)
+    run_one(base + ["trials=6", f"out={tmp_path / 'b'}"], verbose=False)
+
+    def stop_at_nine(trainer, rows):
+        if int(trainer.recorder.completed().min()) >= 9:
+            trainer._stop = True  # what Ctrl-C sets
+
+    resume = apply_overrides(ExperimentConfig(), [f"resume={tmp_path / 'b'}"])
+    with pytest.raises(KeyboardInterrupt):
+        Trainer(resume, callbacks=[stop_at_nine], trials=12).train()
+    assert not (tmp_path / "b" / "summary.json").exists()
+    assert summary_on_disk(tmp_path / "b")["partial"] == 9
+    resumed = run_one(base + ["trials=12", f"out={tmp_path / 'b'}"], verbose=False)
+    drop = ("wall_time_s", "agent_steps_per_s")
+    assert {k: v for k, v in resumed.items() if k not in drop} == {k: v for k, v in straight.items() if k not in drop}
+    # a folder left by an older trainer (the 6-trial summary still beside a 12-trial config) is not reused
+    run_one(base + ["trials=6", f"out={tmp_path / 'c'}"], verbose=False)
+    stale = (tmp_path / "c" / "summary.json").read_text()
+    Trainer(apply_overrides(ExperimentConfig(), [f"resume={tmp_path / 'c'}"]), trials=12).train()
+    (tmp_path / "c" / "summary.json").write_text(stale)
+    assert run_one(base + ["trials=12", f"out={tmp_path / 'c'}"], verbose=False)["trials"] == 12
+
+
 def test_csv_and_tensorboard_loggers(tmp_path):
     Trainer(tiny(tmp_path, "learner=random", "logging.loggers=csv,tensorboard")).train()
     scalars = tmp_path / "run" / "logs" / "scalars" / "train"

@@ -37,7 +37,11 @@ def run_one(items: Sequence[str], verbose: bool = True) -> dict:
     saved = read_config(out / "config.json") if (out / "config.json").exists() else None
     same = saved == cfg
     if same and (out / "summary.json").exists():
-        return json.loads((out / "summary.json").read_text())
+        summary = json.loads((out / "summary.json").read_text())
+        # a summary of fewer trials is stale: an extension to cfg's trials was interrupted
+        # before the trainer removed it at its start (folders written before it did)
+        if summary.get("trials") == cfg.trainer.trials:
+            return summary
     trials = None
     if saved is not None and (out / "checkpoint").exists() and (
             dataclasses.replace(saved, trainer=dataclasses.replace(saved.trainer, trials=cfg.trainer.trials)) == cfg):

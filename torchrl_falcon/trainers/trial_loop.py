@@ -163,6 +163,9 @@ class Trainer:
             if completed >= t.trials:  # finished: nothing to train (no extra batch), the summary is rewritten
                 self.collector.shutdown()
                 return self._finish()
+        # summary.json marks a finished run: a run that trains (afresh, resumed or extended)
+        # has none until it finishes, so an interrupted extension never looks finished
+        (self.out / "summary.json").unlink(missing_ok=True)
         bar = self._bar()
         previous = signal.signal(signal.SIGINT, self._on_sigint)
         interrupted = False
