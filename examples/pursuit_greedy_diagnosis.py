@@ -12,7 +12,12 @@ greedy trials per field (no exploration, no learning) and measures, besides the 
   moves *closer* or not; a predator *on the ring* (distance 1) *stays on it* (stays, or
   steps to another ring cell) or *leaves* it; either may *stay in place* (the stay action,
   or a move blocked by the edge or the prey). The prey position before the step is the
-  reference, so a fleeing prey does not count against the predator.
+  reference, so a fleeing prey does not count against the predator;
+* **Q against reward**: how often the learner's Q of staying in place is above that of
+  every move closer, and what a move closer and a stay in place actually earned away from
+  the prey (the mean reward, 0 for a move that ended the trial in a collision or a
+  time-out, and the share of those moves that ended in a collision), for the learner and
+  for the masked-random team, which tries both alike.
 
 Writes ``--out`` (default ``docs/results/pursuit/greedy_diagnosis_<run>.md``) and prints it.
 
@@ -65,7 +70,7 @@ def diagnose(run: str | Path, trials: int = 10, random_team: bool = False) -> di
     from tensordict.nn import InteractionType, set_interaction_type
     from torchrl.envs.utils import step_mdp
 
-    from torchrl_falcon.envs.pursuit import OUTCOMES, STAY
+    from torchrl_falcon.envs.pursuit import COLLISION, OUTCOMES, STAY
     from torchrl_falcon.trainers.trial_loop import Trainer
 
     run = Path(run)
@@ -81,6 +86,7 @@ def diagnose(run: str | Path, trials: int = 10, random_team: bool = False) -> di
     end_distance: dict[str, list] = {}
     best_ring: list[int] = []
     moves = Counter()
+    q_log: dict[str, list] = {"stay": [], "near": []}
     with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
         for _ in range(trials):
             td = env.reset()
@@ -100,12 +106,20 @@ def diagnose(run: str | Path, trials: int = 10, random_team: bool = False) -> di
                     lo, hi = q.masked_fill(~allowed, 2.0).min(-1).values, q.masked_fill(~allowed, -1.0).max(-1).values
                     moves["judged"] += int(judged.sum())
                     moves["stay_above"] += int((judged & (q_stay > best_near)).sum())
+                    q_log["stay"].append(q_stay[judged & (q_stay > best_near)])
+                    q_log["near"].append(best_near[judged & (q_stay > best_near)])
                     moves["stay_equal"] += int((judged & (q_stay == best_near)).sum())
                     moves["tie"] += int((movers & (lo == hi)).sum())
                     moves["movers"] += int(movers.sum())
                 td = env.step(td)
                 d0, d1 = chebyshev(pos0, prey0[:, None]), chebyshev(env._pos, prey0[:, None])
                 away, ring = movers & (d0 >= 2), movers & (d0 == 1)
+                reward = td["next", "agents", "reward"][..., 0]
+                crashed = (td["next", "outcome"][:, 0] == COLLISION)[:, None]
+                for name, sel in (("closer", away & (d1 < d0)), ("put", away & (env._pos == pos0).all(-1))):
+                    moves[f"r_{name}"] += float(reward[sel].sum())
+                    moves[f"n_{name}"] += int(sel.sum())
+                    moves[f"c_{name}"] += int((sel & crashed).sum())
                 moves["away"] += int(away.sum())
                 moves["closer"] += int((away & (d1 < d0)).sum())
                 moves["away_put"] += int((away & (env._pos == pos0).all(-1)).sum())
@@ -124,8 +138,10 @@ def diagnose(run: str | Path, trials: int = 10, random_team: bool = False) -> di
                     best_ring.append(int(most[b]))
                 ended |= now
                 td = step_mdp(td)
+    median = lambda xs: float(torch.cat(xs).median()) if xs and torch.cat(xs).numel() else float("nan")  # noqa: E731
     return dict(run=run, cfg=cfg, trials=trials, B=B, K=K, outcomes=outcomes, end_ring=end_ring,
-                end_adjacent=end_adjacent, end_distance=end_distance, best_ring=best_ring, moves=moves)
+                end_adjacent=end_adjacent, end_distance=end_distance, best_ring=best_ring, moves=moves,
+                q_stay=median(q_log["stay"]), q_near=median(q_log["near"]))
 
 
 def report(d: dict, r: dict, command: str) -> str:
@@ -168,16 +184,21 @@ def report(d: dict, r: dict, command: str) -> str:
               f"| moves where every allowed action reads the same Q (a random tie) | {m['tie'] / max(m['movers'], 1):.1%} |",
               f"| away from the prey with a closer move allowed ({m['judged']} moves): Q(stay) above every closer "
               f"move | {m['stay_above'] / j:.1%} |",
-              f"| the same moves: Q(stay) equal to the best closer move | {m['stay_equal'] / j:.1%} |"]
+              f"| the same moves: Q(stay) equal to the best closer move | {m['stay_equal'] / j:.1%} |",
+              f"| where Q(stay) was above: median Q(stay) / median Q of the best closer move | "
+              f"{d['q_stay']:.3f} / {d['q_near']:.3f} |"]
     rm, rt = r["moves"], sum(r["outcomes"].values())
     lines += ["", f"The same env played by a masked-random team ({rt} trials: each predator picks uniformly among "
               "its allowed moves):", "",
               "| team | success | collision | escape | time-out | mean most ring cells held | away: went closer | "
-              "ring: left it |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+              "ring: left it | away: mean reward of a move closer / of staying in place | away: collisions per "
+              "move closer / per stay in place |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for name, x, mv, n in (("greedy learner", d, m, total), ("masked random", r, rm, rt)):
         shares = " | ".join(f"{x['outcomes'][o] / max(n, 1):.1%}" for o in OUTCOMES[1:])
         lines.append(f"| {name} | {shares} | {mean(x['best_ring']):.2f} | {mv['closer'] / max(mv['away'], 1):.1%} | "
-                     f"{mv['left'] / max(mv['ring'], 1):.1%} |")
+                     f"{mv['left'] / max(mv['ring'], 1):.1%} | {mv['r_closer'] / max(mv['n_closer'], 1):.3f} / "
+                     f"{mv['r_put'] / max(mv['n_put'], 1):.3f} | {mv['c_closer'] / max(mv['n_closer'], 1):.1%} / "
+                     f"{mv['c_put'] / max(mv['n_put'], 1):.1%} |")
     return "\n".join(lines) + "\n"
 
 
