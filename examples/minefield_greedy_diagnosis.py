@@ -62,6 +62,12 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
             best = (qm == top) & mask
             pick = torch.where(best, torch.rand(best.shape, generator=gen), -1.0).argmax(-1)
             td["agents", "action"] = pick
+            # where each action leads: closer to the target, and onto no mine the sonar shows
+            dest = env._pos[:, :, None] + env._dirs[(env._heading[..., None] + env._turns) % 8]  # [B, K, 5, 2]
+            d_now = (env._pos - env._target[:, None]).abs().amax(-1)
+            d_next = (dest - env._target[:, None, None]).abs().amax(-1)
+            safe_closer = mask & (d_next < d_now[..., None]) & (obs[..., :5] < 1.0)
+            went = d_next.gather(-1, pick[..., None])[..., 0] < d_now
             td = env.step(td)
             outcome = td["next", "agents", "outcome"][..., 0]
             tie = best.sum(-1) == mask.sum(-1)
@@ -98,6 +104,20 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
                 int((late & (dist == 1) & behind).sum())
             c["time-outs: ended at distance 2"] += int((late & (dist == 2)).sum())
             c["time-outs: ended farther"] += int((late & (dist > 2)).sum())
+            c["moves that went closer to the target"] += int((went & counted).sum())
+            offered = safe_closer.any(-1) & counted
+            c["steps with a move closer and no mine on its sonar ray"] += int(offered.sum())
+            c["steps with a move closer and no mine on its sonar ray: the greedy move went closer"] += \
+                int((offered & went).sum())
+            for lo, hi in ((1, 2), (3, 5), (6, 10 ** 6)):
+                band = offered & (d_now >= lo) & (d_now <= hi)
+                name = f"{lo}-{hi}" if hi < 10 ** 6 else f"{lo}+"
+                c[f"steps with a move closer and no mine on its sonar ray, at distance {name}"] += int(band.sum())
+                c[f"steps with a move closer and no mine on its sonar ray, at distance {name}: went closer"] += \
+                    int((band & went).sum())
+            q_closer = q.masked_fill(~safe_closer, -1.0).amax(-1)
+            c["steps with a move closer and no mine on its sonar ray: another move's Q above every such move"] += \
+                int((offered & (top[..., 0] > q_closer)).sum())
             c["successes"] += int(((outcome == success) & counted).sum())
             td = td["next"]
             done = td["done"][..., 0]
@@ -115,6 +135,7 @@ def table(run: str | Path, c: Counter) -> str:
         if key == "trials":
             continue
         base = c["mine hits"] if key.startswith("mine hits:") else \
+            c[key.split(":")[0]] if key.startswith("steps with a move closer") and ":" in key else \
             c["collisions"] if key.startswith("collisions:") else \
             c["time-outs"] if key.startswith("time-outs:") else c["vehicle-steps"]
         share = f"{value / base:.1%}" if key not in ("vehicle-steps", "mine hits", "collisions", "time-outs",
