@@ -196,7 +196,7 @@ def test_named_configs():
     (dict(config="nope"), "config='nope'"), (dict(td_discount=1.5), "td_discount"), (dict(epsilon=-0.1), "epsilon"),
     (dict(td_rule="td_lambda"), "td_rule"), (dict(lr=0.1), "unknown"), (dict(gamma=(0.5, 0.5, 0.5)), "sum"),
     (dict(rho=(0.5, 0.5)), "triple"), (dict(epsilon=0.1, epsilon_min=0.2), "epsilon_min"),
-    (dict(value_learning="average"), "value_learning='average'"),
+    (dict(value_learning="average"), "value_learning='average'"), (dict(tie_break="first"), "tie_break='first'"),
 ])
 def test_bad_configs(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -240,6 +240,27 @@ def test_value_learning_replace_raises_q():
         policy.update(transition(obs, [[1]], 0.6, nxt))
         assert int(policy.net.num_committed) == 1  # the same node both times
         torch.testing.assert_close(policy.net.weights[2][0, 0], torch.tensor(expected))
+
+
+def test_tie_break_upper_prefers_the_node_that_also_learned_better_values():
+    """Two actions read Q = 0 (their nodes each absorbed a 0); ``tie_break="upper"`` takes the
+    one whose node also absorbed 0.4, the default breaks the tie at random."""
+    obs = rand_obs()
+    td = TensorDict(agents=TensorDict(observation=obs, action_mask=torch.tensor([[[True, True, False, False, False]]]),
+                                      batch_size=[1, 1]), batch_size=[1])
+    picks = {}
+    for rule in ("random", "upper"):
+        policy = TDFalconPolicy(18, A, 1, "paper", reward_as_target=True, rho=(0.5, 0.2, 0.5), tie_break=rule,
+                                seed=0)
+        for action, rewards in ((0, (0.0,)), (1, (0.4, 0.0))):
+            for r in rewards:
+                policy.update(transition(obs, [[action]], r, obs))
+        q, hi = policy.net.q_values([policy.encoder(obs[0]), None, None], upper=True)
+        torch.testing.assert_close(q[0, :2], torch.zeros(2))
+        torch.testing.assert_close(hi[0, :2], torch.tensor([0.0, 0.4]))
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            picks[rule] = {policy(td.clone())["agents", "action"].item() for _ in range(40)}
+    assert picks["upper"] == {1} and picks["random"] == {0, 1}
 
 
 def test_state_dict_carries_the_exploration_generator():

@@ -33,15 +33,25 @@ def allowed_actions(mask: torch.Tensor | None, like: torch.Tensor) -> torch.Tens
     return mask | ~mask.any(-1, keepdim=True)
 
 
-def greedy_random_ties(q: torch.Tensor, mask: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+def greedy_random_ties(q: torch.Tensor, mask: torch.Tensor, generator: torch.Generator,
+                       secondary: torch.Tensor | None = None) -> torch.Tensor:
     """An allowed action of highest ``q`` ``[G, A]``, ties broken uniformly at random: ``[G]``.
+
+    With ``secondary`` ``[G, A]``, ties of ``q`` go first to the highest ``secondary``, and
+    only ties of both are broken at random (the same random draws either way).
 
     >>> g = torch.Generator().manual_seed(0)
     >>> greedy_random_ties(torch.tensor([[0.1, 0.9, 0.5]]), torch.tensor([[True, False, True]]), g).tolist()
     [2]
+    >>> q, ok = torch.zeros(1, 3), torch.ones(1, 3, dtype=torch.bool)
+    >>> greedy_random_ties(q, ok, g, secondary=torch.tensor([[0.2, 0.7, 0.1]])).tolist()
+    [1]
     """
     qm = q.masked_fill(~mask, float("-inf"))
     best = (qm == qm.amax(-1, keepdim=True)) & mask
+    if secondary is not None:
+        sm = secondary.masked_fill(~best, float("-inf"))
+        best = best & (sm == sm.amax(-1, keepdim=True))
     return torch.where(best, torch.rand(q.shape, generator=generator, device=q.device), -1.0).argmax(-1)
 
 

@@ -451,7 +451,8 @@ class FusionART(nn.Module):
         return out if x is None else torch.minimum(out, x)
 
     def q_values(self, inputs: Inputs, action_channel: int = 1, value_channel: int = 2,
-                 num_actions: int | None = None, check: bool = True) -> torch.Tensor:
+                 num_actions: int | None = None, check: bool = True,
+                 upper: bool = False) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """One-shot value readout for every action of a one-hot action channel.
 
         With ``x_a = e_a``, ``|e_a ∧ w_j^a| = w_j^a[a]``, so the choice for action ``a`` is
@@ -462,7 +463,8 @@ class FusionART(nn.Module):
         of ``inputs`` must be None (presented as ``N``).
 
         Returns:
-            ``[G, A]`` (or ``[G, M, A]`` for inputs ``[G, M, D]``) values.
+            ``[G, A]`` (or ``[G, M, A]`` for inputs ``[G, M, D]``) values; with ``upper``
+            also the upper end ``1 - w1`` of each winner's value interval, same shape.
         """
         if inputs[action_channel] is not None or inputs[value_channel] is not None:
             raise ValueError(f"inputs[{action_channel}] (action) and inputs[{value_channel}] (value) must be None")
@@ -487,8 +489,14 @@ class FusionART(nn.Module):
         q = value.gather(1, flat).view_as(J)
         if self.uncommitted_value is not None:
             n = self.num_committed.view(-1, *([1] * (J.ndim - 1)))
-            q = torch.where(J >= n, torch.as_tensor(self.uncommitted_value, dtype=q.dtype, device=q.device), q)
-        return q
+            fresh = torch.as_tensor(self.uncommitted_value, dtype=q.dtype, device=q.device)
+            q = torch.where(J >= n, fresh, q)
+        if not upper:
+            return q
+        hi = (1.0 - wv[..., 1]).gather(1, flat).view_as(J)
+        if self.uncommitted_value is not None:
+            hi = torch.where(J >= n, fresh, hi)
+        return q, hi
 
     # ------------------------------------------------------------------ search
     def _tracked_search(self, T: torch.Tensor, m: list, n: torch.Tensor):

@@ -182,11 +182,15 @@ class TDFalconPolicy(TensorDictModuleBase):
         """``Q(s, ·)`` ``[G, (M,) A]`` for raw observations ``[G, (M,) D]``."""
         return self.net.q_values([self.encoder(observation), None, None], action_channel=1, value_channel=2)
 
-    def select(self, q: torch.Tensor, mask: torch.Tensor | None, explore: bool = True) -> torch.Tensor:
-        """ε-greedy choice ``[G]`` from ``q`` ``[G, A]``; masked actions are never chosen."""
+    def select(self, q: torch.Tensor, mask: torch.Tensor | None, explore: bool = True,
+               upper: torch.Tensor | None = None) -> torch.Tensor:
+        """ε-greedy choice ``[G]`` from ``q`` ``[G, A]``; masked actions are never chosen.
+
+        ``upper`` ``[G, A]`` (``tie_break="upper"``) breaks ties of ``q`` before the coin does.
+        """
         gen = self._generator(q.device)
         mask = allowed_actions(mask, q)  # no allowed action: allow all, as the env does
-        action = greedy_random_ties(q, mask, gen)
+        action = greedy_random_ties(q, mask, gen, secondary=upper)
         if explore:
             action = explore_action(action, mask, self.epsilon.to(q.dtype), gen)
         return action
@@ -197,10 +201,16 @@ class TDFalconPolicy(TensorDictModuleBase):
         g = self.group
         obs = self._get(tensordict, (g, "observation"))
         lead = obs.shape[:-1]
-        q = self.q_values(self._flat(obs, (g, "observation"), 1))
+        flat = self._flat(obs, (g, "observation"), 1)
+        upper = None
+        if self.config.tie_break == "upper":
+            q, upper = self.net.q_values([self.encoder(flat), None, None], action_channel=1, value_channel=2,
+                                         upper=True)
+        else:
+            q = self.q_values(flat)
         mask = tensordict.get((g, "action_mask"), None)
         mask = None if mask is None else self._flat(mask, (g, "action_mask"), 1).bool()
-        action = self.select(q, mask, is_exploring())
+        action = self.select(q, mask, is_exploring(), upper=upper)
         tensordict.set((g, "action_value"), q.reshape(*lead, self.num_actions))
         tensordict.set((g, "action"), action.reshape(lead))
         return tensordict

@@ -45,6 +45,12 @@ class TDFalconConfig:
         value_readout: the Q a winner node gives, from its value template ``(w0, w1)``:
             ``"first"`` (``w0``, the natural reading of eq. 3) or ``"center"``
             (``(w0 + 1 - w1) / 2``, the middle of the interval the node has absorbed).
+        tie_break: how acting picks among allowed actions of equal highest Q: ``"random"``
+            (uniformly, the default) or ``"upper"``: the one whose winner node's value
+            interval reaches highest (``1 - w1``, the best value the node has absorbed),
+            then uniformly. Under eq. (5) with ``β = 1`` a node that once learned a 0 reads
+            0 for good; ``"upper"`` prefers, among such ties, a node that also learned
+            better values over one that only ever learned 0. Learning is unchanged.
         max_nodes, on_full: optional hard cap on nodes per agent and what happens at it.
 
     Examples:
@@ -73,6 +79,7 @@ class TDFalconConfig:
     reward_as_target: bool = False
     value_learning: Literal["fuzzy_and", "replace"] = "fuzzy_and"
     value_readout: Literal["first", "center"] = "first"
+    tie_break: Literal["random", "upper"] = "random"
     max_nodes: int | None = None
     on_full: Literal["error", "skip"] = "error"
 
@@ -93,6 +100,8 @@ class TDFalconConfig:
                              f"'state_action'")
         if self.value_readout not in ("first", "center"):
             raise ValueError(f"value_readout={self.value_readout!r} is not valid; expected 'first' or 'center'")
+        if self.tie_break not in ("random", "upper"):
+            raise ValueError(f"tie_break={self.tie_break!r} is not valid; expected 'random' or 'upper'")
         for name in ("match_tracking", "overwrite_on_state_match", "bootstrap_truncated", "reward_as_target"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name}={getattr(self, name)!r} must be a bool")

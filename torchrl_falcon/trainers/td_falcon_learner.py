@@ -49,6 +49,7 @@ class TDFalconLearnerConfig:
     reward_as_target: bool | None = None
     value_learning: str | None = None
     value_readout: str | None = None
+    tie_break: str | None = None
     max_nodes: int | None = None
     on_full: str | None = None
 
