@@ -77,6 +77,12 @@ ROWS = [
     ("lab+rho_reward=0.9+target_range", "lab", ["learner.rho=0.2,0.2,0.9", "env.target_range=true"],
      "reward vigilance 0.9 under Q = r, with the target range in the state (two switches): the step utility "
      "U = 1/(1 + r) the nodes are split by is then a function of the state the choice function sees"),
+    ("lab+tie_break=upper", "lab", ["learner.tie_break=upper"],
+     "equal highest Q (the all-zero ties of mechanism 2) goes to the action whose node's value interval reaches "
+     "highest, i.e. that also absorbed better values, before the coin"),
+    ("lab+rho_state=0.5", "lab", ["learner.rho=0.5,0.2,0.5"],
+     "the paper's printed vigilances (state 0.5, action 0.2, reward 0.5) on the lab base, whose state vigilance is "
+     "0.2: narrower state boxes, so a learned 0 spreads over fewer states"),
 ]
 
 #: the order the rows are run in (most telling first); the table keeps the order of ROWS.
@@ -84,7 +90,8 @@ RUN_ORDER = ["lab+heading=target", "lab+sequential", "lab+octant", "lab+lab_env"
              "paper+rho_reward=0.9", "paper+reward_as_target", "lab+target_range", "lab+sonar_boundary",
              "paper+match_tracking", "paper+heading=target", "paper+rho_reward=0.9+replace",
              "lab+td_rho_reward=0.9+replace", "lab+overwrite=state_action", "lab+turns", "lab+rho_reward=0.9",
-             "lab+replace", "lab+rho_reward=0.9+target_range"]
+             "lab+replace", "lab+rho_reward=0.9+target_range",
+             "lab+tie_break=upper", "lab+rho_state=0.5"]
 
 #: rows whose run lives elsewhere (a longer run of the same config, started by its own
 #: command): never started here, read where it got to.

@@ -155,6 +155,9 @@ def test_an_interrupted_extension_is_resumed_not_reused(tmp_path):
     Trainer(apply_overrides(ExperimentConfig(), [f"resume={tmp_path / 'c'}"]), trials=12).train()
     (tmp_path / "c" / "summary.json").write_text(stale)
     assert run_one(base + ["trials=12", f"out={tmp_path / 'c'}"], verbose=False)["trials"] == 12
+    # and the report reads the metrics past a stale summary as a partial run
+    (tmp_path / "c" / "summary.json").write_text(stale)
+    assert summary_on_disk(tmp_path / "c")["partial"] == 12
 
 
 def test_csv_and_tensorboard_loggers(tmp_path):

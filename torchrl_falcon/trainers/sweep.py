@@ -91,11 +91,16 @@ def summary_on_disk(run: str | Path) -> dict:
     from .plots import read_metrics
 
     run = Path(run)
-    if (run / "summary.json").exists():
-        return json.loads((run / "summary.json").read_text())
+    summary = json.loads((run / "summary.json").read_text()) if (run / "summary.json").exists() else None
     if not (run / "metrics.csv").exists():
-        raise FileNotFoundError(f"{run} holds neither summary.json nor metrics.csv")
+        if summary is None:
+            raise FileNotFoundError(f"{run} holds neither summary.json nor metrics.csv")
+        return summary
     last = {k: v[-1] for k, v in read_metrics(run).items()}
+    # a summary of fewer trials than the metrics reach is stale: an older trainer left it
+    # behind when an extension of the run was interrupted
+    if summary is not None and summary.get("trials", 0) >= last["trial"]:
+        return summary
     return dict(last, wall_time_s=last["wall_time"], partial=int(last["trial"]))
 
 
