@@ -143,13 +143,18 @@ def figure(args: Args, results: Path) -> None:
     for i, p in enumerate(args.params):
         for j, r in enumerate(args.rewards):
             ax = axes[i][j]
-            for fld in args.fields:
+            drawn = 0
+            for k, fld in enumerate(args.fields):  # one colour per field in every panel
                 run = Path(args.runs) / f"{p}_{r}_{fld}"
                 if (run / "metrics.csv").exists():
-                    draw_curve(ax, run, "success", fld)
+                    draw_curve(ax, run, "success", fld, color=f"C{k}")
+                    drawn += 1
             ax.set_ylim(0, 1)  # one scale for both panels: a collapsed run reads as one
             ax.set_title(f"({'ab'[j]}) {r} reward, {p} parameters", fontsize=10)
-            ax.legend(fontsize=8)
+            if drawn:
+                ax.legend(fontsize=8)
+            else:
+                ax.text(0.5, 0.5, "not run", ha="center", va="center", transform=ax.transAxes, color="grey")
     fig.tight_layout()
     fig.savefig(results / "fig10_success.png", dpi=110)
     plt.close(fig)

@@ -24,17 +24,18 @@ def read_metrics(run: str | Path) -> dict[str, list[float]]:
     return {k: [float(r[k]) for r in rows] for k in rows[0]}
 
 
-def draw_curve(ax, run: str | Path | dict, metric: str, label: str) -> None:
+def draw_curve(ax, run: str | Path | dict, metric: str, label: str, color: str | None = None) -> None:
     """Draw one run's ``metric`` against trials on ``ax``: the mean, and ±1 std over seeds shaded.
 
-    ``run`` is a run folder or what :func:`read_metrics` returned for it.
+    ``run`` is a run folder or what :func:`read_metrics` returned for it; ``color`` a
+    matplotlib colour (default: the axes' next one).
     """
     d = read_metrics(run) if not isinstance(run, dict) else run
     if metric not in d or all(math.isnan(v) for v in d[metric]):
         return
     x, y = d["trial"], d[metric]
     std = d.get(metric + "_std", [0.0] * len(y))
-    line, = ax.plot(x, y, label=label, lw=1.5)
+    line, = ax.plot(x, y, label=label, lw=1.5, color=color)
     ax.fill_between(x, [a - b for a, b in zip(y, std)], [a + b for a, b in zip(y, std)],
                     color=line.get_color(), alpha=0.2, lw=0)
     ax.set_xlabel("Trials")
