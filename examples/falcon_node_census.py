@@ -2,8 +2,9 @@
 
 Loads each run's learner from its checkpoint and, per agent network, groups the committed
 nodes by their state template (rounded to 1e-3). It reports, averaged over the networks:
-nodes, distinct state templates, and templates held by nodes of more than one action. A second table describes the value templates: how many are
-points, how many read 0, and (minefield) from how far away the step utility they read came.
+nodes, distinct state templates, and templates held by nodes of more than one action. A
+second table describes the value templates: how many are points, how many read 0, and
+(minefield) from how far away the step utility they read came.
 
 Read it only for networks whose nodes stay near points (a high state vigilance, as in the
 pursuit runs). Fuzzy AND shrinks each template to the box of the states it absorbed, so

@@ -36,21 +36,15 @@ from pathlib import Path
 
 import torch
 
+from torchrl_falcon.envs.prey import STAY
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def chebyshev(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    return (a - b).abs().max(-1).values
-
-
-def ring_held(pos: torch.Tensor, prey: torch.Tensor) -> torch.Tensor:
-    """``[B]``: distinct neighbour cells of the prey that hold a predator."""
-    off = pos - prey[:, None]  # [B, K, 2]
-    adjacent = chebyshev(pos, prey[:, None]) == 1
-    code = (off[..., 0] + 1) * 3 + (off[..., 1] + 1)  # 0..8, 4 is the prey's cell
-    held = torch.zeros(pos.shape[0], 9, dtype=torch.bool)
-    held.scatter_(1, torch.where(adjacent, code, 4), adjacent)
-    return held.sum(-1)
+def ring_held(env) -> torch.Tensor:
+    """``[B]``: neighbour cells of each field's prey that hold a predator (what a capture counts)."""
+    around = env._board.around(env._prey)[:, :STAY]
+    return (env._occ.gather(1, around) > 0).sum(-1)
 
 
 class MaskedRandom:
@@ -70,7 +64,8 @@ def diagnose(run: str | Path, trials: int = 10, random_team: bool = False) -> di
     from tensordict.nn import InteractionType, set_interaction_type
     from torchrl.envs.utils import step_mdp
 
-    from torchrl_falcon.envs.pursuit import COLLISION, OUTCOMES, STAY
+    from torchrl_falcon.envs._grid import chebyshev
+    from torchrl_falcon.envs.pursuit import COLLISION, OUTCOMES
     from torchrl_falcon.trainers.trial_loop import Trainer
 
     run = Path(run)
@@ -91,44 +86,45 @@ def diagnose(run: str | Path, trials: int = 10, random_team: bool = False) -> di
         for _ in range(trials):
             td = env.reset()
             ended = torch.zeros(B, dtype=torch.bool)
-            most = ring_held(env._pos, env._prey)
+            most = ring_held(env)
             while not ended.all():
                 pos0, prey0 = env._pos.clone(), env._prey.clone()
+                d0 = chebyshev(pos0, prey0[:, None])
                 movers = td["agents", "mask"].clone() & ~ended[:, None]
+                away, ring = movers & (d0 >= 2), movers & (d0 == 1)
                 td = policy(td)
                 if not random_team:
                     q, allowed = td["agents", "action_value"], td["agents", "action_mask"]
                     dest = pos0[:, :, None] + env._board.moves  # [B, K, A, 2]
-                    nearer = allowed & (chebyshev(dest, prey0[:, None, None]) < chebyshev(pos0, prey0[:, None])[..., None])
-                    judged = movers & (chebyshev(pos0, prey0[:, None]) >= 2) & nearer.any(-1)
+                    nearer = allowed & (chebyshev(dest, prey0[:, None, None]) < d0[..., None])
+                    judged = away & nearer.any(-1)
                     best_near = q.masked_fill(~nearer, -1.0).max(-1).values
                     q_stay = q[..., STAY]
+                    above = judged & (q_stay > best_near)
                     lo, hi = q.masked_fill(~allowed, 2.0).min(-1).values, q.masked_fill(~allowed, -1.0).max(-1).values
                     moves["judged"] += int(judged.sum())
-                    moves["stay_above"] += int((judged & (q_stay > best_near)).sum())
-                    q_log["stay"].append(q_stay[judged & (q_stay > best_near)])
-                    q_log["near"].append(best_near[judged & (q_stay > best_near)])
+                    moves["stay_above"] += int(above.sum())
+                    q_log["stay"].append(q_stay[above])
+                    q_log["near"].append(best_near[above])
                     moves["stay_equal"] += int((judged & (q_stay == best_near)).sum())
                     moves["tie"] += int((movers & (lo == hi)).sum())
                     moves["movers"] += int(movers.sum())
                 td = env.step(td)
-                d0, d1 = chebyshev(pos0, prey0[:, None]), chebyshev(env._pos, prey0[:, None])
-                away, ring = movers & (d0 >= 2), movers & (d0 == 1)
+                d1 = chebyshev(env._pos, prey0[:, None])
+                put = (env._pos == pos0).all(-1)
                 reward = td["next", "agents", "reward"][..., 0]
                 crashed = (td["next", "outcome"][:, 0] == COLLISION)[:, None]
-                for name, sel in (("closer", away & (d1 < d0)), ("put", away & (env._pos == pos0).all(-1))):
+                for name, sel in (("closer", away & (d1 < d0)), ("put", away & put)):
                     moves[f"r_{name}"] += float(reward[sel].sum())
                     moves[f"n_{name}"] += int(sel.sum())
                     moves[f"c_{name}"] += int((sel & crashed).sum())
                 moves["away"] += int(away.sum())
-                moves["closer"] += int((away & (d1 < d0)).sum())
-                moves["away_put"] += int((away & (env._pos == pos0).all(-1)).sum())
                 moves["ring"] += int(ring.sum())
                 moves["left"] += int((ring & (d1 >= 2)).sum())
-                moves["stayed_put"] += int((ring & (env._pos == pos0).all(-1)).sum())
-                most = torch.where(ended, most, torch.maximum(most, ring_held(env._pos, env._prey)))
+                moves["stayed_put"] += int((ring & put).sum())
+                held, dist = ring_held(env), chebyshev(env._pos, env._prey[:, None]).float()
+                most = torch.where(ended, most, torch.maximum(most, held))
                 now = td["next", "done"][:, 0] & ~ended
-                held, dist = ring_held(env._pos, env._prey), chebyshev(env._pos, env._prey[:, None]).float()
                 for b in now.nonzero()[:, 0].tolist():
                     name = OUTCOMES[int(td["next", "outcome"][b, 0])]
                     outcomes[name] += 1
@@ -174,8 +170,8 @@ def report(d: dict, r: dict, command: str) -> str:
     lines += ["", "Moves of the predators that moved:", "",
               "| where the predator stood | moves | share that went closer | share that left the ring | "
               "share that stayed in place |", "|---|---:|---:|---:|---:|",
-              f"| away from the prey (distance ≥ 2) | {m['away']} | {m['closer'] / max(m['away'], 1):.1%} | – | "
-              f"{m['away_put'] / max(m['away'], 1):.1%} |",
+              f"| away from the prey (distance ≥ 2) | {m['away']} | {m['n_closer'] / max(m['away'], 1):.1%} | – | "
+              f"{m['n_put'] / max(m['away'], 1):.1%} |",
               f"| on the ring (distance 1) | {m['ring']} | – | {m['left'] / max(m['ring'], 1):.1%} | "
               f"{m['stayed_put'] / max(m['ring'], 1):.1%} |"]
     j = max(m["judged"], 1)
@@ -195,7 +191,7 @@ def report(d: dict, r: dict, command: str) -> str:
               "move closer / per stay in place |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for name, x, mv, n in (("greedy learner", d, m, total), ("masked random", r, rm, rt)):
         shares = " | ".join(f"{x['outcomes'][o] / max(n, 1):.1%}" for o in OUTCOMES[1:])
-        lines.append(f"| {name} | {shares} | {mean(x['best_ring']):.2f} | {mv['closer'] / max(mv['away'], 1):.1%} | "
+        lines.append(f"| {name} | {shares} | {mean(x['best_ring']):.2f} | {mv['n_closer'] / max(mv['away'], 1):.1%} | "
                      f"{mv['left'] / max(mv['ring'], 1):.1%} | {mv['r_closer'] / max(mv['n_closer'], 1):.3f} / "
                      f"{mv['r_put'] / max(mv['n_put'], 1):.3f} | {mv['c_closer'] / max(mv['n_closer'], 1):.1%} / "
                      f"{mv['c_put'] / max(mv['n_put'], 1):.1%} |")

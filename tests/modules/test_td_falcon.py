@@ -255,7 +255,7 @@ def test_tie_break_upper_prefers_the_node_that_also_learned_better_values():
         for action, rewards in ((0, (0.0,)), (1, (0.4, 0.0))):
             for r in rewards:
                 policy.update(transition(obs, [[action]], r, obs))
-        q, hi = policy.net.q_values([policy.encoder(obs[0]), None, None], upper=True)
+        q, hi = policy.q_values(obs[0], upper=True)
         torch.testing.assert_close(q[0, :2], torch.zeros(2))
         torch.testing.assert_close(hi[0, :2], torch.tensor([0.0, 0.4]))
         with set_exploration_type(ExplorationType.DETERMINISTIC):

@@ -178,9 +178,11 @@ class TDFalconPolicy(TensorDictModuleBase):
                              f"but the policy has num_networks={self.num_networks}")
         return value.reshape(self.num_networks, *value.shape[value.ndim - trailing:])
 
-    def q_values(self, observation: torch.Tensor) -> torch.Tensor:
-        """``Q(s, ·)`` ``[G, (M,) A]`` for raw observations ``[G, (M,) D]``."""
-        return self.net.q_values([self.encoder(observation), None, None], action_channel=1, value_channel=2)
+    def q_values(self, observation: torch.Tensor, upper: bool = False):
+        """``Q(s, ·)`` ``[G, (M,) A]`` for raw observations ``[G, (M,) D]``; with ``upper`` also
+        the upper ends of the winners' value intervals (:meth:`FusionART.q_values`)."""
+        return self.net.q_values([self.encoder(observation), None, None], action_channel=1, value_channel=2,
+                                 upper=upper)
 
     def select(self, q: torch.Tensor, mask: torch.Tensor | None, explore: bool = True,
                upper: torch.Tensor | None = None) -> torch.Tensor:
@@ -202,12 +204,7 @@ class TDFalconPolicy(TensorDictModuleBase):
         obs = self._get(tensordict, (g, "observation"))
         lead = obs.shape[:-1]
         flat = self._flat(obs, (g, "observation"), 1)
-        upper = None
-        if self.config.tie_break == "upper":
-            q, upper = self.net.q_values([self.encoder(flat), None, None], action_channel=1, value_channel=2,
-                                         upper=True)
-        else:
-            q = self.q_values(flat)
+        q, upper = self.q_values(flat, upper=True) if self.config.tie_break == "upper" else (self.q_values(flat), None)
         mask = tensordict.get((g, "action_mask"), None)
         mask = None if mask is None else self._flat(mask, (g, "action_mask"), 1).bool()
         action = self.select(q, mask, is_exploring(), upper=upper)
