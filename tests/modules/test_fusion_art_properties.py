@@ -129,3 +129,44 @@ def test_overlap_cache_and_search_prefix_change_nothing(p):
         for wf, ws in zip(fast.weights, slow.weights):
             assert torch.equal(wf, ws)
         assert torch.equal(fast.activation([x[0], None, None]), slow.activation([x[0], None, None]))
+
+
+@settings(max_examples=40, deadline=None)
+@given(params)
+def test_reading_and_learning_a_subset_of_networks_equals_all(p):
+    """``networks=`` (the active agents under turns) reads and learns exactly what a call over
+    every network does for those networks, also when subset and full calls share the cache."""
+    full, part = make(p), make(p)
+    gen = torch.Generator().manual_seed(p["seed"] + 2)
+    for t, (x, mask) in enumerate(stream(p)):
+        nets = mask.nonzero()[:, 0]
+        pick = [xk[nets] for xk in x]
+        if t % 4 == 3:  # a full read on the subset network too: its cache then mixes both kinds
+            assert torch.equal(part.q_values([x[0], None, None]), full.q_values([x[0], None, None]))
+        both = torch.stack((x[0], x[0].roll(1, 0)), 1)
+        q_full = full.q_values([both, None, None], upper=True)
+        q_part = part.q_values([both[nets], None, None], upper=True, networks=nets)
+        assert all(torch.equal(a[nets], b) for a, b in zip(q_full, q_part))
+        if torch.rand((), generator=gen) < 0.5:
+            winners = full.learn(x, mask), part.learn(pick, networks=nets)
+            assert torch.equal(winners[0][nets], winners[1])
+        else:  # and a full learn on both: the subset's cache entries must stay current
+            assert torch.equal(full.learn(x, mask), part.learn(x, mask))
+        assert torch.equal(full.num_committed, part.num_committed)
+        assert torch.equal(full.overwrites, part.overwrites)
+        for wf, wp in zip(full.weights, part.weights):
+            assert torch.equal(wf, wp)
+
+
+def test_networks_argument_is_checked():
+    import pytest
+    net = FusionART((6, 3, 2), 0.1, 1.0, (0.5, 0.5, 0.0), 0.5, num_networks=3)
+    x = [torch.full((2, 6), 0.5), None, None]
+    for bad in (torch.tensor([0, 3]), torch.tensor([1, 1]), torch.tensor([2, 1]), torch.tensor([-1, 0]),
+                torch.tensor([0.0, 1.0]), [0, 1]):
+        with pytest.raises(ValueError, match="networks"):
+            net.q_values(x, networks=bad)
+    with pytest.raises(ValueError, match=r"len\(networks\)=1"):
+        net.q_values(x, networks=torch.tensor([2]))
+    empty = net.q_values([torch.zeros(0, 6), None, None], networks=torch.zeros(0, dtype=torch.long))
+    assert empty.shape == (0, 3)

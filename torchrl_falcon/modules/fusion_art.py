@@ -25,6 +25,11 @@ _COMPILED: dict[str, object] = {}
 OVERLAP_CACHE_SIZE = 3
 
 
+def _pick(t: torch.Tensor, nets: torch.Tensor | None) -> torch.Tensor:
+    """The rows of ``t`` ``[G, ...]`` of networks ``nets`` ``[S]`` (None: every network)."""
+    return t if nets is None else t[nets]
+
+
 def _stable_topk(T: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
     """The first ``k`` of ``T.sort(dim=-1, descending=True, stable=True)`` for ``T`` ``[G, N]``.
 
@@ -44,12 +49,14 @@ def _stable_topk(T: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
 
 class _OverlapEntry:
     """``|x ∧ w_j|`` ``[G, R]`` of one state query ``x`` ``[G, D]`` against rows ``0..R-1`` of
-    the weight tensor ``w`` as it was at in-place version ``version``."""
+    the weight tensor ``w`` as it was at in-place version ``version``; only the networks
+    in ``filled`` ``[G]`` hold a query (a query of a subset of the networks fills only
+    theirs)."""
 
-    __slots__ = ("w", "version", "x", "ov")
+    __slots__ = ("w", "version", "x", "ov", "filled")
 
-    def __init__(self, w: torch.Tensor, x: torch.Tensor, ov: torch.Tensor):
-        self.w, self.version, self.x, self.ov = w, w._version, x, ov
+    def __init__(self, w: torch.Tensor, x: torch.Tensor, ov: torch.Tensor, filled: torch.Tensor):
+        self.w, self.version, self.x, self.ov, self.filled = w, w._version, x, ov, filled
 
 
 def _overlap_compiled(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -294,7 +301,22 @@ class FusionART(nn.Module):
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     # ------------------------------------------------------------------ checks
-    def _check(self, inputs: Inputs, allow_none: bool, name: str = "inputs") -> tuple[list, tuple[int, ...]]:
+    def _check_networks(self, networks) -> torch.Tensor | None:
+        """``networks`` as a long tensor of ascending, distinct network indices, or None."""
+        if networks is None:
+            return None
+        if (not isinstance(networks, torch.Tensor) or networks.ndim != 1
+                or networks.dtype not in (torch.int32, torch.int64)):
+            raise ValueError(f"networks must be None or a 1-D integer tensor of network indices; got "
+                             f"{getattr(networks, 'dtype', type(networks))} {tuple(getattr(networks, 'shape', ()))}")
+        G = self.num_networks
+        if networks.numel() and bool((networks[0] < 0) | (networks[-1] >= G) | (networks[1:] <= networks[:-1]).any()):
+            raise ValueError(f"networks={networks.tolist()} must hold ascending, distinct indices in [0, {G}) "
+                             f"(e.g. mask.nonzero()[:, 0])")
+        return networks.to(self.num_committed.device, torch.long)
+
+    def _check(self, inputs: Inputs, allow_none: bool, name: str = "inputs",
+               networks: torch.Tensor | None = None) -> tuple[list, tuple[int, ...]]:
         if not isinstance(inputs, (list, tuple)) or len(inputs) != self.num_channels:
             got = len(inputs) if isinstance(inputs, (list, tuple)) else type(inputs).__name__
             raise ValueError(f"{name} must be a list of {self.num_channels} per-channel tensors; got {got}")
@@ -306,9 +328,10 @@ class FusionART(nn.Module):
                 continue
             if not isinstance(x, torch.Tensor) or not x.is_floating_point():
                 raise ValueError(f"{name}[{k}] must be a floating tensor; got {getattr(x, 'dtype', type(x))}")
-            if x.ndim not in (2, 3) or x.shape[0] != self.num_networks or x.shape[-1] != self.channel_dims[k]:
-                raise ValueError(f"{name}[{k}] has shape {tuple(x.shape)}; expected [G={self.num_networks}, "
-                                 f"D={self.channel_dims[k]}] or [G, M, D]")
+            G, which = (self.num_networks, "G") if networks is None else (networks.numel(), "len(networks)")
+            if x.ndim not in (2, 3) or x.shape[0] != G or x.shape[-1] != self.channel_dims[k]:
+                raise ValueError(f"{name}[{k}] has shape {tuple(x.shape)}; expected [{which}={G}, "
+                                 f"D={self.channel_dims[k]}] or [{which}, M, D]")
             if lead is None:
                 lead = tuple(x.shape[:-1])
             elif tuple(x.shape[:-1]) != lead:
@@ -322,19 +345,22 @@ class FusionART(nn.Module):
         return [None if x is None else x.to(self.weights_0.dtype) for x in inputs], lead
 
     # ------------------------------------------------------------------ prediction
-    def _rows(self, extra: int = 1) -> int:
-        return min(int(self.num_committed.max()) + extra, self.capacity)
+    def _rows(self, extra: int = 1, nets: torch.Tensor | None = None) -> int:
+        n = _pick(self.num_committed, nets)
+        return min((int(n.max()) if n.numel() else 0) + extra, self.capacity)
 
-    def _terms(self, inputs: list, rows: int, need_match: bool, skip: int | None = None):
-        """Per-node choice ``T`` (eq. 1) and, optionally, per-channel matches (eq. 4)."""
+    def _terms(self, inputs: list, rows: int, need_match: bool, skip: int | None = None,
+               nets: torch.Tensor | None = None):
+        """Per-node choice ``T`` (eq. 1) and, optionally, per-channel matches (eq. 4), of the
+        networks ``nets`` (None: all)."""
         T, matches = None, []
         queries = next(x.shape[1] for x in inputs if x is not None) if any(
             x is not None and x.ndim == 3 for x in inputs) else None
         for k, (x, w) in enumerate(zip(inputs, self.weights)):
             if k == skip:
                 continue
-            w = w[:, :rows]
-            norm_w = self._norms(k)[:, :rows]  # [G, N]
+            w = w[:, :rows] if nets is None else w[nets, :rows]
+            norm_w = _pick(self._norms(k), nets)[:, :rows]  # [G, N]
             if x is None:  # N ∧ w = w
                 if self.gamma[k] == 0:
                     continue
@@ -342,7 +368,7 @@ class FusionART(nn.Module):
             else:
                 xv = x if x.ndim == 3 else x[:, None]
                 # [G, M, N]
-                overlap = self._state_overlap(xv, rows) if k == self.state_channel else self._overlap(xv, w)
+                overlap = self._state_overlap(xv, rows, nets) if k == self.state_channel else self._overlap(xv, w)
                 if x.ndim == 2:
                     overlap = overlap[:, 0]
                 else:
@@ -355,11 +381,12 @@ class FusionART(nn.Module):
                 matches.append(torch.where(norm_x > 0, overlap / norm_x.clamp_min(1e-30), 1.0))
         if T is None:  # every γ_k is 0 on these channels: no node is preferred
             w = self.weights_0
-            shape = (w.shape[0], rows) if queries is None else (w.shape[0], queries, rows)
+            G = w.shape[0] if nets is None else nets.numel()
+            shape = (G, rows) if queries is None else (G, queries, rows)
             T = torch.zeros(shape, dtype=w.dtype, device=w.device)
         return T, matches
 
-    def _state_overlap(self, x: torch.Tensor, rows: int) -> torch.Tensor:
+    def _state_overlap(self, x: torch.Tensor, rows: int, nets: torch.Tensor | None = None) -> torch.Tensor:
         """``|x_m ∧ w_j|`` ``[G, M, rows]`` on the state channel, reusing recent queries.
 
         An agent presents the same state several times between two weight changes (to act
@@ -369,57 +396,73 @@ class FusionART(nn.Module):
         equals a kept one reads its row of overlaps; the others are computed. :meth:`learn`
         recomputes the row it wrote in every kept entry; any other write to the weights
         (their in-place version changes) drops the entries. The values are those of a fresh
-        computation: each is the same ``min``-then-``sum`` over one template.
+        computation: each is the same ``min``-then-``sum`` over one template. With ``nets``
+        ``[S]`` the query ``x`` ``[S, M, D]`` is that of those networks only.
         """
         w = getattr(self, f"weights_{self.state_channel}")
+        G = self.num_networks
         entries = [e for e in self._overlap_cache if e.w is w and e.version == w._version]
         out = []
         for m in range(x.shape[1]):
             xm = x[:, m]
             best, best_eq, best_n = None, None, 0
             for e in entries:
-                eq = (e.x == xm).all(-1)
+                eq = _pick(e.filled, nets) & (_pick(e.x, nets) == xm).all(-1)
                 n = int(eq.sum())
                 if n > best_n:
                     best, best_eq, best_n = e, eq, n
             if best is None:
-                ov = self._overlap(xm[:, None], w[:, :rows])[:, 0]
+                ov = self._overlap(xm[:, None], w[:, :rows] if nets is None else w[nets, :rows])[:, 0]
             else:
                 if best.ov.shape[1] < rows:  # new nodes since: extend every network's row
                     extra = self._overlap(best.x[:, None], w[:, best.ov.shape[1]:rows])[:, 0]
                     best.ov = torch.cat((best.ov, extra), 1)
-                ov = best.ov[:, :rows]
+                ov = _pick(best.ov, nets)[:, :rows]
                 if best_n < xm.shape[0]:
                     miss = (~best_eq).nonzero()[:, 0]
                     ov = ov.clone()
-                    ov[miss] = self._overlap(xm[miss, None], w[miss, :rows])[:, 0]
+                    wm = w[miss, :rows] if nets is None else w[nets[miss], :rows]
+                    ov[miss] = self._overlap(xm[miss, None], wm)[:, 0]
             if best is None or best_n < xm.shape[0]:
-                entries.insert(0, _OverlapEntry(w, xm.clone(), ov))
+                if nets is None:
+                    entry = _OverlapEntry(w, xm.clone(), ov, torch.ones(G, dtype=torch.bool, device=w.device))
+                else:
+                    ex = xm.new_zeros(G, xm.shape[-1]).index_copy_(0, nets, xm)
+                    eov = ov.new_zeros(G, ov.shape[1]).index_copy_(0, nets, ov)
+                    filled = torch.zeros(G, dtype=torch.bool, device=w.device).index_fill_(0, nets, True)
+                    entry = _OverlapEntry(w, ex, eov, filled)
+                entries.insert(0, entry)
                 del entries[self.overlap_cache_size:]
             out.append(ov)
         self._overlap_cache = entries
         return torch.stack(out, 1)
 
-    def _patch_overlaps(self, idx: torch.Tensor, row: torch.Tensor, version_before: int) -> None:
+    def _patch_overlaps(self, idx: torch.Tensor, row: torch.Tensor, version_before: int,
+                        nets: torch.Tensor | None = None) -> None:
         """After :meth:`learn` wrote ``row`` ``[G, D]`` at node ``idx`` ``[G]`` of the state
-        weights, recompute that node's overlap in every kept entry still current."""
+        weights (of networks ``nets`` only, if given), recompute that node's overlap in every
+        kept entry still current."""
         w = getattr(self, f"weights_{self.state_channel}")
         keep = []
         for e in self._overlap_cache:
             if e.w is not w or e.version != version_before:
                 continue
             R = e.ov.shape[1]
-            col = self._overlap(e.x[:, None], row[:, None])[:, 0, 0]  # [G]
+            col = self._overlap(_pick(e.x, nets)[:, None], row[:, None])[:, 0, 0]  # [G]
             inside = idx < R
-            at = idx.clamp(max=R - 1)[:, None]
-            e.ov = e.ov.scatter(1, at, torch.where(inside, col, e.ov.gather(1, at)[:, 0])[:, None])
+            if nets is None:
+                at = idx.clamp(max=R - 1)[:, None]
+                e.ov = e.ov.scatter(1, at, torch.where(inside, col, e.ov.gather(1, at)[:, 0])[:, None])
+            else:
+                e.ov = e.ov.index_put((nets[inside], idx[inside]), col[inside])
             e.version = w._version
             keep.append(e)
         self._overlap_cache = keep
 
-    def _valid_rows(self, rows: int, ndim: int, include_uncommitted: bool = True) -> torch.Tensor:
+    def _valid_rows(self, rows: int, ndim: int, include_uncommitted: bool = True,
+                    nets: torch.Tensor | None = None) -> torch.Tensor:
         j = torch.arange(rows, device=self.num_committed.device)
-        n = self.num_committed[:, None]
+        n = _pick(self.num_committed, nets)[:, None]
         valid = j <= n if include_uncommitted else j < n
         if include_uncommitted and self.max_nodes is not None and self.on_full == "skip":
             valid = valid & ~((j == n) & (n >= self.max_nodes))
@@ -451,8 +494,8 @@ class FusionART(nn.Module):
         return out if x is None else torch.minimum(out, x)
 
     def q_values(self, inputs: Inputs, action_channel: int = 1, value_channel: int = 2,
-                 num_actions: int | None = None, check: bool = True,
-                 upper: bool = False) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+                 num_actions: int | None = None, check: bool = True, upper: bool = False,
+                 networks: torch.Tensor | None = None) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """One-shot value readout for every action of a one-hot action channel.
 
         With ``x_a = e_a``, ``|e_a ∧ w_j^a| = w_j^a[a]``, so the choice for action ``a`` is
@@ -462,6 +505,11 @@ class FusionART(nn.Module):
         the uncommitted node wins, if set). Channels ``action_channel`` and ``value_channel``
         of ``inputs`` must be None (presented as ``N``).
 
+        ``networks`` ``[S]`` (ascending, distinct indices) reads only those networks: ``inputs`` are then
+        ``[S, (M,) D]`` and so is the result, each value equal to that of a read of all
+        networks. Under ``move_order="turns"`` one agent in ``K`` acts, so this costs up to
+        ``K`` times less.
+
         Returns:
             ``[G, A]`` (or ``[G, M, A]`` for inputs ``[G, M, D]``) values; with ``upper``
             also the upper end ``1 - w1`` of each winner's value interval, same shape.
@@ -469,13 +517,17 @@ class FusionART(nn.Module):
         if inputs[action_channel] is not None or inputs[value_channel] is not None:
             raise ValueError(f"inputs[{action_channel}] (action) and inputs[{value_channel}] (value) must be None")
         if check:
-            inputs, _ = self._check(inputs, allow_none=True)
-        rows = self._rows()
-        base, _ = self._terms(inputs, rows, need_match=False, skip=action_channel)
-        wa = self.weights[action_channel][:, :rows]  # [G, N, A]
-        scale = self.gamma[action_channel] / (self.alpha[action_channel] + self._norms(action_channel)[:, :rows, None])
+            networks = self._check_networks(networks)
+            inputs, _ = self._check(inputs, allow_none=True, networks=networks)
+        nets = networks
+        rows = self._rows(nets=nets)
+        base, _ = self._terms(inputs, rows, need_match=False, skip=action_channel, nets=nets)
+        wa = self.weights[action_channel]
+        wa = wa[:, :rows] if nets is None else wa[nets, :rows]  # [G, N, A]
+        norms_a = _pick(self._norms(action_channel), nets)[:, :rows, None]
+        scale = self.gamma[action_channel] / (self.alpha[action_channel] + norms_a)
         # rows beyond n_g are masked on the [G, (M,) N] base: -inf + a finite term stays -inf.
-        base = base.masked_fill(~self._valid_rows(rows, base.ndim), float("-inf"))
+        base = base.masked_fill(~self._valid_rows(rows, base.ndim, nets=nets), float("-inf"))
         if base.ndim == 3:  # [G, M, N] -> [G, M, N, A]
             Ta = base[..., None] + (scale * wa)[:, None]
         else:
@@ -483,12 +535,13 @@ class FusionART(nn.Module):
         if num_actions is not None and num_actions != wa.shape[-1]:
             raise ValueError(f"num_actions={num_actions} differs from the action channel's {wa.shape[-1]} dims")
         J = Ta.argmax(-2)  # [G, (M,) A]
-        wv = self.weights[value_channel][:, :rows]
+        wv = self.weights[value_channel]
+        wv = wv[:, :rows] if nets is None else wv[nets, :rows]
         value = wv[..., 0] if self.value_readout == "first" else (wv[..., 0] + 1.0 - wv[..., 1]) / 2  # [G, N]
-        flat = J.reshape(J.shape[0], -1)
+        flat = J.flatten(1)
         q = value.gather(1, flat).view_as(J)
         if self.uncommitted_value is not None:
-            n = self.num_committed.view(-1, *([1] * (J.ndim - 1)))
+            n = _pick(self.num_committed, nets).view(-1, *([1] * (J.ndim - 1)))
             fresh = torch.as_tensor(self.uncommitted_value, dtype=q.dtype, device=q.device)
             q = torch.where(J >= n, fresh, q)
         if not upper:
@@ -556,32 +609,40 @@ class FusionART(nn.Module):
 
     # ------------------------------------------------------------------ learning
     @torch.no_grad()
-    def learn(self, inputs: Inputs, mask: torch.Tensor | None = None) -> torch.Tensor:
+    def learn(self, inputs: Inputs, mask: torch.Tensor | None = None,
+              networks: torch.Tensor | None = None) -> torch.Tensor:
         """Present one input per network and learn it (resonance search + eq. 5).
 
         Args:
             inputs: ``C`` tensors ``[G, D_k]`` with values in ``[0, 1]``.
             mask: optional ``[G]`` bool; networks where it is False are left unchanged.
+            networks: optional ``[S]`` ascending, distinct network indices: only those learn, from
+                ``inputs`` ``[S, D_k]`` (and ``mask`` ``[S]``); every other network is left
+                unchanged and costs nothing. Each learns exactly what it would learn in a
+                call over all networks.
 
         Returns:
-            ``[G]`` long: the node each network learned into (``-1`` where masked, or
-            skipped at the cap with ``on_full="skip"``). A winner equal to the old
-            ``num_committed[g]`` is a new node.
+            ``[G]`` (``[S]`` with ``networks``) long: the node each network learned into
+            (``-1`` where masked, or skipped at the cap with ``on_full="skip"``). A winner
+            equal to the old ``num_committed[g]`` is a new node.
         """
-        inputs, _ = self._check(inputs, allow_none=False)
-        G, dev = self.num_networks, self.num_committed.device
+        nets = self._check_networks(networks)
+        inputs, _ = self._check(inputs, allow_none=False, networks=nets)
+        G, dev = (self.num_networks if nets is None else nets.numel()), self.num_committed.device
         if mask is None:
             mask = torch.ones(G, dtype=torch.bool, device=dev)
         elif not isinstance(mask, torch.Tensor) or mask.dtype != torch.bool or mask.shape != (G,):
-            raise ValueError(f"mask must be a bool tensor of shape [G={G}]; got "
+            raise ValueError(f"mask must be a bool tensor of shape [{'G' if nets is None else 'len(networks)'}={G}]; got "
                              f"{getattr(mask, 'dtype', type(mask))} {tuple(getattr(mask, 'shape', ()))}")
         mask = mask.to(dev)
         # one row beyond the largest committed count, so the uncommitted node always exists.
         self._ensure_capacity(int(self.num_committed.max()) + 2)
-        rows = self._rows()
-        T, m = self._terms(inputs, rows, need_match=True)
-        n = self.num_committed
-        T = T.masked_fill(~self._valid_rows(rows, 2), float("-inf"))
+        if G == 0:
+            return torch.zeros(0, dtype=torch.long, device=dev)
+        rows = self._rows(extra=1, nets=nets)
+        T, m = self._terms(inputs, rows, need_match=True, nets=nets)
+        n = _pick(self.num_committed, nets)
+        T = T.masked_fill(~self._valid_rows(rows, 2, nets=nets), float("-inf"))
         if self.match_tracking:
             stopped, J, overwrite = self._tracked_search(T, m, n)
             found = stopped & mask
@@ -600,7 +661,7 @@ class FusionART(nn.Module):
         idx = J.clamp(max=self.capacity - 1)
         for k, (x, w) in enumerate(zip(inputs, self.weights)):
             version_before = w._version
-            old = w.gather(1, idx[:, None, None].expand(-1, 1, w.shape[-1]))[:, 0]
+            old = w.gather(1, idx[:, None, None].expand(-1, 1, w.shape[-1]))[:, 0] if nets is None else w[nets, idx]
             fuzzy = torch.minimum(x, old) if self.learning_rule[k] == "fuzzy_and" else x
             beta = torch.where(new, torch.ones((), dtype=w.dtype, device=w.device),
                                torch.tensor(self.beta[k], dtype=w.dtype, device=w.device))[:, None]
@@ -608,11 +669,19 @@ class FusionART(nn.Module):
             upd = torch.where(overwrite[:, None], x, upd)
             upd = torch.where(found[:, None], upd, old)
             norms = self._norms(k)
-            w.scatter_(1, idx[:, None, None].expand(-1, 1, w.shape[-1]), upd[:, None])
-            norms.scatter_(1, idx[:, None], upd.sum(-1, keepdim=True))
+            if nets is None:
+                w.scatter_(1, idx[:, None, None].expand(-1, 1, w.shape[-1]), upd[:, None])
+                norms.scatter_(1, idx[:, None], upd.sum(-1, keepdim=True))
+            else:
+                w.index_put_((nets, idx), upd)
+                norms.index_put_((nets, idx), upd.sum(-1))
             self._norm_cache[k] = ((w.data_ptr(), w._version, tuple(w.shape), w.device), norms)
             if k == self.state_channel:
-                self._patch_overlaps(idx, upd, version_before)
-        self.num_committed += new.long()
-        self.overwrites += (overwrite & found).long()
+                self._patch_overlaps(idx, upd, version_before, nets)
+        if nets is None:
+            self.num_committed += new.long()
+            self.overwrites += (overwrite & found).long()
+        else:
+            self.num_committed.index_add_(0, nets, new.long())
+            self.overwrites.index_add_(0, nets, (overwrite & found).long())
         return torch.where(found, J, -1)

@@ -64,6 +64,13 @@ class TDFalconPolicy(TensorDictModuleBase):
     under immediate rewards, where it skips the TD formula. Every network whose field ends
     a trial (root ``("next", "done")``) decays ε.
 
+    **Agents that take turns.** Where ``(group, "mask")`` marks only some agents active
+    (``move_order="turns"``: one in ``K`` per step), acting and learning read and write
+    only their networks (:attr:`subset_fraction`, :attr:`subset_min_skipped`), with the
+    same values, actions and learning for them, bit for bit. The inactive agents' entries
+    are then not computed: their ``action_value`` is NaN and their action a random allowed
+    one, which the envs ignore.
+
     **State encoding.** ``complement_dims="minefield"`` complement-codes the sonar dims
     (and target range) of a minefield observation and leaves the bearing one-hot as it
     is (see :class:`ComplementCoder`); pass indices for other tasks, or ``()`` for none.
@@ -95,6 +102,18 @@ class TDFalconPolicy(TensorDictModuleBase):
         >>> metrics["nodes"].shape, sorted(metrics.keys())[:2]
         (torch.Size([4, 2]), ['epsilon', 'learned'])
     """
+
+    #: read and learn only the networks of the agents in ``(group, "mask")`` when at most
+    #: this share of them is active (``move_order="turns"``: 1 in K); 0 reads every
+    #: network always. Either way the active agents' values, actions and learning are
+    #: the same, bit for bit; only the inactive agents' ``action_value`` (NaN instead of
+    #: their Q) and action (random instead of greedy), which no env reads, differ.
+    #: Not used with ``td_rule="sarsa"``, whose target reads the next action of every agent.
+    subset_fraction = 0.5
+    #: ... and when the read skips at least this many (network, node) rows: below it the
+    #: indexing costs more than it saves (measured by ``benchmarks/bench_turns.py``: with 4
+    #: agents the subset pays from about 60 nodes per network, with 8 from about 10).
+    subset_min_skipped = 2048
 
     def __init__(
         self,
@@ -178,11 +197,24 @@ class TDFalconPolicy(TensorDictModuleBase):
                              f"but the policy has num_networks={self.num_networks}")
         return value.reshape(self.num_networks, *value.shape[value.ndim - trailing:])
 
-    def q_values(self, observation: torch.Tensor, upper: bool = False):
+    def q_values(self, observation: torch.Tensor, upper: bool = False, networks: torch.Tensor | None = None):
         """``Q(s, ·)`` ``[G, (M,) A]`` for raw observations ``[G, (M,) D]``; with ``upper`` also
-        the upper ends of the winners' value intervals (:meth:`FusionART.q_values`)."""
+        the upper ends of the winners' value intervals (:meth:`FusionART.q_values`). With
+        ``networks`` ``[S]``, of those networks only, from observations ``[S, (M,) D]``."""
         return self.net.q_values([self.encoder(observation), None, None], action_channel=1, value_channel=2,
-                                 upper=upper)
+                                 upper=upper, networks=networks)
+
+    def _active_subset(self, active: torch.Tensor | None) -> torch.Tensor | None:
+        """The indices of the networks in ``active`` ``[G]`` when reading only them pays (at
+        most :attr:`subset_fraction` of the networks active, and :attr:`subset_min_skipped`
+        rows skipped), else None (read all)."""
+        if active is None or self.subset_fraction <= 0 or self.config.td_rule != "q_learning":
+            return None
+        n = int(active.sum())
+        if n > self.subset_fraction * self.num_networks or \
+                (self.num_networks - n) * self.net._rows() < self.subset_min_skipped:
+            return None
+        return active.nonzero()[:, 0]
 
     def select(self, q: torch.Tensor, mask: torch.Tensor | None, explore: bool = True,
                upper: torch.Tensor | None = None) -> torch.Tensor:
@@ -204,10 +236,18 @@ class TDFalconPolicy(TensorDictModuleBase):
         obs = self._get(tensordict, (g, "observation"))
         lead = obs.shape[:-1]
         flat = self._flat(obs, (g, "observation"), 1)
-        q, upper = self.q_values(flat, upper=True) if self.config.tie_break == "upper" else (self.q_values(flat), None)
+        active = tensordict.get((g, "mask"), None)
+        nets = self._active_subset(None if active is None else self._flat(active, (g, "mask"), 0).bool())
+        want_upper = self.config.tie_break == "upper"
+        out = self.q_values(flat if nets is None else flat[nets], upper=want_upper, networks=nets)
+        q, upper = out if want_upper else (out, None)
+        if nets is not None:  # the inactive agents' values are not read: NaN, and 0 to choose from
+            full = flat.new_full((self.num_networks, self.num_actions), float("nan"))
+            q = full.index_copy(0, nets, q)
+            upper = None if upper is None else torch.zeros_like(full).index_copy(0, nets, upper)
         mask = tensordict.get((g, "action_mask"), None)
         mask = None if mask is None else self._flat(mask, (g, "action_mask"), 1).bool()
-        action = self.select(q, mask, is_exploring(), upper=upper)
+        action = self.select(q if nets is None else q.nan_to_num(0.0), mask, is_exploring(), upper=upper)
         tensordict.set((g, "action_value"), q.reshape(*lead, self.num_actions))
         tensordict.set((g, "action"), action.reshape(lead))
         return tensordict
@@ -268,10 +308,14 @@ class TDFalconPolicy(TensorDictModuleBase):
         no_boot = term if cfg.bootstrap_truncated else done
         if action.numel() and (action.min() < 0 or action.max() >= self.num_actions):
             raise ValueError(f"{(g, 'action')!r} holds values outside [0, {self.num_actions - 1}]")
-        q = self.q_values(torch.stack((obs, nobs), 1))  # [G, 2, A], one pass over the weights
-        q_sa = q[:, 0].gather(1, action[:, None])[:, 0]
         nmask = step.get(("next", g, "action_mask"), None)
         nmask = None if nmask is None else self._flat(nmask, ("next", g, "action_mask"), 1).bool()
+        nets = self._active_subset(active)
+        if nets is not None:  # learn only the active networks (the others are masked anyway)
+            obs, nobs, action, reward, no_boot = obs[nets], nobs[nets], action[nets], reward[nets], no_boot[nets]
+            nmask = None if nmask is None else nmask[nets]
+        q = self.q_values(torch.stack((obs, nobs), 1), networks=nets)  # [G, 2, A], one pass over the weights
+        q_sa = q[:, 0].gather(1, action[:, None])[:, 0]
         if cfg.td_rule == "q_learning":
             q_next = q[:, 1] if nmask is None else q[:, 1].masked_fill(~(nmask | ~nmask.any(-1, True)), -1.0)
             q_next = q_next.amax(-1)
@@ -288,12 +332,16 @@ class TDFalconPolicy(TensorDictModuleBase):
         before = self.net.num_committed.clone()
         inputs = [self.encoder(obs), F.one_hot(action, self.num_actions).to(q.dtype),
                   torch.stack((q_new, 1.0 - q_new), -1)]
-        self.net.learn(inputs, mask=active)
+        if nets is None:
+            self.net.learn(inputs, mask=active)
+        else:
+            self.net.learn(inputs, networks=nets)
         root_done = step.get(("next", "done"), None)
         if root_done is not None:
             self.decay_epsilon(self._expand_fields(root_done))
         n_act = int(active.sum())
-        return (float(td_err.abs()[active].sum()), n_act, int((self.net.num_committed - before).sum()))
+        abs_td = td_err.abs()[active] if nets is None else td_err.abs()
+        return (float(abs_td.sum()), n_act, int((self.net.num_committed - before).sum()))
 
     def _expand_fields(self, root: torch.Tensor) -> torch.Tensor:
         """A per-field flag ``[B, 1]`` as a per-network ``[G]`` flag (network ``b·K + k``)."""
