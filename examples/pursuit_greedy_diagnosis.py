@@ -17,7 +17,12 @@ greedy trials per field (no exploration, no learning) and measures, besides the 
   every move closer, and what a move closer and a stay in place actually earned away from
   the prey (the mean reward, 0 for a move that ended the trial in a collision or a
   time-out, and the share of those moves that ended in a collision), for the learner and
-  for the masked-random team, which tries both alike.
+  for the masked-random team, which tries both alike;
+* **which node answers**: TD-FALCON reads ``Q(s, a)`` from the node of highest choice value
+  for ``(s, a)``, without a vigilance test. For the stay and for the best move closer, the
+  share answered by a node whose state template fails the state vigilance for ``s``
+  (``|x ∧ w| / |x| < ρ_state``: a node learned in other states, which learning would not
+  let absorb ``s``), and by the uncommitted node.
 
 Writes ``--out`` (default ``docs/results/pursuit/greedy_diagnosis_<run>.md``) and prints it.
 
@@ -92,15 +97,27 @@ def diagnose(run: str | Path, trials: int = 10, random_team: bool = False) -> di
                 d0 = chebyshev(pos0, prey0[:, None])
                 movers = td["agents", "mask"].clone() & ~ended[:, None]
                 away, ring = movers & (d0 >= 2), movers & (d0 == 1)
+                obs = td["agents", "observation"].reshape(B * K, -1)
                 td = policy(td)
                 if not random_team:
                     q, allowed = td["agents", "action_value"], td["agents", "action_mask"]
+                    net = policy.net
+                    x = policy.encoder(obs)
+                    J = net.action_winners([x, None, None])  # [G, A]
+                    w = net.weights_0.gather(1, J[..., None].expand(-1, -1, x.shape[-1]))
+                    match = (torch.minimum(x[:, None], w).sum(-1) / x.sum(-1, keepdim=True)).view(B, K, -1)
+                    foreign = match < net.rho[net.state_channel] - 1e-6
+                    fresh = (J >= net.num_committed[:, None]).view(B, K, -1)
                     dest = pos0[:, :, None] + env._board.moves  # [B, K, A, 2]
                     nearer = allowed & (chebyshev(dest, prey0[:, None, None]) < d0[..., None])
                     judged = away & nearer.any(-1)
-                    best_near = q.masked_fill(~nearer, -1.0).max(-1).values
+                    best_near, at = q.masked_fill(~nearer, -1.0).max(-1)
                     q_stay = q[..., STAY]
                     above = judged & (q_stay > best_near)
+                    for name, a in (("near", at[..., None]), ("stay", torch.full_like(at[..., None], STAY))):
+                        moves[f"foreign_{name}"] += int((judged & foreign.gather(-1, a)[..., 0]).sum())
+                        moves[f"fresh_{name}"] += int((judged & fresh.gather(-1, a)[..., 0]).sum())
+                        moves[f"foreign_{name}_above"] += int((above & foreign.gather(-1, a)[..., 0]).sum())
                     lo, hi = q.masked_fill(~allowed, 2.0).min(-1).values, q.masked_fill(~allowed, -1.0).max(-1).values
                     moves["judged"] += int(judged.sum())
                     moves["stay_above"] += int(above.sum())
@@ -135,7 +152,8 @@ def diagnose(run: str | Path, trials: int = 10, random_team: bool = False) -> di
                 ended |= now
                 td = step_mdp(td)
     median = lambda xs: float(torch.cat(xs).median()) if xs and torch.cat(xs).numel() else float("nan")  # noqa: E731
-    return dict(run=run, cfg=cfg, trials=trials, B=B, K=K, outcomes=outcomes, end_ring=end_ring,
+    rho_state = None if random_team else policy.net.rho[policy.net.state_channel]
+    return dict(run=run, cfg=cfg, trials=trials, B=B, K=K, outcomes=outcomes, end_ring=end_ring, rho_state=rho_state,
                 end_adjacent=end_adjacent, end_distance=end_distance, best_ring=best_ring, moves=moves,
                 q_stay=median(q_log["stay"]), q_near=median(q_log["near"]))
 
@@ -183,6 +201,15 @@ def report(d: dict, r: dict, command: str) -> str:
               f"| the same moves: Q(stay) equal to the best closer move | {m['stay_equal'] / j:.1%} |",
               f"| where Q(stay) was above: median Q(stay) / median Q of the best closer move | "
               f"{d['q_stay']:.3f} / {d['q_near']:.3f} |"]
+    a = max(m["stay_above"], 1)
+    lines += ["", f"Which node answered those {m['judged']} reads (a node *fails* when its state template "
+              f"fails the state vigilance ρ = {d['rho_state']} for the current state):", "",
+              "| read | answered by a node that fails | by the uncommitted node | where Q(stay) was above: "
+              "answered by a node that fails |", "|---|---:|---:|---:|",
+              f"| Q of the best closer move | {m['foreign_near'] / j:.1%} | {m['fresh_near'] / j:.1%} | "
+              f"{m['foreign_near_above'] / a:.1%} |",
+              f"| Q(stay) | {m['foreign_stay'] / j:.1%} | {m['fresh_stay'] / j:.1%} | "
+              f"{m['foreign_stay_above'] / a:.1%} |"]
     rm, rt = r["moves"], sum(r["outcomes"].values())
     lines += ["", f"The same env played by a masked-random team ({rt} trials: each predator picks uniformly among "
               "its allowed moves):", "",

@@ -147,6 +147,8 @@ def test_reading_and_learning_a_subset_of_networks_equals_all(p):
         q_full = full.q_values([both, None, None], upper=True)
         q_part = part.q_values([both[nets], None, None], upper=True, networks=nets)
         assert all(torch.equal(a[nets], b) for a, b in zip(q_full, q_part))
+        J = part.action_winners([both[nets], None, None], networks=nets)  # the nodes those values came from
+        assert torch.equal(part.weights_2[nets[:, None, None], J, 0], q_part[0])
         if torch.rand((), generator=gen) < 0.5:
             winners = full.learn(x, mask), part.learn(pick, networks=nets)
             assert torch.equal(winners[0][nets], winners[1])

@@ -493,9 +493,22 @@ class FusionART(nn.Module):
         x = None if inputs is None else inputs[channel]
         return out if x is None else torch.minimum(out, x)
 
+    def action_winners(self, inputs: Inputs, action_channel: int = 1, value_channel: int = 2,
+                       networks: torch.Tensor | None = None) -> torch.Tensor:
+        """The node that :meth:`q_values` reads for each action: ``[G, (M,) A]`` long (the
+        uncommitted node of network ``g`` is ``num_committed[g]``). Arguments as there.
+
+        >>> net = FusionART((2, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), 0.5)
+        >>> _ = net.learn([torch.tensor([[1.0, 0.0]]), torch.tensor([[0.0, 1.0]]), torch.tensor([[0.3, 0.7]])])
+        >>> net.action_winners([torch.tensor([[1.0, 0.0]]), None, None]).tolist()  # action 0 only has the new node
+        [[1, 0]]
+        """
+        return self.q_values(inputs, action_channel, value_channel, networks=networks, _winners=True)
+
     def q_values(self, inputs: Inputs, action_channel: int = 1, value_channel: int = 2,
                  num_actions: int | None = None, check: bool = True, upper: bool = False,
-                 networks: torch.Tensor | None = None) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+                 networks: torch.Tensor | None = None,
+                 _winners: bool = False) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """One-shot value readout for every action of a one-hot action channel.
 
         With ``x_a = e_a``, ``|e_a ∧ w_j^a| = w_j^a[a]``, so the choice for action ``a`` is
@@ -535,6 +548,8 @@ class FusionART(nn.Module):
         if num_actions is not None and num_actions != wa.shape[-1]:
             raise ValueError(f"num_actions={num_actions} differs from the action channel's {wa.shape[-1]} dims")
         J = Ta.argmax(-2)  # [G, (M,) A]
+        if _winners:
+            return J
         wv = self.weights[value_channel]
         wv = wv[:, :rows] if nets is None else wv[nets, :rows]
         value = wv[..., 0] if self.value_readout == "first" else (wv[..., 0] + 1.0 - wv[..., 1]) / 2  # [G, N]
