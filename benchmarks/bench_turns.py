@@ -1,0 +1,130 @@
+"""Turns: reading every agent's network against reading only the mover's, end to end.
+
+Under ``move_order="turns"`` one agent in ``K`` moves per env step, and only its transition
+is learned. :class:`~torchrl_falcon.modules.TDFalconPolicy` then reads and learns only the
+networks of the agents in ``("agents", "mask")`` when at most half of them are active
+(``subset_fraction``) and the read skips at least ``subset_min_skipped`` (network, node)
+rows (below that the indexing costs more than it saves). This benchmark trains the same experiment twice in
+one process with ``subset_fraction = 0`` (every network read, as before) and with the
+default, in the order every / movers / movers / every so that a change of load on a shared
+machine hits both sides alike, and prints the faster of the two times of each side, the
+agent-steps/s and whether every logged metric except the timings is identical (it must be:
+the subset changes nothing for the movers).
+
+Fresh runs hold few nodes. ``--extend RUN ...`` adds a row per finished turns run folder
+(e.g. ``runs/minefield_figs3_5/lab_turns_facing_immediate_4av`` of
+``examples/minefield_figs3_5.py --params lab_turns_facing``, about 550 nodes per agent): a
+copy of it is extended by ``--extend-trials`` trials from its checkpoint, the same four
+times.
+
+Run: ``python benchmarks/bench_turns.py [--quick] [--extend RUN ...] [--out docs/results/bench_turns.md]``.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import shutil
+import tempfile
+import time
+
+import torch
+
+from _machine import cpu_name  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+
+from torchrl_falcon.modules import TDFalconPolicy
+from torchrl_falcon.trainers.config import apply_overrides, load_config
+from torchrl_falcon.trainers.trial_loop import Trainer
+
+#: (label, named config, overrides, trials, quick trials)
+CASES = [
+    ("minefield 16×16, 4 AV, lab set", "minefield_immediate",
+     ["learner.params=lab", "env.move_order=turns", "agents=4"], 100, 10),
+    ("minefield 16×16, 8 AV, lab set", "minefield_immediate",
+     ["learner.params=lab", "env.move_order=turns", "agents=8"], 60, 6),
+    ("pursuit 16×16, 8 CAT predators, stationary prey", "pursuit_cat",
+     ["learner.params=pursuit", "learner.complement_dims=none", "learner.value_learning=replace",
+      "learner.epsilon_decay=0.002", "learner.rho=0.95,0.9,0.9", "env.move_order=turns",
+      "env.prey_policy=stationary"], 60, 6),
+]
+TIMING = ("wall_time", "agent_steps_per_s")
+
+
+def run(config: str, overrides: list[str], trials: int, fraction: float, out: str) -> tuple[float, dict, list]:
+    TDFalconPolicy.subset_fraction = fraction
+    cfg = apply_overrides(load_config(config), overrides + [
+        f"trials={trials}", f"window={min(100, trials)}", "seeds=10", "seed=0", "threads=1", "progress=false",
+        "logging.figures=false", f"out={out}"])
+    start = time.perf_counter()
+    summary = Trainer(cfg).train()
+    wall = time.perf_counter() - start
+    with open(os.path.join(out, "metrics.csv")) as f:
+        rows = [{k: v for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
+    return wall, summary, rows
+
+
+def extend(run_dir: str, trials: int, fraction: float, out: str) -> tuple[float, dict, list]:
+    from torchrl_falcon.trainers.config import ExperimentConfig
+
+    TDFalconPolicy.subset_fraction = fraction
+    shutil.copytree(run_dir, out)
+    cfg = ExperimentConfig()
+    cfg.trainer.resume = out
+    done = Trainer(cfg).cfg.trainer.trials
+    trainer = Trainer(cfg, trials=done + trials)
+    start = time.perf_counter()
+    summary = trainer.train()
+    wall = time.perf_counter() - start
+    with open(os.path.join(out, "metrics.csv")) as f:
+        rows = [{k: v for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
+    summary["extended"] = True  # its agent-steps/s covers the whole run, not this extension
+    return wall, summary, rows
+
+
+def rate(summary: dict) -> str:
+    return "–" if summary.get("extended") else f"{summary['agent_steps_per_s']:,.0f}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="a tenth of the trials")
+    parser.add_argument("--out", default=None, help="also write the table as markdown here")
+    parser.add_argument("--extend", nargs="*", default=[], metavar="RUN",
+                        help="finished turns run folders to extend (a copy of each) as further rows")
+    parser.add_argument("--extend-trials", type=int, default=100, help="trials each --extend run is extended by")
+    parser.add_argument("--skip-fresh", action="store_true", help="only the --extend rows")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    default = TDFalconPolicy.subset_fraction
+    lines = [f"Machine: {cpu_name()}; {os.cpu_count()} cores; CPU, 1 thread per run; torch {torch.__version__}",
+             "", "| experiment (10 seeds) | trials | nodes/agent at the end | every network: s | movers only: s "
+             "| speed-up | agent-steps/s (every / movers) | metrics identical (4 runs) |", "|---|---:|---:|---:|---:|---:|---|---|"]
+    order = [(0.0, "all_a"), (default, "sub_a"), (default, "sub_b"), (0.0, "all_b")]
+    cases = [] if args.skip_fresh else [
+        (label, quick if args.quick else trials, lambda f, o, c=config, v=overrides, n=(quick if args.quick else trials):
+         run(c, v, n, f, o)) for label, config, overrides, trials, quick in CASES]
+    cases += [(f"`{r}` extended", f"+{args.extend_trials}",
+               lambda f, o, r=r: extend(r, args.extend_trials, f, o)) for r in args.extend]
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, (label, n, go) in enumerate(cases):
+            res = {tag: go(frac, os.path.join(tmp, f"{i}_{tag}")) for frac, tag in order}
+            (w_all, s_all, m_all), (w_sub, s_sub, m_sub) = (min((res[f"{side}_a"], res[f"{side}_b"]),
+                                                                key=lambda r: r[0]) for side in ("all", "sub"))
+            same = all(r[2] == res["all_a"][2] for r in res.values())
+            lines.append(f"| {label} | {n} | {s_sub['nodes']:.0f} | {w_all:.1f} | {w_sub:.1f} | {w_all / w_sub:.2f}x "
+                         f"| {rate(s_all)} / {rate(s_sub)} "
+                         f"| {'yes' if same else 'NO'} |")
+            print(lines[-1], flush=True)
+    TDFalconPolicy.subset_fraction = default
+    lines += ["", "Wall time is the whole `Trainer.train()` (env, collector, learner, logging), the faster of two "
+              "runs per side, each run alone in this process; other processes may share the machine. An extended run's "
+              "agent-steps/s is not shown: its summary counts the whole run."]
+    text = "\n".join(lines)
+    print(text)
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write("# Turns: reading only the movers' networks (`benchmarks/bench_turns.py`)\n\n" + text + "\n")
+
+
+if __name__ == "__main__":
+    main()
