@@ -111,8 +111,10 @@ class TDFalconPolicy(TensorDictModuleBase):
     #: Not used with ``td_rule="sarsa"``, whose target reads the next action of every agent.
     subset_fraction = 0.5
     #: ... and when the read skips at least this many (network, node) rows: below it the
-    #: indexing costs more than it saves (measured by ``benchmarks/bench_turns.py``: with 4
-    #: agents the subset pays from about 60 nodes per network, with 8 from about 10).
+    #: indexing can cost more than it saves (a micro-benchmark of ``q_values`` + ``learn`` on
+    #: a shared machine, 10 fields: with 4 agents the subset paid from about 60 nodes per
+    #: network, with 8 at every size tried; 2048 rows is 69 nodes with 4 agents, 30 with 8).
+    #: The end-to-end effect is measured by ``benchmarks/bench_turns.py``.
     subset_min_skipped = 2048
 
     def __init__(
