@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import os
 import shutil
 import tempfile
@@ -50,39 +51,37 @@ CASES = [
 TIMING = ("wall_time", "agent_steps_per_s")
 
 
-def run(config: str, overrides: list[str], trials: int, fraction: float, out: str) -> tuple[float, dict, list]:
+def timed(trainer: Trainer, fraction: float) -> tuple[float, dict, list]:
+    """Train ``trainer`` with ``subset_fraction = fraction``: ``(wall s, summary, metrics rows
+    without the timing columns)``."""
     TDFalconPolicy.subset_fraction = fraction
-    cfg = apply_overrides(load_config(config), overrides + [
-        f"trials={trials}", f"window={min(100, trials)}", "seeds=10", "seed=0", "threads=1", "progress=false",
-        "logging.figures=false", f"out={out}"])
-    start = time.perf_counter()
-    summary = Trainer(cfg).train()
-    wall = time.perf_counter() - start
-    with open(os.path.join(out, "metrics.csv")) as f:
-        rows = [{k: v for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
-    return wall, summary, rows
-
-
-def extend(run_dir: str, trials: int, fraction: float, out: str) -> tuple[float, dict, list]:
-    from torchrl_falcon.trainers.config import ExperimentConfig
-
-    TDFalconPolicy.subset_fraction = fraction
-    shutil.copytree(run_dir, out)
-    cfg = ExperimentConfig()
-    cfg.trainer.resume = out
-    done = Trainer(cfg).cfg.trainer.trials
-    trainer = Trainer(cfg, trials=done + trials)
     start = time.perf_counter()
     summary = trainer.train()
     wall = time.perf_counter() - start
-    with open(os.path.join(out, "metrics.csv")) as f:
+    with open(trainer.out / "metrics.csv") as f:
         rows = [{k: v for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
-    summary["extended"] = True  # its agent-steps/s covers the whole run, not this extension
     return wall, summary, rows
 
 
-def rate(summary: dict) -> str:
-    return "–" if summary.get("extended") else f"{summary['agent_steps_per_s']:,.0f}"
+def fresh(config: str, overrides: list[str], trials: int, out: str) -> Trainer:
+    return Trainer(apply_overrides(load_config(config), overrides + [
+        f"trials={trials}", f"window={min(100, trials)}", "seeds=10", "seed=0", "threads=1", "progress=false",
+        "logging.figures=false", f"out={out}"]))
+
+
+def extended(run_dir: str, trials: int, out: str) -> Trainer:
+    """A copy of the finished run ``run_dir`` at ``out``, to be extended by ``trials``."""
+    from torchrl_falcon.trainers.config import ExperimentConfig
+
+    shutil.copytree(run_dir, out)
+    cfg = ExperimentConfig()
+    cfg.trainer.resume = out
+    return Trainer(cfg, trials=Trainer(cfg).cfg.trainer.trials + trials)
+
+
+def rate(summary: dict, extension: bool) -> str:
+    # an extended run's agent-steps/s covers the whole run, not this extension
+    return "–" if extension else f"{summary['agent_steps_per_s']:,.0f}"
 
 
 def main() -> None:
@@ -98,21 +97,22 @@ def main() -> None:
     default = TDFalconPolicy.subset_fraction
     lines = [f"Machine: {cpu_name()}; {os.cpu_count()} cores; CPU, 1 thread per run; torch {torch.__version__}",
              "", "| experiment (10 seeds) | trials | nodes/agent at the end | every network: s | movers only: s "
-             "| speed-up | agent-steps/s (every / movers) | metrics identical (4 runs) |", "|---|---:|---:|---:|---:|---:|---|---|"]
+             "| speed-up | agent-steps/s (every / movers) | metrics identical (4 runs) |",
+             "|---|---:|---:|---:|---:|---:|---|---|"]
     order = [(0.0, "all_a"), (default, "sub_a"), (default, "sub_b"), (0.0, "all_b")]
     cases = [] if args.skip_fresh else [
-        (label, quick if args.quick else trials, lambda f, o, c=config, v=overrides, n=(quick if args.quick else trials):
-         run(c, v, n, f, o)) for label, config, overrides, trials, quick in CASES]
-    cases += [(f"`{r}` extended", f"+{args.extend_trials}",
-               lambda f, o, r=r: extend(r, args.extend_trials, f, o)) for r in args.extend]
+        (label, n, False, functools.partial(fresh, config, overrides, n))
+        for label, config, overrides, trials, quick in CASES for n in [quick if args.quick else trials]]
+    cases += [(f"`{r}` extended", f"+{args.extend_trials}", True, functools.partial(extended, r, args.extend_trials))
+              for r in args.extend]
     with tempfile.TemporaryDirectory() as tmp:
-        for i, (label, n, go) in enumerate(cases):
-            res = {tag: go(frac, os.path.join(tmp, f"{i}_{tag}")) for frac, tag in order}
+        for i, (label, n, extension, make) in enumerate(cases):
+            res = {tag: timed(make(os.path.join(tmp, f"{i}_{tag}")), frac) for frac, tag in order}
             (w_all, s_all, m_all), (w_sub, s_sub, m_sub) = (min((res[f"{side}_a"], res[f"{side}_b"]),
                                                                 key=lambda r: r[0]) for side in ("all", "sub"))
             same = all(r[2] == res["all_a"][2] for r in res.values())
             lines.append(f"| {label} | {n} | {s_sub['nodes']:.0f} | {w_all:.1f} | {w_sub:.1f} | {w_all / w_sub:.2f}x "
-                         f"| {rate(s_all)} / {rate(s_sub)} "
+                         f"| {rate(s_all, extension)} / {rate(s_sub, extension)} "
                          f"| {'yes' if same else 'NO'} |")
             print(lines[-1], flush=True)
     TDFalconPolicy.subset_fraction = default

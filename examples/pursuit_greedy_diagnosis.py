@@ -115,9 +115,10 @@ def diagnose(run: str | Path, trials: int = 10, random_team: bool = False) -> di
                     q_stay = q[..., STAY]
                     above = judged & (q_stay > best_near)
                     for name, a in (("near", at[..., None]), ("stay", torch.full_like(at[..., None], STAY))):
-                        moves[f"foreign_{name}"] += int((judged & foreign.gather(-1, a)[..., 0]).sum())
+                        other = foreign.gather(-1, a)[..., 0]
+                        moves[f"foreign_{name}"] += int((judged & other).sum())
                         moves[f"fresh_{name}"] += int((judged & fresh.gather(-1, a)[..., 0]).sum())
-                        moves[f"foreign_{name}_above"] += int((above & foreign.gather(-1, a)[..., 0]).sum())
+                        moves[f"foreign_{name}_above"] += int((above & other).sum())
                     lo, hi = q.masked_fill(~allowed, 2.0).min(-1).values, q.masked_fill(~allowed, -1.0).max(-1).values
                     moves["judged"] += int(judged.sum())
                     moves["stay_above"] += int(above.sum())
@@ -153,8 +154,8 @@ def diagnose(run: str | Path, trials: int = 10, random_team: bool = False) -> di
                 td = step_mdp(td)
     median = lambda xs: float(torch.cat(xs).median()) if xs and torch.cat(xs).numel() else float("nan")  # noqa: E731
     rho_state = None if random_team else policy.net.rho[policy.net.state_channel]
-    return dict(run=run, cfg=cfg, trials=trials, B=B, K=K, outcomes=outcomes, end_ring=end_ring, rho_state=rho_state,
-                end_adjacent=end_adjacent, end_distance=end_distance, best_ring=best_ring, moves=moves,
+    return dict(run=run, cfg=cfg, trials=trials, B=B, K=K, outcomes=outcomes, end_ring=end_ring,
+                rho_state=rho_state, end_adjacent=end_adjacent, end_distance=end_distance, best_ring=best_ring, moves=moves,
                 q_stay=median(q_log["stay"]), q_near=median(q_log["near"]))
 
 

@@ -25,9 +25,12 @@ _COMPILED: dict[str, object] = {}
 OVERLAP_CACHE_SIZE = 3
 
 
-def _pick(t: torch.Tensor, nets: torch.Tensor | None) -> torch.Tensor:
-    """The rows of ``t`` ``[G, ...]`` of networks ``nets`` ``[S]`` (None: every network)."""
-    return t if nets is None else t[nets]
+def _pick(t: torch.Tensor, nets: torch.Tensor | None, rows: int | None = None) -> torch.Tensor:
+    """The rows of ``t`` ``[G, ...]`` of networks ``nets`` ``[S]`` (None: every network), and of
+    those only the first ``rows`` nodes along dim 1 if given."""
+    if rows is None:
+        return t if nets is None else t[nets]
+    return t[:, :rows] if nets is None else t[nets, :rows]
 
 
 def _stable_topk(T: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -359,8 +362,8 @@ class FusionART(nn.Module):
         for k, (x, w) in enumerate(zip(inputs, self.weights)):
             if k == skip:
                 continue
-            w = w[:, :rows] if nets is None else w[nets, :rows]
-            norm_w = _pick(self._norms(k), nets)[:, :rows]  # [G, N]
+            w = _pick(w, nets, rows)
+            norm_w = _pick(self._norms(k), nets, rows)  # [G, N]
             if x is None:  # N ∧ w = w
                 if self.gamma[k] == 0:
                     continue
@@ -412,7 +415,7 @@ class FusionART(nn.Module):
                 if n > best_n:
                     best, best_eq, best_n = e, eq, n
             if best is None:
-                ov = self._overlap(xm[:, None], w[:, :rows] if nets is None else w[nets, :rows])[:, 0]
+                ov = self._overlap(xm[:, None], _pick(w, nets, rows))[:, 0]
             else:
                 if best.ov.shape[1] < rows:  # new nodes since: extend every network's row
                     extra = self._overlap(best.x[:, None], w[:, best.ov.shape[1]:rows])[:, 0]
@@ -421,8 +424,8 @@ class FusionART(nn.Module):
                 if best_n < xm.shape[0]:
                     miss = (~best_eq).nonzero()[:, 0]
                     ov = ov.clone()
-                    wm = w[miss, :rows] if nets is None else w[nets[miss], :rows]
-                    ov[miss] = self._overlap(xm[miss, None], wm)[:, 0]
+                    at = miss if nets is None else nets[miss]
+                    ov[miss] = self._overlap(xm[miss, None], w[at, :rows])[:, 0]
             if best is None or best_n < xm.shape[0]:
                 if nets is None:
                     entry = _OverlapEntry(w, xm.clone(), ov, torch.ones(G, dtype=torch.bool, device=w.device))
@@ -494,7 +497,7 @@ class FusionART(nn.Module):
         return out if x is None else torch.minimum(out, x)
 
     def action_winners(self, inputs: Inputs, action_channel: int = 1, value_channel: int = 2,
-                       networks: torch.Tensor | None = None) -> torch.Tensor:
+                       networks: torch.Tensor | None = None, check: bool = True) -> torch.Tensor:
         """The node that :meth:`q_values` reads for each action: ``[G, (M,) A]`` long (the
         uncommitted node of network ``g`` is ``num_committed[g]``). Arguments as there.
 
@@ -503,12 +506,36 @@ class FusionART(nn.Module):
         >>> net.action_winners([torch.tensor([[1.0, 0.0]]), None, None]).tolist()  # action 0 only has the new node
         [[1, 0]]
         """
-        return self.q_values(inputs, action_channel, value_channel, networks=networks, _winners=True)
+        return self._action_winners(inputs, action_channel, value_channel, None, check, networks)[0]
+
+    def _action_winners(self, inputs: Inputs, action_channel: int, value_channel: int, num_actions: int | None,
+                        check: bool, networks: torch.Tensor | None) -> tuple[torch.Tensor, int, torch.Tensor | None]:
+        """``(J, rows, nets)``: the winner of every action (see :meth:`q_values`), the node rows
+        read and the checked ``networks``."""
+        if inputs[action_channel] is not None or inputs[value_channel] is not None:
+            raise ValueError(f"inputs[{action_channel}] (action) and inputs[{value_channel}] (value) must be None")
+        if check:
+            networks = self._check_networks(networks)
+            inputs, _ = self._check(inputs, allow_none=True, networks=networks)
+        nets = networks
+        rows = self._rows(nets=nets)
+        base, _ = self._terms(inputs, rows, need_match=False, skip=action_channel, nets=nets)
+        wa = _pick(self.weights[action_channel], nets, rows)  # [G, N, A]
+        norms_a = _pick(self._norms(action_channel), nets, rows)[..., None]
+        scale = self.gamma[action_channel] / (self.alpha[action_channel] + norms_a)
+        # rows beyond n_g are masked on the [G, (M,) N] base: -inf + a finite term stays -inf.
+        base = base.masked_fill(~self._valid_rows(rows, base.ndim, nets=nets), float("-inf"))
+        if base.ndim == 3:  # [G, M, N] -> [G, M, N, A]
+            Ta = base[..., None] + (scale * wa)[:, None]
+        else:
+            Ta = base[..., None] + scale * wa
+        if num_actions is not None and num_actions != wa.shape[-1]:
+            raise ValueError(f"num_actions={num_actions} differs from the action channel's {wa.shape[-1]} dims")
+        return Ta.argmax(-2), rows, nets  # [G, (M,) A]
 
     def q_values(self, inputs: Inputs, action_channel: int = 1, value_channel: int = 2,
                  num_actions: int | None = None, check: bool = True, upper: bool = False,
-                 networks: torch.Tensor | None = None,
-                 _winners: bool = False) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+                 networks: torch.Tensor | None = None) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """One-shot value readout for every action of a one-hot action channel.
 
         With ``x_a = e_a``, ``|e_a ∧ w_j^a| = w_j^a[a]``, so the choice for action ``a`` is
@@ -527,31 +554,8 @@ class FusionART(nn.Module):
             ``[G, A]`` (or ``[G, M, A]`` for inputs ``[G, M, D]``) values; with ``upper``
             also the upper end ``1 - w1`` of each winner's value interval, same shape.
         """
-        if inputs[action_channel] is not None or inputs[value_channel] is not None:
-            raise ValueError(f"inputs[{action_channel}] (action) and inputs[{value_channel}] (value) must be None")
-        if check:
-            networks = self._check_networks(networks)
-            inputs, _ = self._check(inputs, allow_none=True, networks=networks)
-        nets = networks
-        rows = self._rows(nets=nets)
-        base, _ = self._terms(inputs, rows, need_match=False, skip=action_channel, nets=nets)
-        wa = self.weights[action_channel]
-        wa = wa[:, :rows] if nets is None else wa[nets, :rows]  # [G, N, A]
-        norms_a = _pick(self._norms(action_channel), nets)[:, :rows, None]
-        scale = self.gamma[action_channel] / (self.alpha[action_channel] + norms_a)
-        # rows beyond n_g are masked on the [G, (M,) N] base: -inf + a finite term stays -inf.
-        base = base.masked_fill(~self._valid_rows(rows, base.ndim, nets=nets), float("-inf"))
-        if base.ndim == 3:  # [G, M, N] -> [G, M, N, A]
-            Ta = base[..., None] + (scale * wa)[:, None]
-        else:
-            Ta = base[..., None] + scale * wa
-        if num_actions is not None and num_actions != wa.shape[-1]:
-            raise ValueError(f"num_actions={num_actions} differs from the action channel's {wa.shape[-1]} dims")
-        J = Ta.argmax(-2)  # [G, (M,) A]
-        if _winners:
-            return J
-        wv = self.weights[value_channel]
-        wv = wv[:, :rows] if nets is None else wv[nets, :rows]
+        J, rows, nets = self._action_winners(inputs, action_channel, value_channel, num_actions, check, networks)
+        wv = _pick(self.weights[value_channel], nets, rows)
         value = wv[..., 0] if self.value_readout == "first" else (wv[..., 0] + 1.0 - wv[..., 1]) / 2  # [G, N]
         flat = J.flatten(1)
         q = value.gather(1, flat).view_as(J)
@@ -647,7 +651,8 @@ class FusionART(nn.Module):
         if mask is None:
             mask = torch.ones(G, dtype=torch.bool, device=dev)
         elif not isinstance(mask, torch.Tensor) or mask.dtype != torch.bool or mask.shape != (G,):
-            raise ValueError(f"mask must be a bool tensor of shape [{'G' if nets is None else 'len(networks)'}={G}]; got "
+            which = "G" if nets is None else "len(networks)"
+            raise ValueError(f"mask must be a bool tensor of shape [{which}={G}]; got "
                              f"{getattr(mask, 'dtype', type(mask))} {tuple(getattr(mask, 'shape', ()))}")
         mask = mask.to(dev)
         # one row beyond the largest committed count, so the uncommitted node always exists.
