@@ -155,6 +155,27 @@ def test_prey_distance_option(state):
 
 
 @pytest.mark.parametrize("state", STATES)
+def test_distance_bins_option(state):
+    """``distance_bins=n`` appends the one-hot of ``min(d, n)`` and changes nothing else."""
+    plain = PursuitEnv(num_predators=3, size=7, state=state, prey_policy="stationary")
+    with_bins = PursuitEnv(num_predators=3, size=7, state=state, prey_policy="stationary", distance_bins=3)
+    assert with_bins.observation_dim == plain.observation_dim + 3
+    predators = [[0, 0], [2, 3], [3, 4]]  # Chebyshev distances 3, 1 and 1 to the prey at (3, 3)
+    a, b = layout(plain, predators, [3, 3]), layout(with_bins, predators, [3, 3])
+    expect = torch.tensor([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    assert torch.equal(b["agents", "distance_bins"][0], expect)
+    assert torch.equal(b["agents", "observation"][..., -3:], b["agents", "distance_bins"])
+    assert torch.equal(b["agents", "observation"][..., :-3], a["agents", "observation"])
+    a, b = step(plain, a, [SE, STAY, STAY]), step(with_bins, b, [SE, STAY, STAY])  # predator 0 to (1, 1): d = 2
+    assert torch.equal(a["agents", "reward"], b["agents", "reward"])
+    assert torch.equal(b["agents", "distance_bins"][0, 0], torch.tensor([0.0, 1.0, 0.0]))
+    check_env_specs(with_bins)
+    for bad in (1, 7, True, 2.0):
+        with pytest.raises(ValueError, match="distance_bins"):
+            PursuitEnv(state=state, size=7, num_predators=3, distance_bins=bad)
+
+
+@pytest.mark.parametrize("state", STATES)
 def test_collision_fails_the_team(state):
     env = PursuitEnv(num_predators=3, size=7, state=state, prey_policy="stationary")
     td = layout(env, [[0, 0], [0, 2], [5, 5]], [3, 3])

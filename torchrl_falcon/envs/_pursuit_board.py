@@ -12,18 +12,23 @@ import torch
 from ._grid import chebyshev, compass_bearing
 from .prey import MOVES, STAY
 
-def part_dims(state: str, n_others: int, prey_distance: bool = False) -> dict[str, int]:
+def part_dims(state: str, n_others: int, prey_distance: bool = False,
+              distance_bins: int | None = None) -> dict[str, int]:
     """The parts of a state strategy's observation, in order, and their sizes.
 
-    ``prey_distance`` puts the non-cooperative state's ``D`` in front of the others' parts.
+    ``prey_distance`` puts the non-cooperative state's ``D`` in front of the others' parts;
+    ``distance_bins=n`` appends the one-hot ``distance_bins`` part of ``n`` values.
 
     >>> part_dims("cat", 7, prey_distance=True)
     {'prey_distance': 2, 'sonar': 16, 'prey_bearing': 8, 'cat_bearing': 9}
+    >>> part_dims("cat", 7, distance_bins=2)
+    {'sonar': 16, 'prey_bearing': 8, 'cat_bearing': 9, 'distance_bins': 2}
     """
     parts = {"non_cooperative": dict(prey_distance=2, sonar=16, prey_bearing=8),
              "all_bearing": dict(sonar=16, prey_bearing=8, other_bearings=8 * n_others),
              "cat": dict(sonar=16, prey_bearing=8, cat_bearing=9)}[state]
-    return {"prey_distance": 2, **parts} if prey_distance else parts
+    parts = {"prey_distance": 2, **parts} if prey_distance else parts
+    return {**parts, "distance_bins": distance_bins} if distance_bins else parts
 
 
 class Board:
@@ -98,6 +103,10 @@ class Board:
         if "prey_distance" in parts:
             s0 = 1.0 / (1.0 + chebyshev(pos, prey[:, None]).float())
             parts["prey_distance"][..., 0], parts["prey_distance"][..., 1] = s0, 1.0 - s0
+        if "distance_bins" in parts:  # one-hot of min(d, n): bins d = 1, ..., n-1 and d >= n
+            n_bins = dims["distance_bins"]
+            d = chebyshev(pos, prey[:, None]).clamp(1, n_bins) - 1
+            parts["distance_bins"].copy_(torch.nn.functional.one_hot(d, n_bins))
         if state == "all_bearing":
             others = others.expand(n, K, K - 1)
             if nearest:

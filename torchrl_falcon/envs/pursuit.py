@@ -109,8 +109,13 @@ class PursuitEnv(BatchedGridEnv):
     * ``cat_bearing`` (9, ``"cat"``): ``B^c``, one-hot of the bearing from the CAT to the
       prey, index 8 when the CAT is on the prey.
 
+    * ``distance_bins`` (``n``, any state with ``distance_bins=n``): one-hot of
+      ``min(d^i, n)``, i.e. one bin per distance ``1 … n−1`` and one for ``d^i >= n``.
+      Unlike ``D``, two bins differ by a whole unit of ``|x|``, so a state vigilance above
+      ``1 − 1/|x|`` keeps the distances apart (``n = 2``: next to the prey or not).
+
     So ``D`` = 26 (non-cooperative), ``24 + 8(K−1)`` (all-bearing) or 33 (CAT), 2 more with
-    ``prey_distance=True``. That switch is a deviation: Table II gives the cooperative states
+    ``prey_distance=True`` and ``n`` more with ``distance_bins=n``. That switch is a deviation: Table II gives the cooperative states
     no distance, while their hybrid reward depends on it (the pursuit README measures what
     that does to the Q values).
 
@@ -149,6 +154,8 @@ class PursuitEnv(BatchedGridEnv):
             the paper's "completely surrounded").
         prey_distance: add the non-cooperative state's ``D`` to the ``"all_bearing"`` or
             ``"cat"`` state (default False, Table II).
+        distance_bins: None (default, Table II) or an int ``n`` in ``[2, size−1]``: append
+            the one-hot distance part (a deviation, like ``prey_distance``).
         batch_size: ``[B]``, the number of independent fields.
         device: torch device of every tensor.
         seed: seeds the layout, prey and ``rand_action`` generators (None: at random).
@@ -180,6 +187,7 @@ class PursuitEnv(BatchedGridEnv):
         vacated_prey_cell: Literal["blocked", "free"] = "blocked",
         capture_neighbours: int | None = None,
         prey_distance: bool = False,
+        distance_bins: int | None = None,
         batch_size: int | tuple[int] | list[int] | torch.Size = (1,),
         device: str | torch.device | None = "cpu",
         seed: int | None = None,
@@ -219,6 +227,10 @@ class PursuitEnv(BatchedGridEnv):
         if prey_distance and state == "non_cooperative":
             raise ValueError("prey_distance=True adds D to the 'all_bearing' or 'cat' state; the "
                              "'non_cooperative' state already holds it")
+        if distance_bins is not None and (isinstance(distance_bins, bool) or not isinstance(distance_bins, int)
+                                          or not 2 <= distance_bins <= size - 1):
+            raise ValueError(f"distance_bins={distance_bins!r} must be None or an int in [2, size-1={size - 1}] "
+                             "(the farthest Chebyshev distance on the field)")
         if isinstance(prey_policy, str):
             if prey_policy not in PREY_POLICIES:
                 raise ValueError(f"prey_policy={prey_policy!r} is not valid; expected one of "
@@ -241,8 +253,8 @@ class PursuitEnv(BatchedGridEnv):
         self._nearest_others = other_bearings is not None
         self.agent_names = [f"predator_{i}" for i in range(num_predators)]
         self.group_map = {"agents": self.agent_names}
-        self.prey_distance = prey_distance
-        self.part_dims = part_dims(state, self.other_bearings, prey_distance)
+        self.prey_distance, self.distance_bins = prey_distance, distance_bins
+        self.part_dims = part_dims(state, self.other_bearings, prey_distance, distance_bins)
         self.observation_dim = sum(self.part_dims.values())
         self._rng, self._prey_rng, self._action_rng = (torch.Generator(device=self.device) for _ in range(3))
         K, dev = num_predators, self.device

@@ -75,6 +75,7 @@ class PursuitConfig:
     vacated_prey_cell: str = "blocked"
     capture_neighbours: int | None = None
     prey_distance: bool = False
+    distance_bins: int | None = None
 
 
 @dataclass
