@@ -18,6 +18,13 @@ greedy trials per field (no exploration, no learning) and measures, besides the 
   the prey (the mean reward, 0 for a move that ended the trial in a collision or a
   time-out, and the share of those moves that ended in a collision), for the learner and
   for the masked-random team, which tries both alike;
+* **by distance**: the share of those moves where Q(stay) wins, by the predator's distance
+  to the prey, with the mean and spread of what a move closer and a stay earned there,
+  under turns what staying and the best move closer would earn right then, the others
+  where they are (the immediate reward the mover learns from, with γ small its Q target),
+  and the median Q(stay) read on the ring against away from it (the CAT
+  state has no distance, so a predator next to the prey and one far from it with the same
+  sonar and bearings read the same nodes);
 * **which node answers**: TD-FALCON reads ``Q(s, a)`` from the node of highest choice value
   for ``(s, a)``, without a vigilance test. For the stay and for the best move closer, the
   share answered by a node whose state template fails the state vigilance for ``s``
@@ -44,12 +51,40 @@ import torch
 from torchrl_falcon.envs.prey import STAY
 
 ROOT = Path(__file__).resolve().parents[1]
+#: distances to the prey of the "Q(stay) above, by distance" table; the last band is "and farther"
+DISTANCE_BANDS = (2, 3, 4, 5, 6)
 
 
 def ring_held(env) -> torch.Tensor:
     """``[B]``: neighbour cells of each field's prey that hold a predator (what a capture counts)."""
     around = env._board.around(env._prey)[:, :STAY]
     return (env._occ.gather(1, around) > 0).sum(-1)
+
+
+def counterfactual_rewards(env, pos: torch.Tensor, prey: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
+    """``[B, K, 9]``: the reward each predator would get right after each of its moves, the
+    others and the prey staying where they are (what a mover earns under ``move_order="turns"``
+    before the prey's reply): the env's shaped reward, 0 for a move into another predator's
+    cell, and 1 for a move that completes the capture. Masked moves read -1."""
+    from torchrl_falcon.envs._grid import chebyshev
+
+    board, (B, K) = env._board, pos.shape[:2]
+    eye = torch.eye(K, dtype=torch.bool)[None, :, None, :, None]  # [1, K(mover), 1, K, 1]
+    dest = pos[:, :, None] + board.moves  # [B, K, 9, 2]
+    moved = torch.where(eye, dest[:, :, :, None], pos[:, None, None])  # [B, K, 9, K, 2]: the mover's move only
+    flat = moved.reshape(B * K * 9, K, 2).clamp(0, env.size - 1)
+    rep = prey.repeat_interleave(K * 9, 0)
+    d = chebyshev(dest, prey[:, None, None]).float()
+    reward = 1.0 / (1.0 + d)
+    if env.state != "non_cooperative":
+        reward = reward / (1.0 + board.cat(flat, rep)[1].view(B, K, 9))
+    occ = board.occupancy(pos)  # [B, cells]
+    crash = occ.gather(1, board.flat(dest).flatten(1)).view(B, K, 9) > 0
+    crash[..., STAY] = False
+    ring = board.around(rep)[:, :STAY]  # the prey's 8 neighbour cells, per counterfactual
+    held = (board.occupancy(flat).gather(1, ring) > 0).sum(-1).view(B, K, 9)
+    reward = torch.where(held >= env.capture_neighbours, 1.0, reward)
+    return torch.where(crash, 0.0, reward).masked_fill(~allowed, -1.0)
 
 
 class MaskedRandom:
@@ -86,7 +121,7 @@ def diagnose(run: str | Path, trials: int = 10, random_team: bool = False) -> di
     end_distance: dict[str, list] = {}
     best_ring: list[int] = []
     moves = Counter()
-    q_log: dict[str, list] = {"stay": [], "near": []}
+    q_log: dict[str, list] = {"stay": [], "near": [], "stay_ring": [], "stay_away": []}
     with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
         for _ in range(trials):
             td = env.reset()
@@ -95,6 +130,7 @@ def diagnose(run: str | Path, trials: int = 10, random_team: bool = False) -> di
             while not ended.all():
                 pos0, prey0 = env._pos.clone(), env._prey.clone()
                 d0 = chebyshev(pos0, prey0[:, None])
+                band = d0.clamp(max=DISTANCE_BANDS[-1])  # the distance bands of the by-distance table
                 movers = td["agents", "mask"].clone() & ~ended[:, None]
                 away, ring = movers & (d0 >= 2), movers & (d0 == 1)
                 obs = td["agents", "observation"].reshape(B * K, -1)
@@ -120,8 +156,23 @@ def diagnose(run: str | Path, trials: int = 10, random_team: bool = False) -> di
                         moves[f"fresh_{name}"] += int((judged & fresh.gather(-1, a)[..., 0]).sum())
                         moves[f"foreign_{name}_above"] += int((above & other).sum())
                     lo, hi = q.masked_fill(~allowed, 2.0).min(-1).values, q.masked_fill(~allowed, -1.0).max(-1).values
+                    if env.move_order == "turns":  # what each move would earn now, the others where they are
+                        cf = counterfactual_rewards(env, pos0, prey0, allowed)
+                        cf_near = cf.masked_fill(~nearer, -1.0).amax(-1)
+                        right = judged & (cf[..., STAY] > cf_near)
+                        for dist in DISTANCE_BANDS:
+                            sel = judged & (band == dist)
+                            moves[f"cf_stay_d{dist}"] += float(cf[..., STAY][sel].sum())
+                            moves[f"cf_near_d{dist}"] += float(cf_near[sel].sum())
+                            moves[f"cf_right_d{dist}"] += int((right & sel).sum())
+                            moves[f"cf_agree_d{dist}"] += int((sel & (right == above)).sum())
                     moves["judged"] += int(judged.sum())
                     moves["stay_above"] += int(above.sum())
+                    for dist in DISTANCE_BANDS:
+                        moves[f"judged_d{dist}"] += int((judged & (band == dist)).sum())
+                        moves[f"stay_above_d{dist}"] += int((above & (band == dist)).sum())
+                    q_log["stay_ring"].append(q_stay[ring])
+                    q_log["stay_away"].append(q_stay[judged])
                     q_log["stay"].append(q_stay[above])
                     q_log["near"].append(best_near[above])
                     moves["stay_equal"] += int((judged & (q_stay == best_near)).sum())
@@ -134,6 +185,11 @@ def diagnose(run: str | Path, trials: int = 10, random_team: bool = False) -> di
                 crashed = (td["next", "outcome"][:, 0] == COLLISION)[:, None]
                 for name, sel in (("closer", away & (d1 < d0)), ("put", away & put)):
                     moves[f"r_{name}"] += float(reward[sel].sum())
+                    for dist in DISTANCE_BANDS:
+                        r = reward[sel & (band == dist)]
+                        moves[f"r_{name}_d{dist}"] += float(r.sum())
+                        moves[f"r2_{name}_d{dist}"] += float((r * r).sum())
+                        moves[f"n_{name}_d{dist}"] += r.numel()
                     moves[f"n_{name}"] += int(sel.sum())
                     moves[f"c_{name}"] += int((sel & crashed).sum())
                 moves["away"] += int(away.sum())
@@ -156,7 +212,16 @@ def diagnose(run: str | Path, trials: int = 10, random_team: bool = False) -> di
     rho_state = None if random_team else policy.net.rho[policy.net.state_channel]
     return dict(run=run, cfg=cfg, trials=trials, B=B, K=K, outcomes=outcomes, end_ring=end_ring,
                 rho_state=rho_state, end_adjacent=end_adjacent, end_distance=end_distance, best_ring=best_ring, moves=moves,
-                q_stay=median(q_log["stay"]), q_near=median(q_log["near"]))
+                q_stay=median(q_log["stay"]), q_near=median(q_log["near"]),
+                q_stay_ring=median(q_log["stay_ring"]), q_stay_away=median(q_log["stay_away"]))
+
+
+def _mean_std(total: float, squares: float, n: int) -> str:
+    """``mean ± std (n)`` from running sums, or ``–`` for no samples."""
+    if not n:
+        return "–"
+    mean = total / n
+    return f"{mean:.3f} ± {max(squares / n - mean * mean, 0.0) ** 0.5:.3f} ({n})"
 
 
 def report(d: dict, r: dict, command: str) -> str:
@@ -201,7 +266,30 @@ def report(d: dict, r: dict, command: str) -> str:
               f"move | {m['stay_above'] / j:.1%} |",
               f"| the same moves: Q(stay) equal to the best closer move | {m['stay_equal'] / j:.1%} |",
               f"| where Q(stay) was above: median Q(stay) / median Q of the best closer move | "
-              f"{d['q_stay']:.3f} / {d['q_near']:.3f} |"]
+              f"{d['q_stay']:.3f} / {d['q_near']:.3f} |",
+              f"| median Q(stay) read by a predator on the ring (distance 1) / by one away from the prey | "
+              f"{d['q_stay_ring']:.3f} / {d['q_stay_away']:.3f} |"]
+    bands = [f"{b}" for b in DISTANCE_BANDS[:-1]] + [f"≥ {DISTANCE_BANDS[-1]}"]
+    lines += ["", "The same comparison by the predator's distance to the prey (a state without the distance "
+              "reads one Q(stay) for every distance with the same sonar and bearings, the ring included):", "",
+              "| distance | " + " | ".join(bands) + " |", "|---|" + "---:|" * len(bands),
+              "| moves judged | " + " | ".join(str(m[f"judged_d{b}"]) for b in DISTANCE_BANDS) + " |",
+              "| Q(stay) above every closer move | " + " | ".join(
+                  f"{m[f'stay_above_d{b}'] / max(m[f'judged_d{b}'], 1):.1%}" for b in DISTANCE_BANDS) + " |"]
+    if cfg.env_options.move_order == "turns":
+        lines += ["| what staying would earn now, mean (the others where they are) | " + " | ".join(
+                      f"{m[f'cf_stay_d{b}'] / max(m[f'judged_d{b}'], 1):.3f}" for b in DISTANCE_BANDS) + " |",
+                  "| what the best closer move would earn now, mean | " + " | ".join(
+                      f"{m[f'cf_near_d{b}'] / max(m[f'judged_d{b}'], 1):.3f}" for b in DISTANCE_BANDS) + " |",
+                  "| staying would earn more than every closer move | " + " | ".join(
+                      f"{m[f'cf_right_d{b}'] / max(m[f'judged_d{b}'], 1):.1%}" for b in DISTANCE_BANDS) + " |",
+                  "| the Q ranking of stay against the closer moves agrees with those rewards | " + " | ".join(
+                      f"{m[f'cf_agree_d{b}'] / max(m[f'judged_d{b}'], 1):.1%}" for b in DISTANCE_BANDS) + " |"]
+    for team, mv in (("learner", m), ("masked random", r["moves"])):
+        for name, label in (("closer", "a move closer"), ("put", "staying in place")):
+            lines.append(f"| {team}: reward earned by {label}, mean ± std (moves) | " + " | ".join(
+                _mean_std(mv[f"r_{name}_d{b}"], mv[f"r2_{name}_d{b}"], mv[f"n_{name}_d{b}"])
+                for b in DISTANCE_BANDS) + " |")
     a = max(m["stay_above"], 1)
     lines += ["", f"Which node answered those {m['judged']} reads (a node *fails* when its state template "
               f"fails the state vigilance ρ = {d['rho_state']} for the current state):", "",

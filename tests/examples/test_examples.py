@@ -32,3 +32,44 @@ def test_offline_fit_tiny_writes_results(tmp_path):
     rows = [line.split(",")[0] for line in csv_text.splitlines()[1:]]
     assert all(k in rows for k in keys), rows
     assert "| method | updates |" in md and "Machine:" in md
+
+
+@pytest.mark.parametrize("state,num_predators,size,capture", [("cat", 8, 8, None), ("non_cooperative", 3, 6, 2)])
+def test_pursuit_counterfactual_rewards_match_the_env(state, num_predators, size, capture):
+    """The diagnosis's "what each move would earn now" equals the reward the env pays the mover under turns."""
+    import importlib.util
+
+    import torch
+
+    from torchrl_falcon.envs import PursuitEnv
+    from torchrl.envs.utils import step_mdp
+
+    from torchrl_falcon.envs.pursuit import COLLISION, SUCCESS, TIMEOUT
+
+    path = EXAMPLES[0].parent / "pursuit_greedy_diagnosis.py"
+    spec = importlib.util.spec_from_file_location("pursuit_greedy_diagnosis", path)
+    diag = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(diag)
+    env = PursuitEnv(num_predators=num_predators, size=size, state=state, prey_policy="stationary",
+                     move_order="turns", capture_neighbours=capture, batch_size=[32], seed=3)
+    gen = torch.Generator().manual_seed(0)
+    td, checked, outcomes = env.reset(), 0, set()
+    for _ in range(300):
+        pos0, prey0, mask = env._pos.clone(), env._prey.clone(), td["agents", "action_mask"]
+        alive = ~td["done"][:, 0]
+        cf = diag.counterfactual_rewards(env, pos0, prey0, mask)
+        td["agents", "action"] = torch.rand(mask.shape, generator=gen).masked_fill(~mask, -1.0).argmax(-1)
+        td = env.step(td)
+        mover = td["agents", "mask"] & alive[:, None]
+        expect = cf.gather(-1, td["agents", "action"][..., None])[..., 0]
+        keep = mover & (td["next", "outcome"] != TIMEOUT)  # a time-out pays 0 whatever the move
+        assert torch.allclose(td["next", "agents", "reward"][..., 0][keep], expect[keep])
+        checked += int(keep.sum())
+        outcomes |= set(td["next", "outcome"][:, 0][alive].tolist())
+        td = step_mdp(td)
+        if td["done"].all():
+            td = env.reset()
+    assert checked > 1000
+    assert COLLISION in outcomes  # the 0 of a move into a predator was compared
+    if capture is not None:
+        assert SUCCESS in outcomes  # and the 1 of a capture
