@@ -17,7 +17,8 @@ greedy trials per field (no exploration, no learning) and measures, besides the 
   every move closer, and what a move closer and a stay in place actually earned away from
   the prey (the mean reward, 0 for a move that ended the trial in a collision or a
   time-out, and the share of those moves that ended in a collision), for the learner and
-  for the masked-random team, which tries both alike;
+  for the masked-random team, which tries both alike, and for a hand-written team that
+  reads the same state (:class:`BearingRule`);
 * **by distance**: the share of those moves where Q(stay) wins, by the predator's distance
   to the prey, with the mean and spread of what a move closer and a stay earned there,
   under turns what staying and the best move closer would earn right then, the others
@@ -100,7 +101,31 @@ class MaskedRandom:
         return td
 
 
-def diagnose(run: str | Path, trials: int = 10, random_team: bool = False) -> dict:
+class BearingRule:
+    """A hand-written team that reads only what the CAT state holds, plus the action mask:
+    each predator steps along its prey bearing, else 45° to one side, then the other, then 90°
+    (the first of those its mask allows and its sonar shows free), else stays. Not learned:
+    a lower bound on what a policy of this state can capture."""
+
+    TURNS = (0, -1, 1, -2, 2)
+
+    def __call__(self, td):
+        sonar, mask = td["agents", "sonar"][..., :STAY], td["agents", "action_mask"]
+        bearing = td["agents", "prey_bearing"].argmax(-1)
+        action, chosen = torch.full_like(bearing, STAY), torch.zeros_like(bearing, dtype=torch.bool)
+        for turn in self.TURNS:
+            j = ((bearing + turn) % 8)[..., None]
+            ok = mask.gather(-1, j)[..., 0] & (sonar.gather(-1, j)[..., 0] == 0) & ~chosen
+            action, chosen = torch.where(ok, j[..., 0], action), chosen | ok
+        td["agents", "action"] = action
+        return td
+
+
+#: the scripted teams each diagnosis plays for comparison
+TEAMS = {"masked random": MaskedRandom, "bearing rule": BearingRule}
+
+
+def diagnose(run: str | Path, trials: int = 10, team: str | None = None) -> dict:
     from tensordict.nn import InteractionType, set_interaction_type
     from torchrl.envs.utils import step_mdp
 
@@ -113,7 +138,8 @@ def diagnose(run: str | Path, trials: int = 10, random_team: bool = False) -> di
     cfg = trainer.cfg
     if cfg.env != "pursuit":
         raise ValueError(f"{run} is a {cfg.env!r} run; this script diagnoses pursuit runs")
-    env, policy = trainer.env, (MaskedRandom() if random_team else trainer.learner.policy)
+    random_team = team is not None  # a scripted team: no Q values to read
+    env, policy = trainer.env, (TEAMS[team]() if random_team else trainer.learner.policy)
     B, K = env.batch_size[0], env.num_predators
     outcomes: Counter = Counter()
     end_ring: dict[str, list] = {}
@@ -224,7 +250,7 @@ def _mean_std(total: float, squares: float, n: int) -> str:
     return f"{mean:.3f} ± {max(squares / n - mean * mean, 0.0) ** 0.5:.3f} ({n})"
 
 
-def report(d: dict, r: dict, command: str) -> str:
+def report(d: dict, teams: dict[str, dict], command: str) -> str:
     from torchrl_falcon.envs.pursuit import OUTCOMES
 
     cfg, total = d["cfg"], sum(d["outcomes"].values())
@@ -285,6 +311,7 @@ def report(d: dict, r: dict, command: str) -> str:
                       f"{m[f'cf_right_d{b}'] / max(m[f'judged_d{b}'], 1):.1%}" for b in DISTANCE_BANDS) + " |",
                   "| the Q ranking of stay against the closer moves agrees with those rewards | " + " | ".join(
                       f"{m[f'cf_agree_d{b}'] / max(m[f'judged_d{b}'], 1):.1%}" for b in DISTANCE_BANDS) + " |"]
+    r = teams["masked random"]
     for team, mv in (("learner", m), ("masked random", r["moves"])):
         for name, label in (("closer", "a move closer"), ("put", "staying in place")):
             lines.append(f"| {team}: reward earned by {label}, mean ± std (moves) | " + " | ".join(
@@ -299,13 +326,16 @@ def report(d: dict, r: dict, command: str) -> str:
               f"{m['foreign_near_above'] / a:.1%} |",
               f"| Q(stay) | {m['foreign_stay'] / j:.1%} | {m['fresh_stay'] / j:.1%} | "
               f"{m['foreign_stay_above'] / a:.1%} |"]
-    rm, rt = r["moves"], sum(r["outcomes"].values())
-    lines += ["", f"The same env played by a masked-random team ({rt} trials: each predator picks uniformly among "
-              "its allowed moves):", "",
+    rt = sum(r["outcomes"].values())
+    lines += ["", f"The same env played by two scripted teams, {rt} trials each: *masked random* picks uniformly "
+              "among each predator's allowed moves; the *bearing rule* steps along the prey bearing, else 45° "
+              "to one side, the other, then 90°, to the first cell its mask allows and its sonar shows free, "
+              "else stays (it reads only the sonar, the prey bearing and the action mask):", "",
               "| team | success | collision | escape | time-out | mean most ring cells held | away: went closer | "
               "ring: left it | away: mean reward of a move closer / of staying in place | away: collisions per "
               "move closer / per stay in place |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    for name, x, mv, n in (("greedy learner", d, m, total), ("masked random", r, rm, rt)):
+    for name, x in (("greedy learner", d), *teams.items()):
+        mv, n = x["moves"], sum(x["outcomes"].values())
         shares = " | ".join(f"{x['outcomes'][o] / max(n, 1):.1%}" for o in OUTCOMES[1:])
         lines.append(f"| {name} | {shares} | {mean(x['best_ring']):.2f} | {mv['n_closer'] / max(mv['away'], 1):.1%} | "
                      f"{mv['left'] / max(mv['ring'], 1):.1%} | {mv['r_closer'] / max(mv['n_closer'], 1):.3f} / "
@@ -334,7 +364,7 @@ def main() -> None:
     if a.run is None:
         parser.error("give a run folder, or --tiny")
     out = Path(a.out) if a.out else ROOT / "docs" / "results" / "pursuit" / f"greedy_diagnosis_{Path(a.run).name}.md"
-    text = report(diagnose(a.run, a.trials), diagnose(a.run, a.trials, random_team=True),
+    text = report(diagnose(a.run, a.trials), {team: diagnose(a.run, a.trials, team) for team in TEAMS},
                   f"python examples/pursuit_greedy_diagnosis.py {a.run} --trials {a.trials}")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
