@@ -197,6 +197,7 @@ def test_named_configs():
     (dict(td_rule="td_lambda"), "td_rule"), (dict(lr=0.1), "unknown"), (dict(gamma=(0.5, 0.5, 0.5)), "sum"),
     (dict(rho=(0.5, 0.5)), "triple"), (dict(epsilon=0.1, epsilon_min=0.2), "epsilon_min"),
     (dict(value_learning="average"), "value_learning='average'"), (dict(tie_break="first"), "tie_break='first'"),
+    (dict(td_learning_schedule="1/n"), "td_learning_schedule='1/n'"),
 ])
 def test_bad_configs(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -242,6 +243,50 @@ def test_value_learning_replace_raises_q():
         torch.testing.assert_close(policy.net.weights[2][0, 0], torch.tensor(expected))
 
 
+@pytest.mark.parametrize("floor", [0.0, 0.3])
+def test_visits_schedule_steps_by_one_over_the_learns_of_the_answering_node(floor):
+    """``td_learning_schedule="visits"``: the k-th learn of a node (k = 1, 2, ...) steps by
+    ``max(floor, 1/k)``, through the bounded rule; "fixed" keeps ``α``."""
+    rewards = [0.3, 0.1, 0.2, 0.4, 0.0]
+    policy = TDFalconPolicy(18, A, 1, "paper", td_discount=0.0, value_learning="replace", rho=(0.5, 0.2, 0.0),
+                            td_learning_rate=floor, td_learning_schedule="visits", initial_q=0.5,
+                            initial_capacity=2)
+    obs, nxt = rand_obs(), rand_obs(seed=1)
+    q = 0.5  # the uncommitted node's initial Q answers the first read
+    for k, r in enumerate(rewards, start=1):
+        policy.update(transition(obs, [[1]], r, nxt))
+        alpha = max(floor, 1.0 / k)
+        q = q + alpha * (r - q) * (1 - q)
+        assert int(policy.net.num_committed) == 1  # one node learns every time
+        torch.testing.assert_close(policy.net.weights[2][0, 0], torch.tensor([q, 1 - q]))
+    assert policy.node_learns[0, :2].tolist() == [len(rewards), 0]
+    fresh = TDFalconPolicy(18, A, 1, "paper", td_learning_schedule="visits", initial_capacity=2)
+    fresh.load_state_dict(policy.state_dict())
+    assert torch.equal(fresh.node_learns, policy.node_learns)
+    fixed = TDFalconPolicy(18, A, 1, "paper", td_discount=0.0, value_learning="replace", rho=(0.5, 0.2, 0.0),
+                           td_learning_rate=0.5, initial_q=0.5)
+    fixed.update(transition(obs, [[1]], 0.3, nxt))
+    fixed.update(transition(obs, [[1]], 0.1, nxt))
+    q = 0.5 + 0.5 * (0.3 - 0.5) * 0.5
+    q = q + 0.5 * (0.1 - q) * (1 - q)
+    torch.testing.assert_close(fixed.net.weights[2][0, 0], torch.tensor([q, 1 - q]))
+    assert not hasattr(fixed, "node_learns")
+
+
+def test_visits_schedule_counts_only_the_active_networks_node_rows():
+    """Counts follow the node each network learned into, for a masked and a subset update alike."""
+    env = MinefieldEnv(num_agents=2, batch_size=[3], seed=0)
+    policy = TDFalconPolicy.for_env(env, "paper", seed=0, initial_capacity=2, td_learning_schedule="visits",
+                                    rho=(0.95, 0.2, 0.5))
+    metrics = policy.update(env.rollout(30, policy, break_when_any_done=False))
+    learns = policy.node_learns
+    assert learns.shape[1] == policy.net.capacity > 2
+    assert int(learns.sum()) == int(metrics["learned"]) > 6 * 10  # one count per learned transition
+    n = policy.net.num_committed
+    rows = torch.arange(learns.shape[1])
+    assert bool(((learns > 0) == (rows[None] < n[:, None])).all())  # exactly the committed nodes learned
+
+
 def test_tie_break_upper_prefers_the_node_that_also_learned_better_values():
     """Two actions read Q = 0 (their nodes each absorbed a 0); ``tie_break="upper"`` takes the
     one whose node also absorbed 0.4, the default breaks the tie at random."""
@@ -278,8 +323,9 @@ def test_state_dict_carries_the_exploration_generator():
         assert torch.equal(a(probe.clone())["agents", "action"], b(probe.clone())["agents", "action"])
 
 
+@pytest.mark.parametrize("schedule", ["fixed", "visits"])
 @pytest.mark.parametrize("env_name", ["minefield", "pursuit"])
-def test_reading_only_the_active_agents_changes_no_active_agent(env_name):
+def test_reading_only_the_active_agents_changes_no_active_agent(env_name, schedule):
     """Under ``move_order="turns"`` the policy reads and learns only the networks of the agent
     whose turn it is (``subset_fraction``). A policy that reads all of them takes the same
     actions for the movers and learns the same networks, bit for bit."""
@@ -295,7 +341,9 @@ def test_reading_only_the_active_agents_changes_no_active_agent(env_name):
     for fraction in (0.5, 0.0):
         env = make_env()
         complement = "minefield" if env_name == "minefield" else ()
-        policy = TDFalconPolicy.for_env(env, "lab", seed=1, complement_dims=complement, initial_capacity=2)
+        extra = {} if schedule == "fixed" else dict(td_learning_schedule="visits", reward_as_target=False,
+                                                      td_learning_rate=0.1)
+        policy = TDFalconPolicy.for_env(env, "lab", seed=1, complement_dims=complement, initial_capacity=2, **extra)
         policy.subset_fraction, policy.subset_min_skipped = fraction, 0
         td, movers, ended = env.reset(), [], 0
         for _ in range(120):
@@ -308,7 +356,9 @@ def test_reading_only_the_active_agents_changes_no_active_agent(env_name):
             out, td = env.step_and_maybe_reset(td)
             policy.update(out)
             ended += int(out["next", "done"].sum())
-        runs.append((torch.cat(movers), [w.clone() for w in policy.net.weights], policy.net.num_committed.clone()))
+        learns = [policy.node_learns.clone()] if schedule == "visits" else []
+        runs.append((torch.cat(movers), [w.clone() for w in policy.net.weights] + learns,
+                     policy.net.num_committed.clone()))
         assert ended > 4  # trials ended and restarted
     (a_sub, w_sub, n_sub), (a_all, w_all, n_all) = runs
     assert torch.equal(a_sub, a_all) and torch.equal(n_sub, n_all) and int(n_all.min()) > 1

@@ -17,7 +17,7 @@ from .td_falcon_config import TDFalconConfig, make_config
 
 
 def bounded_q_target(q: torch.Tensor, reward: torch.Tensor, q_next: torch.Tensor, no_bootstrap: torch.Tensor,
-                     learning_rate: float, discount: float) -> tuple[torch.Tensor, torch.Tensor]:
+                     learning_rate: float | torch.Tensor, discount: float) -> tuple[torch.Tensor, torch.Tensor]:
     """Bounded Q-learning, eqs. (7)-(9): returns ``(Q_new, TD_err)``.
 
     ``TD_err = r + γ·Q_next·(1 - no_bootstrap) - Q``, ``ΔQ = α·TD_err·(1 - Q)``,
@@ -153,6 +153,9 @@ class TDFalconPolicy(TensorDictModuleBase):
             dtype=dtype, device=device)
         self.register_buffer("epsilon", torch.full((num_networks,), float(cfg.epsilon), device=device))
         self.register_buffer("trials", torch.zeros(num_networks, dtype=torch.long, device=device))
+        if cfg.td_learning_schedule == "visits":  # learns per node ``[G, capacity]``, for α = 1 / (n + 1)
+            self.register_buffer("node_learns", torch.zeros(num_networks, self.net.capacity, dtype=torch.long,
+                                                            device=device))
         self.seed = int(torch.empty((), dtype=torch.int64).random_().item()) if seed is None else int(seed)
         self._generators: dict[str, torch.Generator] = {}
         self.in_keys = [(group, "observation"), (group, "action_mask")]
@@ -177,7 +180,20 @@ class TDFalconPolicy(TensorDictModuleBase):
         for key, gen_state in state["generators"].items():
             self._generator(torch.device(key)).set_state(gen_state)
 
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        stored = state_dict.get(prefix + "node_learns")  # a grown network: take the stored capacity
+        if stored is not None and hasattr(self, "node_learns") and stored.shape != self.node_learns.shape:
+            self.node_learns = torch.zeros_like(stored, device=self.node_learns.device)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
     # ------------------------------------------------------------------ helpers
+    def _node_learns(self) -> torch.Tensor:
+        """``node_learns`` ``[G, capacity]``, grown with the network (new rows have learned 0 times)."""
+        extra = self.net.capacity - self.node_learns.shape[1]
+        if extra > 0:
+            self.node_learns = torch.nn.functional.pad(self.node_learns, (0, extra))
+        return self.node_learns
+
     def _generator(self, device: torch.device) -> torch.Generator:
         key = str(device)
         if key not in self._generators:
@@ -328,16 +344,27 @@ class TDFalconPolicy(TensorDictModuleBase):
                 same_trial = ~self._expand_fields(root_done)
                 a_next = torch.where(same_trial, self._flat(following.get((g, "action")), (g, "action"), 0), a_next)
             q_next = q[:, 1].gather(1, a_next[:, None].long())[:, 0]
-        q_new, td_err = bounded_q_target(q_sa, reward, q_next, no_boot, cfg.td_learning_rate, cfg.td_discount)
+        rate = cfg.td_learning_rate
+        if cfg.td_learning_schedule == "visits":  # α = max(floor, 1 / (n + 1)) of the node that answered Q(s, a)
+            answered = self.net.action_winners([self.encoder(obs), None, None], networks=nets)
+            answered = answered.gather(1, action[:, None])
+            learns = self._node_learns() if nets is None else self._node_learns()[nets]
+            n = learns.gather(1, answered.clamp(max=learns.shape[1] - 1))[:, 0]
+            rate = (1.0 / (n + 1).to(q.dtype)).clamp(min=cfg.td_learning_rate)
+        q_new, td_err = bounded_q_target(q_sa, reward, q_next, no_boot, rate, cfg.td_discount)
         if cfg.reward_as_target:
             q_new = reward.clamp(0.0, 1.0)
         before = self.net.num_committed.clone()
         inputs = [self.encoder(obs), F.one_hot(action, self.num_actions).to(q.dtype),
                   torch.stack((q_new, 1.0 - q_new), -1)]
         if nets is None:
-            self.net.learn(inputs, mask=active)
+            won = self.net.learn(inputs, mask=active)
         else:
-            self.net.learn(inputs, networks=nets)
+            won = self.net.learn(inputs, networks=nets)
+        if cfg.td_learning_schedule == "visits":
+            rows = torch.arange(G, device=won.device) if nets is None else nets
+            ok = won >= 0
+            self._node_learns().index_put_((rows[ok], won[ok]), torch.ones_like(won[ok]), accumulate=True)
         root_done = step.get(("next", "done"), None)
         if root_done is not None:
             self.decay_epsilon(self._expand_fields(root_done))

@@ -19,7 +19,14 @@ class TDFalconConfig:
         beta: learning rates ``β^ck`` of eq. (5) (1 = fast learning).
         gamma: contributions ``γ^ck`` of eq. (1), summing to 1.
         rho: baseline vigilances ``ρ̄^ck`` of eq. (4).
-        td_learning_rate: ``α`` of eqs. (6)/(8).
+        td_learning_rate: ``α`` of eqs. (6)/(8) (with ``td_learning_schedule="visits"`` its floor).
+        td_learning_schedule: ``"fixed"`` (the paper: ``α = td_learning_rate`` always) or
+            ``"visits"``: ``α = max(td_learning_rate, 1 / (n + 1))``, where ``n`` is how many
+            times the node that answered ``Q(s, a)`` has learned (0 for the uncommitted node).
+            With ``value_learning="replace"`` a node's Q is then close to the mean of its first
+            ``1 / td_learning_rate`` targets (the bounded rule's ``(1 − Q)`` factor aside),
+            where a fixed ``α`` keeps mostly the last few. The count is the answering node's;
+            when the resonance search learns into another node, that node's count grows.
         td_discount: ``γ`` of eq. (7).
         initial_q: Q read when the uncommitted node wins ("initial Q values are set to 0").
         epsilon, epsilon_decay, epsilon_min: decayed ε-greedy; ε drops by
@@ -65,6 +72,7 @@ class TDFalconConfig:
     gamma: Triple = (0.5, 0.5, 0.0)
     rho: Triple = (0.5, 0.2, 0.5)
     td_learning_rate: float = 0.5
+    td_learning_schedule: Literal["fixed", "visits"] = "fixed"
     td_discount: float = 0.95
     initial_q: float = 0.0
     epsilon: float = 0.6
@@ -100,6 +108,9 @@ class TDFalconConfig:
                              f"'state_action'")
         if self.value_readout not in ("first", "center"):
             raise ValueError(f"value_readout={self.value_readout!r} is not valid; expected 'first' or 'center'")
+        if self.td_learning_schedule not in ("fixed", "visits"):
+            raise ValueError(f"td_learning_schedule={self.td_learning_schedule!r} is not valid; expected 'fixed' or "
+                             f"'visits'")
         if self.tie_break not in ("random", "upper"):
             raise ValueError(f"tie_break={self.tie_break!r} is not valid; expected 'random' or 'upper'")
         for name in ("match_tracking", "overwrite_on_state_match", "bootstrap_truncated", "reward_as_target"):

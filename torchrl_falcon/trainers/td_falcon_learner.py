@@ -35,6 +35,7 @@ class TDFalconLearnerConfig:
     gamma: Triple | None = None
     rho: Triple | None = None
     td_learning_rate: float | None = None
+    td_learning_schedule: str | None = None
     td_discount: float | None = None
     initial_q: float | None = None
     epsilon: float | None = None
