@@ -88,6 +88,30 @@ def counterfactual_rewards(env, pos: torch.Tensor, prey: torch.Tensor, allowed: 
     return torch.where(crash, 0.0, reward).masked_fill(~allowed, -1.0)
 
 
+def state_means(records: list) -> Counter:
+    """What a policy of the observation alone should do, myopically: for each observed state,
+    the mean counterfactual reward of each move over every time the state was met (so over
+    the positions it does not show), then, for each of those moves, whether staying has the
+    higher mean than every closer move, and whether the learner's Q ranking agrees.
+
+    ``records``: ``(observation key, distance band, rewards [9], closer [9], Q(stay) above)``.
+    """
+    total: dict = {}
+    for key, _, cf, _, _ in records:
+        t = total.setdefault(key, [torch.zeros(9), torch.zeros(9)])
+        t[0] += cf.clamp(min=0.0) * (cf >= 0)
+        t[1] += (cf >= 0).float()
+    out = Counter()
+    for key, band, _, nearer, above in records:
+        s, n = total[key]
+        mean = s / n.clamp(min=1.0)
+        stay_wins = bool(mean[STAY] > mean[nearer].max())
+        out[f"sm_stay_d{band}"] += int(stay_wins)
+        out[f"sm_agree_d{band}"] += int(stay_wins == above)
+    out["sm_states"] = len(total)
+    return out
+
+
 class MaskedRandom:
     """A team that picks uniformly among each predator's allowed moves (the comparison row)."""
 
@@ -148,6 +172,7 @@ def diagnose(run: str | Path, trials: int = 10, team: str | None = None) -> dict
     best_ring: list[int] = []
     moves = Counter()
     q_log: dict[str, list] = {"stay": [], "near": [], "stay_ring": [], "stay_away": []}
+    per_state: list = []  # (observation, distance band, counterfactual rewards, closer moves, Q(stay) above)
     with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
         for _ in range(trials):
             td = env.reset()
@@ -192,6 +217,10 @@ def diagnose(run: str | Path, trials: int = 10, team: str | None = None) -> dict
                             moves[f"cf_near_d{dist}"] += float(cf_near[sel].sum())
                             moves[f"cf_right_d{dist}"] += int((right & sel).sum())
                             moves[f"cf_agree_d{dist}"] += int((sel & (right == above)).sum())
+                        for row in judged.nonzero().tolist():  # for the per-state means below
+                            b, k = row
+                            per_state.append((tuple(obs.view(B, K, -1)[b, k].tolist()), int(band[b, k]),
+                                              cf[b, k], nearer[b, k], bool(above[b, k])))
                     moves["judged"] += int(judged.sum())
                     moves["stay_above"] += int(above.sum())
                     for dist in DISTANCE_BANDS:
@@ -234,6 +263,8 @@ def diagnose(run: str | Path, trials: int = 10, team: str | None = None) -> dict
                     best_ring.append(int(most[b]))
                 ended |= now
                 td = step_mdp(td)
+    for key, value in state_means(per_state).items():
+        moves[key] += value
     median = lambda xs: float(torch.cat(xs).median()) if xs and torch.cat(xs).numel() else float("nan")  # noqa: E731
     rho_state = None if random_team else policy.net.rho[policy.net.state_channel]
     return dict(run=run, cfg=cfg, trials=trials, B=B, K=K, outcomes=outcomes, end_ring=end_ring,
@@ -310,7 +341,12 @@ def report(d: dict, teams: dict[str, dict], command: str) -> str:
                   "| staying would earn more than every closer move | " + " | ".join(
                       f"{m[f'cf_right_d{b}'] / max(m[f'judged_d{b}'], 1):.1%}" for b in DISTANCE_BANDS) + " |",
                   "| the Q ranking of stay against the closer moves agrees with those rewards | " + " | ".join(
-                      f"{m[f'cf_agree_d{b}'] / max(m[f'judged_d{b}'], 1):.1%}" for b in DISTANCE_BANDS) + " |"]
+                      f"{m[f'cf_agree_d{b}'] / max(m[f'judged_d{b}'], 1):.1%}" for b in DISTANCE_BANDS) + " |",
+                  f"| the mean over every time its state was met ({m['sm_states']} states): staying would earn more "
+                  "than every closer move | " + " | ".join(
+                      f"{m[f'sm_stay_d{b}'] / max(m[f'judged_d{b}'], 1):.1%}" for b in DISTANCE_BANDS) + " |",
+                  "| the Q ranking agrees with those state means | " + " | ".join(
+                      f"{m[f'sm_agree_d{b}'] / max(m[f'judged_d{b}'], 1):.1%}" for b in DISTANCE_BANDS) + " |"]
     r = teams["masked random"]
     for team, mv in (("learner", m), ("masked random", r["moves"])):
         for name, label in (("closer", "a move closer"), ("put", "staying in place")):
