@@ -171,7 +171,8 @@ def diagnose(run: str | Path, trials: int = 10, team: str | None = None) -> dict
     end_distance: dict[str, list] = {}
     best_ring: list[int] = []
     moves = Counter()
-    q_log: dict[str, list] = {"stay": [], "near": [], "stay_ring": [], "stay_away": []}
+    q_log: dict[str, list] = {"stay": [], "near": [], "stay_ring": [], "stay_away": [], "crash_q": [],
+                              "crash_stay": []}
     per_state: list = []  # (observation, distance band, counterfactual rewards, closer moves, Q(stay) above)
     with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
         for _ in range(trials):
@@ -238,6 +239,14 @@ def diagnose(run: str | Path, trials: int = 10, team: str | None = None) -> dict
                 put = (env._pos == pos0).all(-1)
                 reward = td["next", "agents", "reward"][..., 0]
                 crashed = (td["next", "outcome"][:, 0] == COLLISION)[:, None]
+                if not random_team:  # which node answered the Q of each move that ended in a collision
+                    hit = movers & crashed
+                    taken = td["agents", "action"][..., None]
+                    moves["crash_moves"] += int(hit.sum())
+                    moves["crash_foreign"] += int((hit & foreign.gather(-1, taken)[..., 0]).sum())
+                    moves["crash_fresh"] += int((hit & fresh.gather(-1, taken)[..., 0]).sum())
+                    q_log["crash_q"].append(q.gather(-1, taken)[..., 0][hit])
+                    q_log["crash_stay"].append(q[..., STAY][hit])
                 for name, sel in (("closer", away & (d1 < d0)), ("put", away & put)):
                     moves[f"r_{name}"] += float(reward[sel].sum())
                     for dist in DISTANCE_BANDS:
@@ -270,7 +279,8 @@ def diagnose(run: str | Path, trials: int = 10, team: str | None = None) -> dict
     return dict(run=run, cfg=cfg, trials=trials, B=B, K=K, outcomes=outcomes, end_ring=end_ring,
                 rho_state=rho_state, end_adjacent=end_adjacent, end_distance=end_distance, best_ring=best_ring, moves=moves,
                 q_stay=median(q_log["stay"]), q_near=median(q_log["near"]),
-                q_stay_ring=median(q_log["stay_ring"]), q_stay_away=median(q_log["stay_away"]))
+                q_stay_ring=median(q_log["stay_ring"]), q_stay_away=median(q_log["stay_away"]),
+                q_crash=median(q_log["crash_q"]), q_crash_stay=median(q_log["crash_stay"]))
 
 
 def _mean_std(total: float, squares: float, n: int) -> str:
@@ -362,6 +372,15 @@ def report(d: dict, teams: dict[str, dict], command: str) -> str:
               f"{m['foreign_near_above'] / a:.1%} |",
               f"| Q(stay) | {m['foreign_stay'] / j:.1%} | {m['fresh_stay'] / j:.1%} | "
               f"{m['foreign_stay_above'] / a:.1%} |"]
+    c = max(m["crash_moves"], 1)
+    which = ("greedy moves that ended in a collision (under turns each entered a cell the mover's sonar showed "
+             "taken)" if cfg.env_options.move_order == "turns" else
+             "moves of the predators in a step that ended in a collision (not all of them caused it)")
+    lines += ["", f"The {m['crash_moves']} {which}:", "", "| measure | value |", "|---|---:|",
+              f"| its Q answered by a node that fails the state vigilance | {m['crash_foreign'] / c:.1%} |",
+              f"| its Q answered by the uncommitted node | {m['crash_fresh'] / c:.1%} |",
+              f"| median Q of the move / median Q(stay) in the same state | {d['q_crash']:.3f} / "
+              f"{d['q_crash_stay']:.3f} |"]
     rt = sum(r["outcomes"].values())
     lines += ["", f"The same env played by two scripted teams, {rt} trials each: *masked random* picks uniformly "
               "among each predator's allowed moves; the *bearing rule* steps along the prey bearing, else 45° "

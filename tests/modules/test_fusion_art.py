@@ -75,6 +75,27 @@ def test_replace_learning_rule_raises_a_value():
         torch.testing.assert_close(net.weights[0][0, 0], cc(0.2, 0.6)[0])  # the state channel: eq. (5) alike
 
 
+def test_readout_vigilance_reads_a_foreign_winner_as_uncommitted():
+    """Without the switch an action's Q comes from its node of highest choice, whatever its
+    state match; with it, a winner that fails the state vigilance reads as uncommitted."""
+    x1, x2 = torch.tensor([[1.0, 0.0, 1.0, 0.0]]), torch.tensor([[0.0, 1.0, 1.0, 0.0]])  # match 1/2
+    out = {}
+    for flag in (False, True):
+        net = FusionART((4, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), (0.9, 0.5, 0.0), uncommitted_value=0.0,
+                        readout_vigilance=flag)
+        net.learn([x1, torch.tensor([[1.0, 0.0]]), torch.tensor([[0.7, 0.3]])])
+        out[flag] = (net.q_values([x1, None, None]), net.q_values([x2, None, None]),
+                     net.action_winners([x2, None, None]), net.q_values([torch.stack((x1, x2), 1), None, None]))
+    torch.testing.assert_close(out[False][0], out[True][0])  # the node's own state: same reads
+    assert out[False][0][0, 0].item() == pytest.approx(0.7)
+    assert out[False][1][0, 0].item() == pytest.approx(0.7)  # another state still reads the node
+    assert out[True][1].tolist() == [[0.0, 0.0]] and out[True][2].tolist() == [[1, 1]]  # the uncommitted node
+    torch.testing.assert_close(out[True][3][:, 1], out[True][1])  # [G, M, D] queries alike
+    torch.testing.assert_close(out[True][3][:, 0], out[True][0])
+    with pytest.raises(ValueError, match="readout_vigilance"):
+        FusionART((4, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), 0.5, readout_vigilance=1)
+
+
 def test_value_readout_first_or_center():
     q = lambda v: T([[v, 1 - v]])  # noqa: E731
     reads = {}

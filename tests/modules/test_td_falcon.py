@@ -323,7 +323,7 @@ def test_state_dict_carries_the_exploration_generator():
         assert torch.equal(a(probe.clone())["agents", "action"], b(probe.clone())["agents", "action"])
 
 
-@pytest.mark.parametrize("schedule", ["fixed", "visits"])
+@pytest.mark.parametrize("schedule", ["fixed", "visits", "readout_vigilance"])
 @pytest.mark.parametrize("env_name", ["minefield", "pursuit"])
 def test_reading_only_the_active_agents_changes_no_active_agent(env_name, schedule):
     """Under ``move_order="turns"`` the policy reads and learns only the networks of the agent
@@ -341,8 +341,8 @@ def test_reading_only_the_active_agents_changes_no_active_agent(env_name, schedu
     for fraction in (0.5, 0.0):
         env = make_env()
         complement = "minefield" if env_name == "minefield" else ()
-        extra = {} if schedule == "fixed" else dict(td_learning_schedule="visits", reward_as_target=False,
-                                                      td_learning_rate=0.1)
+        extra = {"fixed": {}, "readout_vigilance": dict(readout_vigilance=True, rho=(0.6, 0.2, 0.5)),
+                 "visits": dict(td_learning_schedule="visits", reward_as_target=False, td_learning_rate=0.1)}[schedule]
         policy = TDFalconPolicy.for_env(env, "lab", seed=1, complement_dims=complement, initial_capacity=2, **extra)
         policy.subset_fraction, policy.subset_min_skipped = fraction, 0
         td, movers, ended = env.reset(), [], 0

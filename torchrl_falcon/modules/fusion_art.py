@@ -129,6 +129,12 @@ class FusionART(nn.Module):
       the non-fuzzy ART variant of the lab's FALCON library. With ``β = 1`` fuzzy AND can
       only lower a template, so a value channel learned that way never raises a Q value;
       ``"replace"`` on the value channel stores the new Q.
+    * ``readout_vigilance`` [False]: :meth:`q_values` reads each action's value from its
+      node of highest choice, without a vigilance test (eq. 2, as the paper predicts). With
+      True, a winner whose state template fails the state channel's vigilance for the
+      query (``|x ∧ w| / |x| < ρ_state``: a node the input could not have been learned
+      into) is replaced by the uncommitted node, so the action reads as never learned
+      there (``uncommitted_value``). :meth:`action_winners` reports the replacement.
     * ``value_readout`` [``"first"``]: the value :meth:`q_values` reads from the winner's
       complement-coded value template ``(w0, w1)``: ``"first"`` is ``w0`` (the lower end
       of the interval ``[w0, 1 - w1]`` the node has absorbed); ``"center"`` is its midpoint
@@ -147,7 +153,7 @@ class FusionART(nn.Module):
             from the search, so the input either resonates with a committed node or is not
             learned (winner ``-1``).
         match_tracking, match_tracking_step, overwrite_on_state_match, overwrite_channels,
-            uncommitted_value, learning_rule: the switches above (``learning_rule`` is one name or one per channel).
+            uncommitted_value, learning_rule, value_readout, readout_vigilance: the switches above (``learning_rule`` is one name or one per channel).
         state_channel: the channel that match tracking and the overwrite rule look at.
         compile: fuse the fuzzy-AND overlap ``|x ∧ w_j|`` with ``torch.compile`` (a few
             seconds of compilation once per process, then about 2.5x faster at 1,000
@@ -182,6 +188,7 @@ class FusionART(nn.Module):
         uncommitted_value: float | None = None,
         learning_rule: str | Sequence[str] = "fuzzy_and",
         value_readout: Literal["first", "center"] = "first",
+        readout_vigilance: bool = False,
         state_channel: int = 0,
         compile: bool = False,
         dtype: torch.dtype = torch.float32,
@@ -221,6 +228,9 @@ class FusionART(nn.Module):
         if value_readout not in ("first", "center"):
             raise ValueError(f"value_readout={value_readout!r} is not valid; expected 'first' or 'center'")
         self.value_readout = value_readout
+        if not isinstance(readout_vigilance, bool):
+            raise ValueError(f"readout_vigilance={readout_vigilance!r} must be a bool")
+        self.readout_vigilance = readout_vigilance
         if not -C <= state_channel < C:
             raise ValueError(f"state_channel={state_channel} must index one of the {C} channels")
         if not dtype.is_floating_point:
@@ -531,7 +541,17 @@ class FusionART(nn.Module):
             Ta = base[..., None] + scale * wa
         if num_actions is not None and num_actions != wa.shape[-1]:
             raise ValueError(f"num_actions={num_actions} differs from the action channel's {wa.shape[-1]} dims")
-        return Ta.argmax(-2), rows, nets  # [G, (M,) A]
+        J = Ta.argmax(-2)  # [G, (M,) A]
+        x = inputs[self.state_channel]
+        if self.readout_vigilance and x is not None:  # a winner the state could not resonate with: uncommitted
+            xv = x if x.ndim == 3 else x[:, None]
+            overlap = self._state_overlap(xv, rows, nets)  # [G, M, N], cached
+            overlap = overlap if x.ndim == 3 else overlap[:, 0]
+            norm_x = x.sum(-1, keepdim=True).clamp_min(1e-30)
+            fails = overlap.gather(-1, J) / norm_x < self.rho[self.state_channel] - 1e-6
+            n = _pick(self.num_committed, nets).view(-1, *([1] * (J.ndim - 1)))
+            J = torch.where(fails, n.expand_as(J), J)
+        return J, rows, nets
 
     def q_values(self, inputs: Inputs, action_channel: int = 1, value_channel: int = 2,
                  num_actions: int | None = None, check: bool = True, upper: bool = False,

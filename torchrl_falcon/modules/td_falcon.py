@@ -150,6 +150,7 @@ class TDFalconPolicy(TensorDictModuleBase):
             overwrite_channels=(0,) if cfg.overwrite_match == "state" else (0, 1),
             uncommitted_value=cfg.initial_q, compile=compile,
             learning_rule=("fuzzy_and", "fuzzy_and", cfg.value_learning), value_readout=cfg.value_readout,
+            readout_vigilance=cfg.readout_vigilance,
             dtype=dtype, device=device)
         self.register_buffer("epsilon", torch.full((num_networks,), float(cfg.epsilon), device=device))
         self.register_buffer("trials", torch.zeros(num_networks, dtype=torch.long, device=device))

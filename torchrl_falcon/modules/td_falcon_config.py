@@ -58,6 +58,10 @@ class TDFalconConfig:
             then uniformly. Under eq. (5) with ``β = 1`` a node that once learned a 0 reads
             0 for good; ``"upper"`` prefers, among such ties, a node that also learned
             better values over one that only ever learned 0. Learning is unchanged.
+        readout_vigilance: read ``Q(s, a)`` as ``initial_q`` when the node of highest choice
+            for ``(s, a)`` fails the state vigilance for ``s`` (a node of other states; the
+            paper's readout has no vigilance test, the default False). See
+            :class:`~torchrl_falcon.modules.FusionART`.
         max_nodes, on_full: optional hard cap on nodes per agent and what happens at it.
 
     Examples:
@@ -88,6 +92,7 @@ class TDFalconConfig:
     value_learning: Literal["fuzzy_and", "replace"] = "fuzzy_and"
     value_readout: Literal["first", "center"] = "first"
     tie_break: Literal["random", "upper"] = "random"
+    readout_vigilance: bool = False
     max_nodes: int | None = None
     on_full: Literal["error", "skip"] = "error"
 
@@ -113,7 +118,8 @@ class TDFalconConfig:
                              f"'visits'")
         if self.tie_break not in ("random", "upper"):
             raise ValueError(f"tie_break={self.tie_break!r} is not valid; expected 'random' or 'upper'")
-        for name in ("match_tracking", "overwrite_on_state_match", "bootstrap_truncated", "reward_as_target"):
+        for name in ("match_tracking", "overwrite_on_state_match", "bootstrap_truncated", "reward_as_target",
+                     "readout_vigilance"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name}={getattr(self, name)!r} must be a bool")
         for name in ("alpha", "beta", "gamma", "rho"):

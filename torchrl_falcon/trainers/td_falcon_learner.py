@@ -51,6 +51,7 @@ class TDFalconLearnerConfig:
     value_learning: str | None = None
     value_readout: str | None = None
     tie_break: str | None = None
+    readout_vigilance: bool | None = None
     max_nodes: int | None = None
     on_full: str | None = None
 
