@@ -118,6 +118,8 @@ def command(args: Args) -> str:
         if getattr(args, name) != getattr(d, name):
             parts.append(f"--{name} {getattr(args, name)}")
     parts += ["--fixed-steps"] if args.fixed_steps else []
+    if Path(args.results).resolve() != Path(d.results).resolve():
+        parts.append(f"--results {os.path.relpath(args.results, ROOT)}")
     return " ".join(parts + (["--report-only"] if args.report_only else []) + list(args.extra))
 
 
