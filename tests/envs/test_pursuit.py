@@ -175,6 +175,38 @@ def test_distance_bins_option(state):
             PursuitEnv(state=state, size=7, num_predators=3, distance_bins=bad)
 
 
+def test_mask_occupied_masks_exactly_the_sonar_predators():
+    """``mask_occupied=True`` masks the moves onto the cells the sonar shows taken (never STAY),
+    leaves everything else as it was, and under turns masked-random play never collides."""
+    predators = [[2, 2], [2, 3], [3, 2], [5, 5]]
+    plain = PursuitEnv(num_predators=4, size=7, state="cat", prey_policy="stationary")
+    masked = PursuitEnv(num_predators=4, size=7, state="cat", prey_policy="stationary", mask_occupied=True)
+    a, b = layout(plain, predators, [4, 4]), layout(masked, predators, [4, 4])
+    sonar = b["agents", "sonar"][0, :, :STAY].bool()  # [K, 8]: a predator on the neighbour cell
+    assert sonar.any(-1).tolist() == [True, True, True, False]
+    assert torch.equal(b["agents", "observation"], a["agents", "observation"])
+    expect = a["agents", "action_mask"][0].clone()
+    expect[:, :STAY] &= ~sonar
+    assert torch.equal(b["agents", "action_mask"][0], expect)
+    assert b["agents", "action_mask"][0, :, STAY].all()
+    check_env_specs(masked)
+    with pytest.raises(ValueError, match="mask_occupied"):
+        PursuitEnv(mask_occupied=1)
+
+    env = PursuitEnv(num_predators=8, size=8, state="cat", prey_policy="random", move_order="turns",
+                     mask_occupied=True, batch_size=[16], seed=0)
+    gen = torch.Generator().manual_seed(0)
+
+    def masked_random(td):
+        mask = td["agents", "action_mask"]
+        act = torch.multinomial(mask.flatten(0, 1).float(), 1, generator=gen).view(mask.shape[:2])
+        return td.set(("agents", "action"), act)
+
+    outcomes = env.rollout(400, policy=masked_random, break_when_any_done=False)["next", "outcome"]
+    assert (outcomes != ACTIVE).sum() >= 16  # many trials ended, and none of them in a collision
+    assert not (outcomes == COLLISION).any()
+
+
 @pytest.mark.parametrize("state", STATES)
 def test_collision_fails_the_team(state):
     env = PursuitEnv(num_predators=3, size=7, state=state, prey_policy="stationary")

@@ -53,7 +53,9 @@ class PursuitEnv(BatchedGridEnv):
 
     **Moves.** A predator's move is blocked (it stays) when it would leave the field or
     enter the prey's cell; ``("agents", "action_mask")`` marks the moves that are surely
-    blocked in the current state. The prey may enter an in-field cell no predator holds.
+    blocked in the current state. With ``mask_occupied=True`` (a domain-knowledge aid, off
+    by default) it also masks every move into a cell another predator holds, which the
+    sonar shows; under ``move_order="turns"`` that leaves no collision possible. The prey may enter an in-field cell no predator holds.
     ``move_order`` [``"simultaneous"``]: the prey chooses from the same positions the
     predators saw and is moved first; a predator entering the prey's new cell is blocked,
     and so is one entering the cell the prey just left unless ``vacated_prey_cell="free"``
@@ -156,6 +158,9 @@ class PursuitEnv(BatchedGridEnv):
             ``"cat"`` state (default False, Table II).
         distance_bins: None (default, Table II) or an int ``n`` in ``[2, size−1]``: append
             the one-hot distance part (a deviation, like ``prey_distance``).
+        mask_occupied: also mask the moves into a cell another predator holds (default
+            False: the paper's predators may collide; True is a domain-knowledge aid for
+            diagnosis, never a headline setting).
         batch_size: ``[B]``, the number of independent fields.
         device: torch device of every tensor.
         seed: seeds the layout, prey and ``rand_action`` generators (None: at random).
@@ -188,6 +193,7 @@ class PursuitEnv(BatchedGridEnv):
         capture_neighbours: int | None = None,
         prey_distance: bool = False,
         distance_bins: int | None = None,
+        mask_occupied: bool = False,
         batch_size: int | tuple[int] | list[int] | torch.Size = (1,),
         device: str | torch.device | None = "cpu",
         seed: int | None = None,
@@ -231,6 +237,8 @@ class PursuitEnv(BatchedGridEnv):
                                           or not 2 <= distance_bins <= size - 1):
             raise ValueError(f"distance_bins={distance_bins!r} must be None or an int in [2, size-1={size - 1}] "
                              "(the farthest Chebyshev distance on the field)")
+        if not isinstance(mask_occupied, bool):
+            raise ValueError(f"mask_occupied={mask_occupied!r} must be a bool")
         if isinstance(prey_policy, str):
             if prey_policy not in PREY_POLICIES:
                 raise ValueError(f"prey_policy={prey_policy!r} is not valid; expected one of "
@@ -254,6 +262,7 @@ class PursuitEnv(BatchedGridEnv):
         self.agent_names = [f"predator_{i}" for i in range(num_predators)]
         self.group_map = {"agents": self.agent_names}
         self.prey_distance, self.distance_bins = prey_distance, distance_bins
+        self.mask_occupied = mask_occupied
         self.part_dims = part_dims(state, self.other_bearings, prey_distance, distance_bins)
         self.observation_dim = sum(self.part_dims.values())
         self._rng, self._prey_rng, self._action_rng = (torch.Generator(device=self.device) for _ in range(3))
@@ -467,6 +476,10 @@ class PursuitEnv(BatchedGridEnv):
         action_mask = ~self._board.wall[dest]
         if not self._follow_prey:
             action_mask &= dest != self._board.flat(prey)[:, None, None]
+        if self.mask_occupied:  # a cell another predator holds (staying keeps the own cell)
+            taken = occ.gather(1, dest.flatten(1)).view_as(dest) > 0
+            taken[..., STAY] = False
+            action_mask &= ~taken
         code = outcome[:, None]
         terminated = (code == SUCCESS) | (code == COLLISION) | (code == ESCAPE)
         truncated = code == TIMEOUT
