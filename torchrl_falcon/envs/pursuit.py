@@ -55,7 +55,8 @@ class PursuitEnv(BatchedGridEnv):
     enter the prey's cell; ``("agents", "action_mask")`` marks the moves that are surely
     blocked in the current state. With ``mask_occupied=True`` (a domain-knowledge aid, off
     by default) it also masks every move into a cell another predator holds, which the
-    sonar shows; under ``move_order="turns"`` that leaves no collision possible. The prey may enter an in-field cell no predator holds.
+    sonar shows; under ``move_order="turns"`` that leaves no collision possible. The prey
+    may enter an in-field cell no predator holds.
     ``move_order`` [``"simultaneous"``]: the prey chooses from the same positions the
     predators saw and is moved first; a predator entering the prey's new cell is blocked,
     and so is one entering the cell the prey just left unless ``vacated_prey_cell="free"``
@@ -117,8 +118,8 @@ class PursuitEnv(BatchedGridEnv):
       ``1 − 1/|x|`` keeps the distances apart (``n = 2``: next to the prey or not).
 
     So ``D`` = 26 (non-cooperative), ``24 + 8(K−1)`` (all-bearing) or 33 (CAT), 2 more with
-    ``prey_distance=True`` and ``n`` more with ``distance_bins=n``. That switch is a deviation: Table II gives the cooperative states
-    no distance, while their hybrid reward depends on it (the pursuit README measures what
+    ``prey_distance=True`` and ``n`` more with ``distance_bins=n``. Both switches are
+    deviations: Table II gives the cooperative states no distance, while their hybrid reward depends on it (the pursuit README measures what
     that does to the Q values).
 
     **Reward** per predator, after the move: ``1/(1+d^i)`` (non-cooperative) or the
@@ -476,10 +477,8 @@ class PursuitEnv(BatchedGridEnv):
         action_mask = ~self._board.wall[dest]
         if not self._follow_prey:
             action_mask &= dest != self._board.flat(prey)[:, None, None]
-        if self.mask_occupied:  # a cell another predator holds (staying keeps the own cell)
-            taken = occ.gather(1, dest.flatten(1)).view_as(dest) > 0
-            taken[..., STAY] = False
-            action_mask &= ~taken
+        if self.mask_occupied:  # the sonar's taken neighbour cells (staying keeps the own cell)
+            action_mask[..., :STAY] &= parts["sonar"][..., :STAY] < 0.5
         code = outcome[:, None]
         terminated = (code == SUCCESS) | (code == COLLISION) | (code == ESCAPE)
         truncated = code == TIMEOUT
