@@ -96,6 +96,48 @@ def test_readout_vigilance_reads_a_foreign_winner_as_uncommitted():
         FusionART((4, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), 0.5, readout_vigilance=1)
 
 
+def test_part_vigilance_resets_a_node_that_differs_on_the_part():
+    """The whole state matches at 0.5, but the part (feature ``a``, dims 0 and 2 of ``cc(a, b)``)
+    differs entirely: with a 0.9 vigilance on the part the input gets a node of its own; a
+    close ``a`` resonates."""
+    a0, q = T([[1.0, 0.0]]), T([[0.5, 0.5]])
+    counts = {}
+    for parts in ((), (((0, 2), 0.9),)):
+        net = FusionART((4, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), (0.5, 0.5, 0.0), part_vigilance=parts)
+        net.learn([cc(1.0, 0.5), a0, q])
+        counts[parts] = [net.learn([cc(0.0, 0.5), a0, q]).item(), net.learn([cc(0.95, 0.5), a0, q]).item()]
+    assert counts[()] == [0, 0]  # one node absorbs all three
+    assert counts[(((0, 2), 0.9),)] == [1, 0]  # a new node for a = 0; a = 0.95 resonates with node 0
+    # under match tracking a failed part raises the state vigilance like any failed test
+    net = FusionART((4, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), (0.5, 0.5, 0.0), match_tracking=True,
+                    part_vigilance=(((0, 2), 0.9),))
+    net.learn([cc(1.0, 0.5), a0, q])
+    assert net.learn([cc(0.0, 0.5), a0, q]).item() == 1
+
+
+def test_part_vigilance_reads_the_best_node_that_passes_the_parts():
+    """The node of highest choice fails the part for the query; the readout takes the next
+    node that passes (the uncommitted one if none does), from the same weights."""
+    a0 = T([[1.0, 0.0]])
+    parts = (((0, 2), 0.9),)
+    net = FusionART((4, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), (0.5, 0.5, 0.0), uncommitted_value=0.0,
+                    part_vigilance=parts)
+    net.learn([cc(1.0, 0.0), a0, T([[0.8, 0.2]])])
+    assert net.learn([cc(0.0, 1.0), a0, T([[0.2, 0.8]])]).item() == 1
+    plain = FusionART((4, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), (0.5, 0.5, 0.0), uncommitted_value=0.0)
+    plain.load_state_dict(net.state_dict())
+    x = cc(0.05, 0.0)  # choice: node 0 (1.05) above node 1 (0.95); part match 0.05 and 0.95
+    assert plain.q_values([x, None, None])[0, 0].item() == pytest.approx(0.8)
+    assert net.q_values([x, None, None])[0, 0].item() == pytest.approx(0.2)
+    assert net.action_winners([x, None, None]).tolist() == [[1, 2]]  # action 1: only the uncommitted node
+    both = net.q_values([torch.stack((x, cc(0.5, 0.0)), 1), None, None])  # [G, M, D]: no node passes the second
+    torch.testing.assert_close(both[:, 0], net.q_values([x, None, None]))
+    assert both[0, 1].tolist() == [0.0, 0.0]
+    for bad in ([((0, 9), 0.9)], [((0, 0), 0.9)], [((), 0.9)], [((0,), 1.5)], [((0,), True)], "dims"):
+        with pytest.raises(ValueError, match="part_vigilance"):
+            FusionART((4, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), 0.5, part_vigilance=bad)
+
+
 def test_value_readout_first_or_center():
     q = lambda v: T([[v, 1 - v]])  # noqa: E731
     reads = {}

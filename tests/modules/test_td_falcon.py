@@ -323,7 +323,7 @@ def test_state_dict_carries_the_exploration_generator():
         assert torch.equal(a(probe.clone())["agents", "action"], b(probe.clone())["agents", "action"])
 
 
-@pytest.mark.parametrize("schedule", ["fixed", "visits", "readout_vigilance"])
+@pytest.mark.parametrize("schedule", ["fixed", "visits", "readout_vigilance", "part_vigilance"])
 @pytest.mark.parametrize("env_name", ["minefield", "pursuit"])
 def test_reading_only_the_active_agents_changes_no_active_agent(env_name, schedule):
     """Under ``move_order="turns"`` the policy reads and learns only the networks of the agent
@@ -342,7 +342,9 @@ def test_reading_only_the_active_agents_changes_no_active_agent(env_name, schedu
         env = make_env()
         complement = "minefield" if env_name == "minefield" else ()
         extra = {"fixed": {}, "readout_vigilance": dict(readout_vigilance=True, rho=(0.6, 0.2, 0.5)),
-                 "visits": dict(td_learning_schedule="visits", reward_as_target=False, td_learning_rate=0.1)}[schedule]
+                 "visits": dict(td_learning_schedule="visits", reward_as_target=False, td_learning_rate=0.1),
+                 "part_vigilance": dict(part_vigilance=((("mine_sonar" if env_name == "minefield" else "sonar"),
+                                                         0.9),))}[schedule]
         policy = TDFalconPolicy.for_env(env, "lab", seed=1, complement_dims=complement, initial_capacity=2, **extra)
         policy.subset_fraction, policy.subset_min_skipped = fraction, 0
         td, movers, ended = env.reset(), [], 0
@@ -363,3 +365,26 @@ def test_reading_only_the_active_agents_changes_no_active_agent(env_name, schedu
     (a_sub, w_sub, n_sub), (a_all, w_all, n_all) = runs
     assert torch.equal(a_sub, a_all) and torch.equal(n_sub, n_all) and int(n_all.min()) > 1
     assert all(torch.equal(x, y) for x, y in zip(w_sub, w_all))
+
+
+def test_part_vigilance_names_env_parts():
+    """``part_vigilance`` names the env's observation parts; they map to the encoded dims
+    (a complement-coded minefield sonar: each dim and its complement)."""
+    from torchrl_falcon.envs import PursuitEnv
+
+    env = MinefieldEnv(num_agents=2, size=8, num_mines=4, batch_size=[2], seed=0)
+    policy = TDFalconPolicy.for_env(env, "lab", part_vigilance=(("vehicle_sonar", 0.8),), seed=0)
+    assert policy.net.part_vigilance == ((tuple(i for d in range(5, 10) for i in (d, d + 10)), 0.8),)
+    pursuit = PursuitEnv(num_predators=2, size=8, batch_size=[2], seed=0)
+    policy = TDFalconPolicy.for_env(pursuit, "pursuit", complement_dims=(), part_vigilance=[["sonar", 1]])
+    assert policy.net.part_vigilance == ((tuple(range(2, 18)), 1.0),)  # after the 2 prey-distance dims
+    assert policy.config.part_vigilance == (("sonar", 1.0),)
+    with pytest.raises(ValueError, match="'radar'.*'mine_sonar'"):
+        TDFalconPolicy.for_env(env, "lab", part_vigilance=(("radar", 0.8),))
+    with pytest.raises(ValueError, match="observation_parts"):
+        TDFalconPolicy(18, 5, 2, "lab", part_vigilance=(("mine_sonar", 0.8),))
+    with pytest.raises(ValueError, match="sum to 17 dims"):
+        TDFalconPolicy(18, 5, 2, "lab", part_vigilance=(("a", 0.8),), observation_parts={"a": 9, "b": 8})
+    for bad in ((("mine_sonar", 1.2),), (("mine_sonar", 0.5), ("mine_sonar", 0.6)), ("mine_sonar",)):
+        with pytest.raises(ValueError, match="part_vigilance"):
+            TDFalconPolicy.for_env(env, "lab", part_vigilance=bad)

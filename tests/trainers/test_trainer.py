@@ -188,7 +188,7 @@ def test_td_falcon_config_parity():
 
 
 def test_overrides_and_errors():
-    cfg = apply_overrides(ExperimentConfig(), ["agents=4", "reward=delayed", "trials=50", "env.size=32",
+    cfg = apply_overrides(ExperimentConfig(), ["agents=4", "reward=delayed", "trials=500", "env.size=32",
                                                "learner.rho=0.5,0.2,0.5", "logging.loggers=csv,tensorboard"])
     assert (cfg.env_options.num_agents, cfg.env_options.reward_scheme, cfg.env_options.size) == (4, "delayed", 32)
     assert cfg.learner_options.rho == (0.5, 0.2, 0.5) and cfg.logging.loggers == ("csv", "tensorboard")
@@ -231,6 +231,12 @@ def test_cli_train_plot_and_errors(tmp_path):
     assert (tmp_path / "r" / "metrics.csv").read_text().splitlines()[-1].startswith("6,")
     out = subprocess.run(run + ["train", f"resume={tmp_path / 'r'}", "agents=3"], capture_output=True, text=True)
     assert out.returncode == 2 and "beside it give only trials=N" in out.stderr
+    out = subprocess.run(run + ["train", "trials=4", "window=2", "learner.part_vigilance=mine_sonar"],
+                         capture_output=True, text=True)
+    assert out.returncode == 2 and "'part:rho' items" in out.stderr
+    out = subprocess.run(run + ["train", "trials=4", "learner.part_vigilance=mine_sonar:0.9"], capture_output=True,
+                         text=True)
+    assert out.returncode == 2 and "trainer.trials=4 is below trainer.window=100" in out.stderr
     out = subprocess.run(run + ["train", "trialz=3"], capture_output=True, text=True)
     assert out.returncode == 2 and "unknown option 'trialz'" in out.stderr
     out = subprocess.run(run + ["train", "--help"], capture_output=True, text=True)

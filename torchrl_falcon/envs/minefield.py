@@ -199,6 +199,10 @@ class MinefieldEnv(BatchedGridEnv):
         self.agent_names = [f"vehicle_{i}" for i in range(num_agents)]
         self.group_map = {"agents": self.agent_names}
         self.observation_dim = 18 + int(target_range)
+        #: the parts of the observation, in the order it concatenates them: name -> dims.
+        self.part_dims = dict(mine_sonar=5, vehicle_sonar=5, target_bearing=8)
+        if target_range:
+            self.part_dims["target_range"] = 1
         self._rng = torch.Generator(device=self.device)
         self._action_rng = torch.Generator(device=self.device)
         self._dirs = DIRECTIONS.to(self.device)

@@ -62,6 +62,20 @@ class ComplementCoder(nn.Module):
         self.register_buffer("complement_idx", torch.tensor(dims, dtype=torch.long), persistent=False)
         self.register_buffer("rest_idx", torch.tensor(rest, dtype=torch.long), persistent=False)
 
+    def encoded_dims(self, dims: Sequence[int]) -> tuple[int, ...]:
+        """Where observation ``dims`` land in the code: each dim, and its complement if it has one.
+
+        >>> ComplementCoder(3, complement_dims=(0,)).encoded_dims([0, 2])
+        (0, 1, 3)
+        """
+        comp, rest = self.complement_idx.tolist(), self.rest_idx.tolist()
+        out = []
+        for d in dims:
+            if not 0 <= d < self.observation_dim:
+                raise ValueError(f"observation dim {d} is outside [0, {self.observation_dim})")
+            out += [comp.index(d), len(comp) + comp.index(d)] if d in comp else [2 * len(comp) + rest.index(d)]
+        return tuple(out)
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.shape[-1] != self.observation_dim:
             raise ValueError(f"observation has {x.shape[-1]} dims; ComplementCoder expects {self.observation_dim}")

@@ -84,6 +84,24 @@ def _per_channel(name: str, value, n: int, low: float, high: float, open_low: bo
     return values
 
 
+def _check_parts(parts, dim: int) -> tuple[tuple[tuple[int, ...], float], ...]:
+    """``part_vigilance`` as ``((dims, ρ_p), ...)``, checked against the state channel's ``dim``."""
+    if not isinstance(parts, (list, tuple)):
+        raise ValueError(f"part_vigilance={parts!r} must be a sequence of (dims, rho) pairs")
+    out = []
+    for part in parts:
+        ok = isinstance(part, (list, tuple)) and len(part) == 2 and isinstance(part[0], (list, tuple, range))
+        dims = tuple(part[0]) if ok else ()
+        ok = ok and len(dims) > 0 and len(set(dims)) == len(dims) and all(
+            isinstance(d, int) and not isinstance(d, bool) and 0 <= d < dim for d in dims)
+        rho = part[1] if ok else None
+        if not ok or isinstance(rho, bool) or not isinstance(rho, (int, float)) or not 0.0 <= rho <= 1.0:
+            raise ValueError(f"part_vigilance holds {part!r}; each part must be (dims, rho) with distinct state dims "
+                             f"in [0, {dim}) and rho in [0, 1]")
+        out.append((dims, float(rho)))
+    return tuple(out)
+
+
 class FusionART(nn.Module):
     """``G`` independent fusion-ART networks with ``C`` input channels, as one module.
 
@@ -135,6 +153,17 @@ class FusionART(nn.Module):
       query (``|x ∧ w| / |x| < ρ_state``: a node the input could not have been learned
       into) is replaced by the uncommitted node, so the action reads as never learned
       there (``uncommitted_value``). :meth:`action_winners` reports the replacement.
+    * ``part_vigilance`` [()]: extra vigilance tests on parts of the state channel, as
+      ``(dims, ρ_p)`` pairs: a node resonates only if ``|x_p ∧ w_p| / |x_p| ≥ ρ_p`` on the
+      dims ``p`` of every part as well (eq. 4 restricted to ``p``; a failed part is a reset
+      like any failed test, and under match tracking raises the state vigilance as they do).
+      The match of a whole channel counts how much of the input overlaps the template, not
+      which dims differ: with one vigilance for the state, a template may absorb inputs that
+      differ entirely on a few dims that decide the value (a sonar reading). A part's own
+      vigilance bounds how far a node may stretch on those dims. :meth:`q_values` then reads
+      each action from its node of highest choice *among the nodes that pass every part
+      test* (the uncommitted node always does), so an action is never answered by a node
+      that could not have learned the input. None of this is in the paper.
     * ``value_readout`` [``"first"``]: the value :meth:`q_values` reads from the winner's
       complement-coded value template ``(w0, w1)``: ``"first"`` is ``w0`` (the lower end
       of the interval ``[w0, 1 - w1]`` the node has absorbed); ``"center"`` is its midpoint
@@ -153,7 +182,9 @@ class FusionART(nn.Module):
             from the search, so the input either resonates with a committed node or is not
             learned (winner ``-1``).
         match_tracking, match_tracking_step, overwrite_on_state_match, overwrite_channels,
-            uncommitted_value, learning_rule, value_readout, readout_vigilance: the switches above (``learning_rule`` is one name or one per channel).
+            uncommitted_value, learning_rule, value_readout, readout_vigilance, part_vigilance: the
+            switches above (``learning_rule`` is one name or one per channel; ``part_vigilance``
+            dims index the state channel's input).
         state_channel: the channel that match tracking and the overwrite rule look at.
         compile: fuse the fuzzy-AND overlap ``|x ∧ w_j|`` with ``torch.compile`` (a few
             seconds of compilation once per process, then about 2.5x faster at 1,000
@@ -189,6 +220,7 @@ class FusionART(nn.Module):
         learning_rule: str | Sequence[str] = "fuzzy_and",
         value_readout: Literal["first", "center"] = "first",
         readout_vigilance: bool = False,
+        part_vigilance: Sequence[tuple[Sequence[int], float]] = (),
         state_channel: int = 0,
         compile: bool = False,
         dtype: torch.dtype = torch.float32,
@@ -235,6 +267,8 @@ class FusionART(nn.Module):
             raise ValueError(f"state_channel={state_channel} must index one of the {C} channels")
         if not dtype.is_floating_point:
             raise ValueError(f"dtype={dtype} must be a floating dtype")
+        self.part_vigilance = _check_parts(part_vigilance, dims[state_channel % C])
+        self._part_idx = [torch.tensor(d, dtype=torch.long, device=device) for d, _ in self.part_vigilance]
         self.num_networks, self.max_nodes, self.on_full = num_networks, max_nodes, on_full
         self.match_tracking, self.match_tracking_step = bool(match_tracking), float(match_tracking_step)
         self.overwrite_on_state_match = bool(overwrite_on_state_match)
@@ -472,6 +506,28 @@ class FusionART(nn.Module):
             keep.append(e)
         self._overlap_cache = keep
 
+    def _part_matches(self, x: torch.Tensor, rows: int, nets: torch.Tensor | None = None) -> list[torch.Tensor]:
+        """Per part of :attr:`part_vigilance`, ``|x_p ∧ w_p| / |x_p|`` ``[G, (M,) rows]`` for
+        state inputs ``x`` ``[G, (M,) D]`` (1 where ``|x_p| = 0``)."""
+        w = _pick(getattr(self, f"weights_{self.state_channel}"), nets, rows)
+        xv = x if x.ndim == 3 else x[:, None]
+        out = []
+        for idx in self._part_idx:
+            idx = idx.to(x.device)
+            xp = xv.index_select(-1, idx)
+            ov = self._overlap(xp, w.index_select(-1, idx))  # [G, M, rows]
+            norm = xp.sum(-1, keepdim=True)
+            m = torch.where(norm > 0, ov / norm.clamp_min(1e-30), 1.0)
+            out.append(m if x.ndim == 3 else m[:, 0])
+        return out
+
+    def _parts_pass(self, x: torch.Tensor, rows: int, nets: torch.Tensor | None = None) -> torch.Tensor:
+        """Whether each node passes every part test for ``x``: ``[G, (M,) rows]`` bool."""
+        ok = None
+        for m, (_, rho) in zip(self._part_matches(x, rows, nets), self.part_vigilance):
+            ok = (m >= rho) if ok is None else ok & (m >= rho)
+        return ok
+
     def _valid_rows(self, rows: int, ndim: int, include_uncommitted: bool = True,
                     nets: torch.Tensor | None = None) -> torch.Tensor:
         j = torch.arange(rows, device=self.num_committed.device)
@@ -541,8 +597,10 @@ class FusionART(nn.Module):
             Ta = base[..., None] + scale * wa
         if num_actions is not None and num_actions != wa.shape[-1]:
             raise ValueError(f"num_actions={num_actions} differs from the action channel's {wa.shape[-1]} dims")
-        J = Ta.argmax(-2)  # [G, (M,) A]
         x = inputs[self.state_channel]
+        if self.part_vigilance and x is not None:  # only nodes that could have learned x answer
+            Ta = Ta.masked_fill(~self._parts_pass(x, rows, nets)[..., None], float("-inf"))
+        J = Ta.argmax(-2)  # [G, (M,) A]
         if self.readout_vigilance and x is not None:  # a winner the state could not resonate with: uncommitted
             xv = x if x.ndim == 3 else x[:, None]
             overlap = self._state_overlap(xv, rows, nets)  # [G, M, N], cached
@@ -626,11 +684,11 @@ class FusionART(nn.Module):
         ``order`` (choice ``Ts``, matches ``ms``); under match tracking the state vigilance at a
         position is raised by every candidate ranked before it, so ``order`` must be the
         stable descending ``T`` order then. ``stop`` adds the overwrite rule's stops."""
-        s = self.state_channel
+        s, C = self.state_channel, self.num_channels
         ok = Ts > float("-inf")
-        for k, mk in enumerate(ms):
+        for k, mk in enumerate(ms):  # the channels' matches, then those of the state's parts
             if k != s:
-                ok = ok & (mk >= self.rho[k])
+                ok = ok & (mk >= (self.rho[k] if k < C else self.part_vigilance[k - C][1]))
         if self.match_tracking:
             raised = (ms[s] + self.match_tracking_step).clamp(max=1.0)
             # vigilance at position i: baseline, raised by every earlier (rejected) candidate.
@@ -681,6 +739,8 @@ class FusionART(nn.Module):
             return torch.zeros(0, dtype=torch.long, device=dev)
         rows = self._rows(extra=1, nets=nets)
         T, m = self._terms(inputs, rows, need_match=True, nets=nets)
+        if self.part_vigilance:  # extra matches, tested after the channels' (see _resonance_tests)
+            m = m + self._part_matches(inputs[self.state_channel], rows, nets)
         n = _pick(self.num_committed, nets)
         T = T.masked_fill(~self._valid_rows(rows, 2, nets=nets), float("-inf"))
         if self.match_tracking:

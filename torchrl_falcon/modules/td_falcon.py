@@ -1,7 +1,7 @@
 """TD-FALCON (Section IV of Xiao & Tan): a non-gradient TensorDict policy and its update hook."""
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Literal
 
 import torch
@@ -29,6 +29,28 @@ def bounded_q_target(q: torch.Tensor, reward: torch.Tensor, q_next: torch.Tensor
     """
     td_err = reward + discount * q_next * (~no_bootstrap).to(q.dtype) - q
     return (q + learning_rate * td_err * (1.0 - q)).clamp(0.0, 1.0), td_err
+
+
+def _part_dims(part_vigilance, observation_parts: Mapping[str, int] | None,
+               observation_dim: int) -> list[tuple[range, float]]:
+    """The observation dims of each named part of ``part_vigilance``, with its ρ."""
+    if not part_vigilance:
+        return []
+    if observation_parts is None:
+        raise ValueError(f"part_vigilance={part_vigilance!r} names observation parts, but the observation's parts "
+                         f"are unknown; pass observation_parts (TDFalconPolicy.for_env reads env.part_dims)")
+    starts, at = {}, 0
+    for name, dim in observation_parts.items():
+        starts[name], at = range(at, at + int(dim)), at + int(dim)
+    if at != observation_dim:
+        raise ValueError(f"observation_parts={dict(observation_parts)} sum to {at} dims; the observation has "
+                         f"{observation_dim}")
+    out = []
+    for name, rho in part_vigilance:
+        if name not in starts:
+            raise ValueError(f"part_vigilance names the part {name!r}; the observation's parts are {list(starts)}")
+        out.append((starts[name], rho))
+    return out
 
 
 class TDFalconPolicy(TensorDictModuleBase):
@@ -74,6 +96,8 @@ class TDFalconPolicy(TensorDictModuleBase):
     **State encoding.** ``complement_dims="minefield"`` complement-codes the sonar dims
     (and target range) of a minefield observation and leaves the bearing one-hot as it
     is (see :class:`ComplementCoder`); pass indices for other tasks, or ``()`` for none.
+    ``observation_parts`` (the env's ``part_dims``; :meth:`for_env` reads it) names the
+    parts the observation concatenates, for the config's ``part_vigilance``.
 
     Args:
         observation_dim: ``D`` of ``(group, "observation")``.
@@ -83,6 +107,8 @@ class TDFalconPolicy(TensorDictModuleBase):
             :class:`TDFalconConfig`; ``**overrides`` replace any of its fields.
         group: the TensorDict group key (``"agents"``).
         complement_dims: ``"minefield"`` or the observation dims to complement-code.
+        observation_parts: ``{name: dims}`` of the observation's parts in their order (None:
+            unnamed; then ``part_vigilance`` must be empty).
         initial_capacity: node rows allocated per network at first (grows by doubling).
         compile: fuse FusionART's fuzzy-AND with ``torch.compile`` (see :class:`FusionART`).
         seed: seed of the policy's own random generator (None: drawn at random).
@@ -126,6 +152,7 @@ class TDFalconPolicy(TensorDictModuleBase):
         *,
         group: str = "agents",
         complement_dims: Literal["minefield"] | Sequence[int] = "minefield",
+        observation_parts: Mapping[str, int] | None = None,
         initial_capacity: int = 64,
         compile: bool = False,
         seed: int | None = None,
@@ -142,6 +169,8 @@ class TDFalconPolicy(TensorDictModuleBase):
             complement_dims = minefield_complement_dims(observation_dim)
         self.config, self.group, self.num_actions, self.num_networks = cfg, group, num_actions, num_networks
         self.encoder = ComplementCoder(observation_dim, complement_dims)
+        parts = _part_dims(cfg.part_vigilance, observation_parts, observation_dim)
+        parts = tuple((self.encoder.encoded_dims(dims), rho) for dims, rho in parts)
         self.net = FusionART(
             (self.encoder.output_dim, num_actions, 2), cfg.alpha, cfg.beta, cfg.gamma, cfg.rho,
             num_networks=num_networks, initial_capacity=initial_capacity, max_nodes=cfg.max_nodes,
@@ -150,7 +179,7 @@ class TDFalconPolicy(TensorDictModuleBase):
             overwrite_channels=(0,) if cfg.overwrite_match == "state" else (0, 1),
             uncommitted_value=cfg.initial_q, compile=compile,
             learning_rule=("fuzzy_and", "fuzzy_and", cfg.value_learning), value_readout=cfg.value_readout,
-            readout_vigilance=cfg.readout_vigilance,
+            readout_vigilance=cfg.readout_vigilance, part_vigilance=parts,
             dtype=dtype, device=device)
         self.register_buffer("epsilon", torch.full((num_networks,), float(cfg.epsilon), device=device))
         self.register_buffer("trials", torch.zeros(num_networks, dtype=torch.long, device=device))
@@ -168,6 +197,7 @@ class TDFalconPolicy(TensorDictModuleBase):
         obs_spec = env.full_observation_spec[group, "observation"]
         act_spec = env.full_action_spec[group, "action"]
         num_networks = obs_spec.shape[:-1].numel()
+        kwargs.setdefault("observation_parts", getattr(env, "part_dims", None))
         return cls(obs_spec.shape[-1], int(act_spec.n), num_networks, config, group=group, **kwargs)
 
     # ------------------------------------------------------------------ checkpoints

@@ -62,6 +62,12 @@ class TDFalconConfig:
             for ``(s, a)`` fails the state vigilance for ``s`` (a node of other states; the
             paper's readout has no vigilance test, the default False). See
             :class:`~torchrl_falcon.modules.FusionART`.
+        part_vigilance: extra vigilances on named parts of the observation, as
+            ``((part, ρ_p), ...)`` (e.g. ``(("mine_sonar", 0.9),)``); the env names its parts
+            (``part_dims``). A node then learns an input only if it matches each part's dims at
+            ``ρ_p`` or better, and an action's Q is read from the best node that does (see
+            ``part_vigilance`` in :class:`~torchrl_falcon.modules.FusionART`). ``()`` (the
+            paper): one vigilance for the whole state.
         max_nodes, on_full: optional hard cap on nodes per agent and what happens at it.
 
     Examples:
@@ -93,6 +99,7 @@ class TDFalconConfig:
     value_readout: Literal["first", "center"] = "first"
     tie_break: Literal["random", "upper"] = "random"
     readout_vigilance: bool = False
+    part_vigilance: tuple[tuple[str, float], ...] = ()
     max_nodes: int | None = None
     on_full: Literal["error", "skip"] = "error"
 
@@ -122,6 +129,14 @@ class TDFalconConfig:
                      "readout_vigilance"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name}={getattr(self, name)!r} must be a bool")
+        parts = self.part_vigilance
+        if not isinstance(parts, (tuple, list)) or any(
+                not isinstance(p, (tuple, list)) or len(p) != 2 or not isinstance(p[0], str) or not p[0]
+                or isinstance(p[1], bool) or not isinstance(p[1], (int, float)) or not 0.0 <= p[1] <= 1.0
+                for p in parts) or len({p[0] for p in parts}) != len(parts):
+            raise ValueError(f"part_vigilance={parts!r} must be a sequence of (part name, rho in [0, 1]) pairs with "
+                             f"distinct names")
+        object.__setattr__(self, "part_vigilance", tuple((str(n), float(r)) for n, r in parts))
         for name in ("alpha", "beta", "gamma", "rho"):
             v = getattr(self, name)
             if not isinstance(v, (tuple, list)) or len(v) != 3:

@@ -22,7 +22,8 @@ class TDFalconLearnerConfig:
     field left at None takes that set's value, and a value given here overrides it.
     ``complement_dims`` is ``"minefield"`` (complement-code the minefield sonars),
     ``"none"`` (the pursuit state of Table II is complement-coded by the env already) or
-    comma-separated observation indices.
+    comma-separated observation indices. ``part_vigilance`` is ``"part:rho,part:rho"``
+    (e.g. ``"mine_sonar:0.9"``), or ``"none"``.
     """
 
     params: str = "paper"
@@ -52,12 +53,30 @@ class TDFalconLearnerConfig:
     value_readout: str | None = None
     tie_break: str | None = None
     readout_vigilance: bool | None = None
+    part_vigilance: str | None = None
     max_nodes: int | None = None
     on_full: str | None = None
 
 
 #: the fields of TDFalconLearnerConfig that override TDFalconConfig.
 OVERRIDES = tuple(f.name for f in dataclasses.fields(TDFalconConfig))
+
+
+def _part_vigilance(value: str) -> tuple[tuple[str, float], ...]:
+    """``"mine_sonar:0.9,vehicle_sonar:0.9"`` -> ``(("mine_sonar", 0.9), ("vehicle_sonar", 0.9))``."""
+    if value in ("none", ""):
+        return ()
+    out = []
+    for item in value.split(","):
+        name, sep, rho = item.strip().partition(":")
+        try:
+            out.append((name.strip(), float(rho)))
+        except ValueError:
+            sep = ""
+        if not sep or not name.strip():
+            raise ValueError(f"learner.part_vigilance={value!r} must be 'none' or comma-separated 'part:rho' items "
+                             f"(e.g. 'mine_sonar:0.9'); {item!r} is not one") from None
+    return tuple(out)
 
 
 def _complement_dims(value: str):
@@ -88,6 +107,8 @@ class TDFalconLearner:
     def __init__(self, env: EnvBase, config: TDFalconLearnerConfig, seed: int):
         self.env, self.config, self.seed = env, config, seed
         overrides = {name: getattr(config, name) for name in OVERRIDES if getattr(config, name) is not None}
+        if "part_vigilance" in overrides:
+            overrides["part_vigilance"] = _part_vigilance(overrides["part_vigilance"])
         self._policy = TDFalconPolicy.for_env(
             env, config.params, group=config.group, seed=seed, initial_capacity=config.initial_capacity,
             compile=config.compile,
