@@ -613,7 +613,7 @@ class FusionART(nn.Module):
 
     def q_values(self, inputs: Inputs, action_channel: int = 1, value_channel: int = 2,
                  num_actions: int | None = None, check: bool = True, upper: bool = False,
-                 networks: torch.Tensor | None = None) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+                 networks: torch.Tensor | None = None, winners: bool = False) -> torch.Tensor | tuple:
         """One-shot value readout for every action of a one-hot action channel.
 
         With ``x_a = e_a``, ``|e_a ∧ w_j^a| = w_j^a[a]``, so the choice for action ``a`` is
@@ -630,7 +630,8 @@ class FusionART(nn.Module):
 
         Returns:
             ``[G, A]`` (or ``[G, M, A]`` for inputs ``[G, M, D]``) values; with ``upper``
-            also the upper end ``1 - w1`` of each winner's value interval, same shape.
+            also the upper end ``1 - w1`` of each winner's value interval, same shape; with
+            ``winners`` also (last) the nodes read, as :meth:`action_winners` gives them.
         """
         J, rows, nets = self._action_winners(inputs, action_channel, value_channel, num_actions, check, networks)
         wv = _pick(self.weights[value_channel], nets, rows)
@@ -641,12 +642,15 @@ class FusionART(nn.Module):
             n = _pick(self.num_committed, nets).view(-1, *([1] * (J.ndim - 1)))
             fresh = torch.as_tensor(self.uncommitted_value, dtype=q.dtype, device=q.device)
             q = torch.where(J >= n, fresh, q)
-        if not upper:
-            return q
-        hi = (1.0 - wv[..., 1]).gather(1, flat).view_as(J)
-        if self.uncommitted_value is not None:
-            hi = torch.where(J >= n, fresh, hi)
-        return q, hi
+        out = (q,)
+        if upper:
+            hi = (1.0 - wv[..., 1]).gather(1, flat).view_as(J)
+            if self.uncommitted_value is not None:
+                hi = torch.where(J >= n, fresh, hi)
+            out += (hi,)
+        if winners:
+            out += (J,)
+        return out[0] if len(out) == 1 else out
 
     # ------------------------------------------------------------------ search
     def _tracked_search(self, T: torch.Tensor, m: list, n: torch.Tensor):

@@ -246,12 +246,14 @@ class TDFalconPolicy(TensorDictModuleBase):
                              f"but the policy has num_networks={self.num_networks}")
         return value.reshape(self.num_networks, *value.shape[value.ndim - trailing:])
 
-    def q_values(self, observation: torch.Tensor, upper: bool = False, networks: torch.Tensor | None = None):
+    def q_values(self, observation: torch.Tensor, upper: bool = False, networks: torch.Tensor | None = None,
+                 winners: bool = False):
         """``Q(s, ·)`` ``[G, (M,) A]`` for raw observations ``[G, (M,) D]``; with ``upper`` also
-        the upper ends of the winners' value intervals (:meth:`FusionART.q_values`). With
-        ``networks`` ``[S]``, of those networks only, from observations ``[S, (M,) D]``."""
+        the upper ends of the winners' value intervals, with ``winners`` also the nodes read
+        (:meth:`FusionART.q_values`). With ``networks`` ``[S]``, of those networks only, from
+        observations ``[S, (M,) D]``."""
         return self.net.q_values([self.encoder(observation), None, None], action_channel=1, value_channel=2,
-                                 upper=upper, networks=networks)
+                                 upper=upper, networks=networks, winners=winners)
 
     def _active_subset(self, active: torch.Tensor | None) -> torch.Tensor | None:
         """The indices of the networks in ``active`` ``[G]`` when reading only them pays (at
@@ -363,7 +365,10 @@ class TDFalconPolicy(TensorDictModuleBase):
         if nets is not None:  # learn only the active networks (the others are masked anyway)
             obs, nobs, action, reward, no_boot = obs[nets], nobs[nets], action[nets], reward[nets], no_boot[nets]
             nmask = None if nmask is None else nmask[nets]
-        q = self.q_values(torch.stack((obs, nobs), 1), networks=nets)  # [G, 2, A], one pass over the weights
+        visits = cfg.td_learning_schedule == "visits"
+        # [G, 2, A], one pass over the weights (and the nodes that answered, for the visits schedule)
+        out = self.q_values(torch.stack((obs, nobs), 1), networks=nets, winners=visits)
+        q, answered = out if visits else (out, None)
         q_sa = q[:, 0].gather(1, action[:, None])[:, 0]
         if cfg.td_rule == "q_learning":
             q_next = q[:, 1] if nmask is None else q[:, 1].masked_fill(~(nmask | ~nmask.any(-1, True)), -1.0)
@@ -376,9 +381,8 @@ class TDFalconPolicy(TensorDictModuleBase):
                 a_next = torch.where(same_trial, self._flat(following.get((g, "action")), (g, "action"), 0), a_next)
             q_next = q[:, 1].gather(1, a_next[:, None].long())[:, 0]
         rate = cfg.td_learning_rate
-        if cfg.td_learning_schedule == "visits":  # α = max(floor, 1 / (n + 1)) of the node that answered Q(s, a)
-            answered = self.net.action_winners([self.encoder(obs), None, None], networks=nets)
-            answered = answered.gather(1, action[:, None])
+        if visits:  # α = max(floor, 1 / (n + 1)) of the node that answered Q(s, a)
+            answered = answered[:, 0].gather(1, action[:, None])
             learns = self._node_learns() if nets is None else self._node_learns()[nets]
             n = learns.gather(1, answered.clamp(max=learns.shape[1] - 1))[:, 0]
             rate = (1.0 / (n + 1).to(q.dtype)).clamp(min=cfg.td_learning_rate)
@@ -392,7 +396,7 @@ class TDFalconPolicy(TensorDictModuleBase):
             won = self.net.learn(inputs, mask=active)
         else:
             won = self.net.learn(inputs, networks=nets)
-        if cfg.td_learning_schedule == "visits":
+        if visits:
             rows = torch.arange(G, device=won.device) if nets is None else nets
             ok = won >= 0
             self._node_learns().index_put_((rows[ok], won[ok]), torch.ones_like(won[ok]), accumulate=True)
