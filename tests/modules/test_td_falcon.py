@@ -379,6 +379,11 @@ def test_part_vigilance_names_env_parts():
     policy = TDFalconPolicy.for_env(pursuit, "pursuit", complement_dims=(), part_vigilance=[["sonar", 1]])
     assert policy.net.part_vigilance == ((tuple(range(2, 18)), 1.0),)  # after the 2 prey-distance dims
     assert policy.config.part_vigilance == (("sonar", 1.0),)
+    each = TDFalconPolicy.for_env(env, "lab", part_vigilance=(("mine_sonar[*]", 0.75), ("vehicle_sonar[4]", 0.5)))
+    assert each.net.part_vigilance == tuple(((d, d + 10), 0.75) for d in range(5)) + (((9, 19), 0.5),)
+    for bad in ("mine_sonar[5]", "mine_sonar[x]", "mine_sonar[1"):
+        with pytest.raises(ValueError, match="'name\\[i\\]'"):
+            TDFalconPolicy.for_env(env, "lab", part_vigilance=((bad, 0.8),))
     with pytest.raises(ValueError, match="'radar'.*'mine_sonar'"):
         TDFalconPolicy.for_env(env, "lab", part_vigilance=(("radar", 0.8),))
     with pytest.raises(ValueError, match="observation_parts"):

@@ -46,10 +46,20 @@ def _part_dims(part_vigilance, observation_parts: Mapping[str, int] | None,
         raise ValueError(f"observation_parts={dict(observation_parts)} sum to {at} dims; the observation has "
                          f"{observation_dim}")
     out = []
-    for name, rho in part_vigilance:
-        if name not in starts:
+    for spec, rho in part_vigilance:
+        name, _, index = spec.partition("[")
+        dims = starts.get(name)
+        if dims is None:
             raise ValueError(f"part_vigilance names the part {name!r}; the observation's parts are {list(starts)}")
-        out.append((starts[name], rho))
+        if not index:
+            out.append((dims, rho))
+        elif index == "*]":  # one part per dim
+            out += [(dims[i:i + 1], rho) for i in range(len(dims))]
+        elif index[:-1].isdigit() and index.endswith("]") and int(index[:-1]) < len(dims):
+            out.append((dims[int(index[:-1]):int(index[:-1]) + 1], rho))
+        else:
+            raise ValueError(f"part_vigilance names {spec!r}; write a part as 'name', 'name[i]' (one of its "
+                             f"{len(dims)} dims) or 'name[*]' (each of its dims apart)")
     return out
 
 
@@ -108,7 +118,9 @@ class TDFalconPolicy(TensorDictModuleBase):
         group: the TensorDict group key (``"agents"``).
         complement_dims: ``"minefield"`` or the observation dims to complement-code.
         observation_parts: ``{name: dims}`` of the observation's parts in their order (None:
-            unnamed; then ``part_vigilance`` must be empty).
+            unnamed; then ``part_vigilance`` must be empty). ``part_vigilance`` names a part
+            whole (``"sonar"``), one of its dims (``"sonar[2]"``) or each of them apart
+            (``"sonar[*]"``, one test per dim).
         initial_capacity: node rows allocated per network at first (grows by doubling).
         compile: fuse FusionART's fuzzy-AND with ``torch.compile`` (see :class:`FusionART`).
         seed: seed of the policy's own random generator (None: drawn at random).

@@ -23,7 +23,8 @@ class TDFalconLearnerConfig:
     ``complement_dims`` is ``"minefield"`` (complement-code the minefield sonars),
     ``"none"`` (the pursuit state of Table II is complement-coded by the env already) or
     comma-separated observation indices. ``part_vigilance`` is ``"part:rho,part:rho"``
-    (e.g. ``"mine_sonar:0.9"``), or ``"none"``.
+    (e.g. ``"mine_sonar:0.9"``; a part may be ``name[i]``, one dim, or ``name[*]``, each dim
+    apart), or ``"none"``.
     """
 
     params: str = "paper"
