@@ -67,24 +67,20 @@ def counterfactual_rewards(env, pos: torch.Tensor, prey: torch.Tensor, allowed: 
     others and the prey staying where they are (what a mover earns under ``move_order="turns"``
     before the prey's reply): the env's shaped reward, 0 for a move into another predator's
     cell, and 1 for a move that completes the capture. Masked moves read -1."""
-    from torchrl_falcon.envs._grid import chebyshev
-
     board, (B, K) = env._board, pos.shape[:2]
     eye = torch.eye(K, dtype=torch.bool)[None, :, None, :, None]  # [1, K(mover), 1, K, 1]
     dest = pos[:, :, None] + board.moves  # [B, K, 9, 2]
     moved = torch.where(eye, dest[:, :, :, None], pos[:, None, None])  # [B, K, 9, K, 2]: the mover's move only
     flat = moved.reshape(B * K * 9, K, 2).clamp(0, env.size - 1)
     rep = prey.repeat_interleave(K * 9, 0)
-    d = chebyshev(dest, prey[:, None, None]).float()
-    reward = 1.0 / (1.0 + d)
-    if env.state != "non_cooperative":
-        reward = reward / (1.0 + board.cat(flat, rep)[1].view(B, K, 9))
+    # the env's own reward and capture rule, on every one-move layout (the mover's entry)
+    shaped = board.shaped_reward(flat, rep, env.state != "non_cooperative").view(B, K, 9, K)
+    reward = shaped.diagonal(dim1=1, dim2=3).permute(0, 2, 1)  # [B, K(mover), 9]
     occ = board.occupancy(pos)  # [B, cells]
     crash = occ.gather(1, board.flat(dest).flatten(1)).view(B, K, 9) > 0
     crash[..., STAY] = False
-    ring = board.around(rep)[:, :STAY]  # the prey's 8 neighbour cells, per counterfactual
-    held = (board.occupancy(flat).gather(1, ring) > 0).sum(-1).view(B, K, 9)
-    reward = torch.where(held >= env.capture_neighbours, 1.0, reward)
+    won = board.captured(board.occupancy(flat), rep, env.capture_neighbours).view(B, K, 9)
+    reward = torch.where(won, 1.0, reward)
     return torch.where(crash, 0.0, reward).masked_fill(~allowed, -1.0)
 
 

@@ -84,6 +84,17 @@ class Board:
             bearing = compass_bearing(offset, self.bearing_rule)
         return torch.where((offset == 0).all(-1), 8, bearing), dist
 
+    def shaped_reward(self, pos: torch.Tensor, prey: torch.Tensor, cooperative: bool) -> torch.Tensor:
+        """The running reward ``[n, K]`` of every predator: ``1/(1+d^i)``, divided by
+        ``1 + d^c`` (the CAT's distance) for the cooperative states (the hybrid reward)."""
+        shaped = 1.0 / (1.0 + chebyshev(pos, prey[:, None]).float())
+        return shaped / (1.0 + self.cat(pos, prey)[1][:, None]) if cooperative else shaped
+
+    def captured(self, occ: torch.Tensor, prey: torch.Tensor, need: int) -> torch.Tensor:
+        """``[n]``: at least ``need`` of the prey's 8 neighbour cells hold a predator (``occ``
+        from :meth:`occupancy`)."""
+        return (occ.gather(1, self.around(prey)[:, :STAY]) > 0).sum(-1) >= need
+
     def state(self, state: str, pos: torch.Tensor, prey: torch.Tensor, occ: torch.Tensor,
               others: torch.Tensor, nearest: bool, dims: dict[str, int]) -> tuple[torch.Tensor, dict]:
         """Table II state ``[n, K, D]`` and its parts (views of it) for the predators ``pos``.

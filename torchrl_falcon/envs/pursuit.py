@@ -9,7 +9,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite
 
 from ._base import BatchedGridEnv
-from ._grid import BEARING_RULES, chebyshev
+from ._grid import BEARING_RULES
 from ._pursuit_board import Board, part_dims
 from .minefield import rollout_gif  # noqa: F401  (the GIF helper is generic; re-exported here)
 from .prey import NUM_ACTIONS, PREY_POLICIES, STAY, PreyPolicy
@@ -436,10 +436,7 @@ class PursuitEnv(BatchedGridEnv):
         outcome = torch.where(crash, COLLISION, torch.where(
             escaped, ESCAPE, torch.where(captured, SUCCESS, torch.where(self._t >= self.max_steps, TIMEOUT, ACTIVE))))
         self._outcome = torch.where(alive, outcome, self._outcome)
-        d_i = chebyshev(self._pos, self._prey[:, None]).float()
-        shaped = 1.0 / (1.0 + d_i)
-        if self.state != "non_cooperative":
-            shaped = shaped / (1.0 + board.cat(self._pos, self._prey)[1][:, None])
+        shaped = board.shaped_reward(self._pos, self._prey, self.state != "non_cooperative")
         running = (alive & (self._outcome == ACTIVE))[:, None] & mover
         won = (alive & (self._outcome == SUCCESS))[:, None] & mover
         reward = torch.where(won, 1.0, torch.where(running, shaped, 0.0))
@@ -495,8 +492,7 @@ class PursuitEnv(BatchedGridEnv):
 
     def _captured(self) -> torch.Tensor:
         """``[B]``: at least ``capture_neighbours`` of the prey's 8 neighbour cells hold a predator."""
-        around = self._board.around(self._prey)[:, :STAY]
-        return (self._occ.gather(1, around) > 0).sum(-1) >= self.capture_neighbours
+        return self._board.captured(self._occ, self._prey, self.capture_neighbours)
 
     def _mask(self, outcome: torch.Tensor, ids) -> torch.Tensor:
         active = (outcome == ACTIVE)[:, None].expand(-1, self.num_predators)
