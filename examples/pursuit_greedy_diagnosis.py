@@ -192,6 +192,9 @@ def diagnose(run: str | Path, trials: int = 10, team: str | None = None) -> dict
                     match = (torch.minimum(x[:, None], w).sum(-1) / x.sum(-1, keepdim=True)).view(B, K, -1)
                     foreign = match < net.rho[net.state_channel] - 1e-6
                     fresh = (J >= net.num_committed[:, None]).view(B, K, -1)
+                    # a committed node whose action template does not hold the action it answers for
+                    wa = net.weights[1].gather(1, J[..., None].expand(-1, -1, net.weights[1].shape[-1]))
+                    other_action = ((wa.diagonal(dim1=1, dim2=2) < 0.5).view(B, K, -1)) & ~fresh
                     dest = pos0[:, :, None] + env._board.moves  # [B, K, A, 2]
                     nearer = allowed & (chebyshev(dest, prey0[:, None, None]) < d0[..., None])
                     judged = away & nearer.any(-1)
@@ -241,6 +244,7 @@ def diagnose(run: str | Path, trials: int = 10, team: str | None = None) -> dict
                     moves["crash_moves"] += int(hit.sum())
                     moves["crash_foreign"] += int((hit & foreign.gather(-1, taken)[..., 0]).sum())
                     moves["crash_fresh"] += int((hit & fresh.gather(-1, taken)[..., 0]).sum())
+                    moves["crash_other_action"] += int((hit & other_action.gather(-1, taken)[..., 0]).sum())
                     q_log["crash_q"].append(q.gather(-1, taken)[..., 0][hit])
                     q_log["crash_stay"].append(q[..., STAY][hit])
                 for name, sel in (("closer", away & (d1 < d0)), ("put", away & put)):
@@ -375,6 +379,8 @@ def report(d: dict, teams: dict[str, dict], command: str) -> str:
     lines += ["", f"The {m['crash_moves']} {which}:", "", "| measure | value |", "|---|---:|",
               f"| its Q answered by a node that fails the state vigilance | {m['crash_foreign'] / c:.1%} |",
               f"| its Q answered by the uncommitted node | {m['crash_fresh'] / c:.1%} |",
+              f"| its Q answered by a node that never learned that move (another action's node) | "
+              f"{m['crash_other_action'] / c:.1%} |",
               f"| median Q of the move / median Q(stay) in the same state | {d['q_crash']:.3f} / "
               f"{d['q_crash_stay']:.3f} |"]
     rt = sum(r["outcomes"].values())

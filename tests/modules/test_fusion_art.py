@@ -138,6 +138,24 @@ def test_part_vigilance_reads_the_best_node_that_passes_the_parts():
             FusionART((4, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), 0.5, part_vigilance=bad)
 
 
+def test_readout_action_vigilance_reads_only_nodes_of_the_action():
+    """Without the switch, a node coded for action 0 answers for actions 1 and 2 where it has
+    the highest choice; with it, those actions read the uncommitted node."""
+    x = cc(0.2, 0.6, 0.9)
+    out = {}
+    for flag in (False, True):
+        net = FusionART((6, 3, 2), 0.01, 1.0, (0.5, 0.5, 0.0), (0.5, 0.2, 0.0), uncommitted_value=0.0,
+                        readout_action_vigilance=flag)
+        net.learn([x, T([[1.0, 0.0, 0.0]]), T([[0.7, 0.3]])])
+        out[flag] = (net.q_values([x, None, None]), net.action_winners([x, None, None]),
+                     net.q_values([torch.stack((x, x), 1), None, None]))
+    assert out[False][0][0].tolist() == pytest.approx([0.7, 0.7, 0.7]) and out[False][1].tolist() == [[0, 0, 0]]
+    assert out[True][0][0].tolist() == pytest.approx([0.7, 0.0, 0.0]) and out[True][1].tolist() == [[0, 1, 1]]
+    torch.testing.assert_close(out[True][2][:, 1], out[True][0])
+    with pytest.raises(ValueError, match="readout_action_vigilance"):
+        FusionART((4, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), 0.5, readout_action_vigilance="yes")
+
+
 def test_value_readout_first_or_center():
     q = lambda v: T([[v, 1 - v]])  # noqa: E731
     reads = {}

@@ -323,7 +323,8 @@ def test_state_dict_carries_the_exploration_generator():
         assert torch.equal(a(probe.clone())["agents", "action"], b(probe.clone())["agents", "action"])
 
 
-@pytest.mark.parametrize("schedule", ["fixed", "visits", "readout_vigilance", "part_vigilance"])
+@pytest.mark.parametrize("schedule", ["fixed", "visits", "readout_vigilance", "part_vigilance",
+                                      "readout_action_vigilance"])
 @pytest.mark.parametrize("env_name", ["minefield", "pursuit"])
 def test_reading_only_the_active_agents_changes_no_active_agent(env_name, schedule):
     """Under ``move_order="turns"`` the policy reads and learns only the networks of the agent
@@ -344,7 +345,8 @@ def test_reading_only_the_active_agents_changes_no_active_agent(env_name, schedu
         extra = {"fixed": {}, "readout_vigilance": dict(readout_vigilance=True, rho=(0.6, 0.2, 0.5)),
                  "visits": dict(td_learning_schedule="visits", reward_as_target=False, td_learning_rate=0.1),
                  "part_vigilance": dict(part_vigilance=((("mine_sonar" if env_name == "minefield" else "sonar"),
-                                                         0.9),))}[schedule]
+                                                         0.9),)),
+                 "readout_action_vigilance": dict(readout_action_vigilance=True)}[schedule]
         policy = TDFalconPolicy.for_env(env, "lab", seed=1, complement_dims=complement, initial_capacity=2, **extra)
         policy.subset_fraction, policy.subset_min_skipped = fraction, 0
         td, movers, ended = env.reset(), [], 0

@@ -164,6 +164,11 @@ class FusionART(nn.Module):
       each action from its node of highest choice *among the nodes that pass every part
       test* (the uncommitted node always does), so an action is never answered by a node
       that could not have learned the input. None of this is in the paper.
+    * ``readout_action_vigilance`` [False]: :meth:`q_values` reads each action ``a`` from its
+      node of highest choice among the nodes whose action template passes the action
+      channel's vigilance for ``e_a`` (``w_j^a[a] ≥ ρ_a``; the uncommitted node always does).
+      In the paper's readout the action term is only part of the choice, so where no node
+      of ``a`` resembles the state, a node coded for another action can answer ``Q(s, a)``.
     * ``value_readout`` [``"first"``]: the value :meth:`q_values` reads from the winner's
       complement-coded value template ``(w0, w1)``: ``"first"`` is ``w0`` (the lower end
       of the interval ``[w0, 1 - w1]`` the node has absorbed); ``"center"`` is its midpoint
@@ -182,7 +187,8 @@ class FusionART(nn.Module):
             from the search, so the input either resonates with a committed node or is not
             learned (winner ``-1``).
         match_tracking, match_tracking_step, overwrite_on_state_match, overwrite_channels,
-            uncommitted_value, learning_rule, value_readout, readout_vigilance, part_vigilance: the
+            uncommitted_value, learning_rule, value_readout, readout_vigilance, part_vigilance,
+            readout_action_vigilance: the
             switches above (``learning_rule`` is one name or one per channel; ``part_vigilance``
             dims index the state channel's input).
         state_channel: the channel that match tracking and the overwrite rule look at.
@@ -221,6 +227,7 @@ class FusionART(nn.Module):
         value_readout: Literal["first", "center"] = "first",
         readout_vigilance: bool = False,
         part_vigilance: Sequence[tuple[Sequence[int], float]] = (),
+        readout_action_vigilance: bool = False,
         state_channel: int = 0,
         compile: bool = False,
         dtype: torch.dtype = torch.float32,
@@ -263,6 +270,9 @@ class FusionART(nn.Module):
         if not isinstance(readout_vigilance, bool):
             raise ValueError(f"readout_vigilance={readout_vigilance!r} must be a bool")
         self.readout_vigilance = readout_vigilance
+        if not isinstance(readout_action_vigilance, bool):
+            raise ValueError(f"readout_action_vigilance={readout_action_vigilance!r} must be a bool")
+        self.readout_action_vigilance = readout_action_vigilance
         if not -C <= state_channel < C:
             raise ValueError(f"state_channel={state_channel} must index one of the {C} channels")
         if not dtype.is_floating_point:
@@ -600,6 +610,9 @@ class FusionART(nn.Module):
         x = inputs[self.state_channel]
         if self.part_vigilance and x is not None:  # only nodes that could have learned x answer
             Ta = Ta.masked_fill(~self._parts_pass(x, rows, nets)[..., None], float("-inf"))
+        if self.readout_action_vigilance:  # only nodes that could have learned the action answer for it
+            fails = wa < self.rho[action_channel]  # [G, N, A]
+            Ta = Ta.masked_fill(fails[:, None] if Ta.ndim == 4 else fails, float("-inf"))
         J = Ta.argmax(-2)  # [G, (M,) A]
         if self.readout_vigilance and x is not None:  # a winner the state could not resonate with: uncommitted
             xv = x if x.ndim == 3 else x[:, None]

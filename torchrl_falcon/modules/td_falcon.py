@@ -192,6 +192,7 @@ class TDFalconPolicy(TensorDictModuleBase):
             uncommitted_value=cfg.initial_q, compile=compile,
             learning_rule=("fuzzy_and", "fuzzy_and", cfg.value_learning), value_readout=cfg.value_readout,
             readout_vigilance=cfg.readout_vigilance, part_vigilance=parts,
+            readout_action_vigilance=cfg.readout_action_vigilance,
             dtype=dtype, device=device)
         self.register_buffer("epsilon", torch.full((num_networks,), float(cfg.epsilon), device=device))
         self.register_buffer("trials", torch.zeros(num_networks, dtype=torch.long, device=device))

@@ -68,6 +68,9 @@ class TDFalconConfig:
             ``ρ_p`` or better, and an action's Q is read from the best node that does (see
             ``part_vigilance`` in :class:`~torchrl_falcon.modules.FusionART`). ``()`` (the
             paper): one vigilance for the whole state.
+        readout_action_vigilance: read ``Q(s, a)`` only from nodes whose action template passes
+            the action vigilance for ``a`` (a node of ``a``); False (the paper's readout) lets
+            a node of another action answer where it has the highest choice.
         max_nodes, on_full: optional hard cap on nodes per agent and what happens at it.
 
     Examples:
@@ -100,6 +103,7 @@ class TDFalconConfig:
     tie_break: Literal["random", "upper"] = "random"
     readout_vigilance: bool = False
     part_vigilance: tuple[tuple[str, float], ...] = ()
+    readout_action_vigilance: bool = False
     max_nodes: int | None = None
     on_full: Literal["error", "skip"] = "error"
 
@@ -126,7 +130,7 @@ class TDFalconConfig:
         if self.tie_break not in ("random", "upper"):
             raise ValueError(f"tie_break={self.tie_break!r} is not valid; expected 'random' or 'upper'")
         for name in ("match_tracking", "overwrite_on_state_match", "bootstrap_truncated", "reward_as_target",
-                     "readout_vigilance"):
+                     "readout_vigilance", "readout_action_vigilance"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name}={getattr(self, name)!r} must be a bool")
         parts = self.part_vigilance

@@ -55,6 +55,7 @@ class TDFalconLearnerConfig:
     tie_break: str | None = None
     readout_vigilance: bool | None = None
     part_vigilance: str | None = None
+    readout_action_vigilance: bool | None = None
     max_nodes: int | None = None
     on_full: str | None = None
 
