@@ -44,8 +44,9 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
     if cfg.env != "minefield":
         raise ValueError(f"{run} is a {cfg.env!r} run; this diagnosis reads minefield runs")
     env, policy = trainer.env, trainer.learner.policy
-    if not hasattr(policy, "q_values"):
-        raise ValueError(f"{run}: learner {cfg.learner!r} has no q_values(); this diagnosis reads value learners")
+    if not hasattr(policy, "q_values") or not hasattr(policy, "net"):
+        raise ValueError(f"{run}: learner {cfg.learner!r} is not TD-FALCON; this diagnosis reads TD-FALCON runs "
+                         f"(which node answered each move)")
     gen = torch.Generator().manual_seed(seed)
     mine, success, collision = OUTCOMES.index("mine"), OUTCOMES.index("success"), OUTCOMES.index("collision")
     timeout = OUTCOMES.index("timeout")
@@ -56,7 +57,13 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
         while bool((ended < trials).any()):
             obs, mask, active = td["agents", "observation"], td["agents", "action_mask"], td["agents", "mask"]
             running = (td["agents", "outcome"][..., 0] == OUTCOMES.index("active")) & (ended < trials)[:, None]
-            q = policy.q_values(obs.reshape(-1, obs.shape[-1])).reshape(mask.shape)
+            q, J = policy.q_values(obs.reshape(-1, obs.shape[-1]), winners=True)
+            q = q.reshape(mask.shape)
+            # which node answered each action: the uncommitted one, or a node of another action
+            net = policy.net
+            fresh = (J >= net.num_committed[:, None]).reshape(mask.shape)
+            wa = net.weights[1].gather(1, J[..., None].expand(-1, -1, net.weights[1].shape[-1]))
+            other = (wa.diagonal(dim1=1, dim2=2) < 0.5).reshape(mask.shape) & ~fresh
             qm = q.masked_fill(~mask, -1.0)
             top = qm.amax(-1, keepdim=True)
             best = (qm == top) & mask
@@ -84,6 +91,10 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
             c["mine hits: a safe allowed move existed"] += int((hit & safe).sum())
             c["mine hits: in a tie"] += int((hit & tie).sum())
             c["mine hits: with every allowed Q 0"] += int((hit & zero).sum())
+            c["mine hits: the move's Q read from the uncommitted node"] += \
+                int((hit & fresh.gather(-1, pick[..., None])[..., 0]).sum())
+            c["mine hits: the move's Q read from a node of another action"] += \
+                int((hit & other.gather(-1, pick[..., None])[..., 0]).sum())
             crash = (outcome == collision) & counted
             seen = obs[..., 5:10]
             c["collisions"] += int(crash.sum())
