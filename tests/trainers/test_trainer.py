@@ -188,7 +188,7 @@ def test_td_falcon_config_parity():
 
 
 def test_overrides_and_errors():
-    cfg = apply_overrides(ExperimentConfig(), ["agents=4", "reward=delayed", "trials=500", "env.size=32",
+    cfg = apply_overrides(ExperimentConfig(), ["agents=4", "reward=delayed", "trials=50", "env.size=32",
                                                "learner.rho=0.5,0.2,0.5", "logging.loggers=csv,tensorboard"])
     assert (cfg.env_options.num_agents, cfg.env_options.reward_scheme, cfg.env_options.size) == (4, "delayed", 32)
     assert cfg.learner_options.rho == (0.5, 0.2, 0.5) and cfg.logging.loggers == ("csv", "tensorboard")

@@ -177,9 +177,6 @@ def validate_trainer(trainer: TrainerConfig, logging: LoggingConfig) -> None:
         value = getattr(trainer, name)
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"trainer.{name}={value!r} must be an int >= 1")
-    if trainer.trials < trainer.window:
-        raise ValueError(f"trainer.trials={trainer.trials} is below trainer.window={trainer.window}: the metrics and "
-                         f"the summary are per window of trials, so a run needs at least one (lower window)")
     if isinstance(trainer.threads, bool) or not isinstance(trainer.threads, int) or trainer.threads < 0:
         raise ValueError(f"trainer.threads={trainer.threads!r} must be an int >= 0")
     if trainer.checkpoint_every < 0:

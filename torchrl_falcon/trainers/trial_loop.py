@@ -79,6 +79,10 @@ class Trainer:
         elif trials is not None:
             raise ValueError(f"trials={trials} extends a resumed run, but cfg.trainer.resume is not set; "
                              "set cfg.trainer.trials for a new run")
+        if cfg.trainer.trials < cfg.trainer.window:
+            raise ValueError(f"trainer.trials={cfg.trainer.trials} is below trainer.window={cfg.trainer.window}: the "
+                             f"metrics and the summary are per window of trials, so a run needs at least one "
+                             f"(lower window)")
         self.cfg, self.callbacks = cfg, list(callbacks)
         self.out = Path(cfg.trainer.out)
         self._stop = False
