@@ -411,3 +411,14 @@ def test_state_dict_resumes_mid_trial_bit_exactly(move_order):
     assert (tail == tail_ref).all()
     with pytest.raises(ValueError, match="_pos"):
         MinefieldEnv(num_agents=2, batch_size=[6]).load_state_dict(saved)
+
+
+@pytest.mark.parametrize("target_range", [False, True])
+def test_part_dims_name_the_observation_in_order(target_range):
+    """``part_dims`` lists the parts the observation concatenates, in order (what
+    ``part_vigilance`` resolves names with)."""
+    env = MinefieldEnv(num_agents=2, size=8, num_mines=4, target_range=target_range, batch_size=[3], seed=0)
+    td = env.rollout(4, break_when_any_done=False)
+    assert sum(env.part_dims.values()) == env.observation_dim
+    parts = torch.cat([td["next", "agents", name] for name in env.part_dims], -1)
+    assert torch.equal(parts, td["next", "agents", "observation"])

@@ -614,3 +614,12 @@ def test_every_state_and_prey_policy_runs_batched():
         assert td["next", "agents", "reward"].shape == (32, 30, 8, 1)
         r = td["next", "agents", "reward"]
         assert ((r >= 0) & (r <= 1)).all()
+
+
+@pytest.mark.parametrize("state", ["non_cooperative", "all_bearing", "cat"])
+def test_part_dims_name_the_observation_in_order(state):
+    env = PursuitEnv(num_predators=3, size=8, state=state, batch_size=[2], seed=0)
+    td = env.rollout(4, break_when_any_done=False)
+    assert sum(env.part_dims.values()) == env.observation_dim
+    parts = torch.cat([td["next", "agents", name] for name in env.part_dims], -1)
+    assert torch.equal(parts, td["next", "agents", "observation"])
