@@ -60,10 +60,8 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
             q, J = policy.q_values(obs.reshape(-1, obs.shape[-1]), winners=True)
             q = q.reshape(mask.shape)
             # which node answered each action: the uncommitted one, or a node of another action
-            net = policy.net
-            fresh = (J >= net.num_committed[:, None]).reshape(mask.shape)
-            wa = net.weights[1].gather(1, J[..., None].expand(-1, -1, net.weights[1].shape[-1]))
-            other = (wa.diagonal(dim1=1, dim2=2) < 0.5).reshape(mask.shape) & ~fresh
+            fresh = (J >= policy.net.num_committed[:, None]).reshape(mask.shape)
+            other = policy.net.lacks_action(J).reshape(mask.shape)
             qm = q.masked_fill(~mask, -1.0)
             top = qm.amax(-1, keepdim=True)
             best = (qm == top) & mask

@@ -192,9 +192,7 @@ def diagnose(run: str | Path, trials: int = 10, team: str | None = None) -> dict
                     match = (torch.minimum(x[:, None], w).sum(-1) / x.sum(-1, keepdim=True)).view(B, K, -1)
                     foreign = match < net.rho[net.state_channel] - 1e-6
                     fresh = (J >= net.num_committed[:, None]).view(B, K, -1)
-                    # a committed node whose action template does not hold the action it answers for
-                    wa = net.weights[1].gather(1, J[..., None].expand(-1, -1, net.weights[1].shape[-1]))
-                    other_action = ((wa.diagonal(dim1=1, dim2=2) < 0.5).view(B, K, -1)) & ~fresh
+                    other_action = net.lacks_action(J).view(B, K, -1)  # a node coded for another move
                     dest = pos0[:, :, None] + env._board.moves  # [B, K, A, 2]
                     nearer = allowed & (chebyshev(dest, prey0[:, None, None]) < d0[..., None])
                     judged = away & nearer.any(-1)

@@ -119,8 +119,8 @@ class PursuitEnv(BatchedGridEnv):
 
     So ``D`` = 26 (non-cooperative), ``24 + 8(K−1)`` (all-bearing) or 33 (CAT), 2 more with
     ``prey_distance=True`` and ``n`` more with ``distance_bins=n``. Both switches are
-    deviations: Table II gives the cooperative states no distance, while their hybrid reward depends on it (the pursuit README measures what
-    that does to the Q values).
+    deviations: Table II gives the cooperative states no distance, while their hybrid reward
+    depends on it (the pursuit README measures what that does to the Q values).
 
     **Reward** per predator, after the move: ``1/(1+d^i)`` (non-cooperative) or the
     hybrid ``1/((1+d^i)(1+d^c))`` (all-bearing, CAT) while the trial runs; 1 to all on

@@ -624,6 +624,25 @@ class FusionART(nn.Module):
             J = torch.where(fails, n.expand_as(J), J)
         return J, rows, nets
 
+    def lacks_action(self, winners: torch.Tensor, action_channel: int = 1,
+                     networks: torch.Tensor | None = None) -> torch.Tensor:
+        """For winners ``[G, (M,) A]`` of :meth:`action_winners` (``[S, ...]`` with ``networks``):
+        whether each is a committed node whose action template fails the action vigilance for
+        the action it answers (``w_j^a[a] < ρ_a``, a node coded for another action): the
+        nodes ``readout_action_vigilance`` keeps from answering.
+
+        >>> net = FusionART((2, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), 0.5)
+        >>> _ = net.learn([torch.tensor([[1.0, 0.0]]), torch.tensor([[1.0, 0.0]]), torch.tensor([[0.3, 0.7]])])
+        >>> net.lacks_action(torch.tensor([[0, 0]])).tolist()  # node 0 holds action 0 only
+        [[False, True]]
+        """
+        wa = _pick(self.weights[action_channel], networks)  # [G, capacity, A]
+        idx = winners.reshape(winners.shape[0], -1, winners.shape[-1])  # [G, M, A]
+        held = wa.gather(1, idx.flatten(1)[..., None].expand(-1, -1, wa.shape[-1]))  # [G, M*A, A]
+        held = held.view(*idx.shape, wa.shape[-1]).diagonal(dim1=-2, dim2=-1)  # w_{J(a)}[a], [G, M, A]
+        committed = idx < _pick(self.num_committed, networks).view(-1, 1, 1)
+        return ((held < self.rho[action_channel]) & committed).view_as(winners)
+
     def q_values(self, inputs: Inputs, action_channel: int = 1, value_channel: int = 2,
                  num_actions: int | None = None, check: bool = True, upper: bool = False,
                  networks: torch.Tensor | None = None, winners: bool = False) -> torch.Tensor | tuple:

@@ -70,14 +70,14 @@ def _part_vigilance(value: str) -> tuple[tuple[str, float], ...]:
         return ()
     out = []
     for item in value.split(","):
-        name, sep, rho = item.strip().partition(":")
+        name, _, rho = item.strip().partition(":")
         try:
             out.append((name.strip(), float(rho)))
         except ValueError:
-            sep = ""
-        if not sep or not name.strip():
+            out.append(None)
+        if out[-1] is None or not out[-1][0]:
             raise ValueError(f"learner.part_vigilance={value!r} must be 'none' or comma-separated 'part:rho' items "
-                             f"(e.g. 'mine_sonar:0.9'); {item!r} is not one") from None
+                             f"(e.g. 'mine_sonar:0.9'); {item!r} is not one")
     return tuple(out)
 
 
