@@ -57,8 +57,8 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
         while bool((ended < trials).any()):
             obs, mask, active = td["agents", "observation"], td["agents", "action_mask"], td["agents", "mask"]
             running = (td["agents", "outcome"][..., 0] == OUTCOMES.index("active")) & (ended < trials)[:, None]
-            q, J = policy.q_values(obs.reshape(-1, obs.shape[-1]), winners=True)
-            q = q.reshape(mask.shape)
+            q, hi, J = policy.q_values(obs.reshape(-1, obs.shape[-1]), upper=True, winners=True)
+            q, hi = q.reshape(mask.shape), hi.reshape(mask.shape)  # each winner's value interval [q, hi]
             # which node answered each action: the uncommitted one, or a node of another action
             fresh = (J >= policy.net.num_committed[:, None]).reshape(mask.shape)
             other = policy.net.lacks_action(J).reshape(mask.shape)
@@ -125,8 +125,23 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
                 c[f"steps with a move closer and no mine on its sonar ray, at distance {name}: went closer"] += \
                     int((band & went).sum())
             q_closer = q.masked_fill(~safe_closer, -1.0).amax(-1)
+            beaten = offered & (top[..., 0] > q_closer)
             c["steps with a move closer and no mine on its sonar ray: another move's Q above every such move"] += \
-                int((offered & (top[..., 0] > q_closer)).sum())
+                int(beaten.sum())
+            # what outranked it: a move never learned in this state (the uncommitted node's initial Q)
+            # or a learned value; and whether that move itself went closer (a mine on its ray)
+            c["steps with a move closer and no mine on its sonar ray: outranked by the uncommitted node"] += \
+                int((beaten & fresh.gather(-1, pick[..., None])[..., 0]).sum())
+            c["steps with a move closer and no mine on its sonar ray: outranked by a learned node"] += \
+                int((beaten & ~fresh.gather(-1, pick[..., None])[..., 0]).sum())
+            # the best such move's own value: below the reward it would get (U of the cell it reaches),
+            # read from a node whose value interval spans more than a quarter of [0, 1]
+            ci = q.masked_fill(~safe_closer, -1.0).argmax(-1, keepdim=True)
+            u = torch.where(d_next == 0, 1.0, 1.0 / (1.0 + d_next.float())).gather(-1, ci)[..., 0]
+            c["steps with a move closer and no mine on its sonar ray: outranked, the best such move's Q below "
+              "its reward"] += int((beaten & (q.gather(-1, ci)[..., 0] < u - 1e-6)).sum())
+            c["steps with a move closer and no mine on its sonar ray: outranked, the best such move's node's "
+              "value interval wider than 0.25"] += int((beaten & ((hi - q).gather(-1, ci)[..., 0] > 0.25)).sum())
             c["successes"] += int(((outcome == success) & counted).sum())
             td = td["next"]
             done = td["done"][..., 0]
@@ -143,7 +158,9 @@ def table(run: str | Path, c: Counter) -> str:
     for key, value in c.items():
         if key == "trials":
             continue
+        closer = "steps with a move closer and no mine on its sonar ray"
         base = c["mine hits"] if key.startswith("mine hits:") else \
+            c[f"{closer}: another move's Q above every such move"] if key.startswith(f"{closer}: outranked") else \
             c[key.split(":")[0]] if key.startswith("steps with a move closer") and ":" in key else \
             c["collisions"] if key.startswith("collisions:") else \
             c["time-outs"] if key.startswith("time-outs:") else c["vehicle-steps"]

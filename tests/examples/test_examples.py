@@ -73,3 +73,30 @@ def test_pursuit_counterfactual_rewards_match_the_env(state, num_predators, size
     assert COLLISION in outcomes  # the 0 of a move into a predator was compared
     if capture is not None:
         assert SUCCESS in outcomes  # and the 1 of a capture
+
+
+def test_minefield_diagnosis_counts_partition(tmp_path):
+    """The minefield diagnosis's sub-counts partition their parent counts and never exceed them."""
+    import importlib.util
+
+    from torchrl_falcon.trainers.sweep import run_one
+
+    path = EXAMPLES[0].parent / "minefield_greedy_diagnosis.py"
+    spec = importlib.util.spec_from_file_location("minefield_greedy_diagnosis", path)
+    diag = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(diag)
+    run = tmp_path / "run"
+    run_one(["learner.params=lab", "agents=2", "trials=20", "seeds=2", "window=10", "progress=false",
+             "logging.figures=false", f"out={run}"], verbose=False)
+    c = diag.diagnose(run, 5)
+    closer = "steps with a move closer and no mine on its sonar ray"
+    beaten = c[f"{closer}: another move's Q above every such move"]
+    assert c[f"{closer}: outranked by the uncommitted node"] + c[f"{closer}: outranked by a learned node"] == beaten
+    assert beaten > 0  # the untrained vehicles are outranked somewhere, so the split was exercised
+    for key, value in c.items():
+        for parent in ("mine hits", "collisions", "time-outs", closer):
+            if key.startswith(parent + ":"):
+                assert 0 <= value <= c[parent], key
+        if key.startswith(f"{closer}: outranked"):
+            assert value <= beaten, key
+    assert c["mine hits"] + c["collisions"] + c["time-outs"] + c["successes"] <= c["trials"] * 2
