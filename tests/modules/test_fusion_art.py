@@ -115,6 +115,32 @@ def test_part_vigilance_resets_a_node_that_differs_on_the_part():
     assert net.learn([cc(0.0, 0.5), a0, q]).item() == 1
 
 
+def test_part_matches_equal_a_separate_min_and_sum_per_part():
+    """The parts' matches, computed from one gather of their dims, equal eq. (4) on each part
+    alone, bit for bit: parts of 1 to 10 dims, a dim in two parts, one or several queries, all
+    networks or a subset."""
+    torch.manual_seed(0)
+    D, G = 30, 7
+    parts = ((tuple(range(10)), 0.5), ((3, 17), 0.6), (tuple(range(12, 29, 2)), 0.7), ((5,), 0.9))
+    net = FusionART((D, 5, 2), 0.1, 1.0, (0.5, 0.5, 0.0), 0.2, num_networks=G, part_vigilance=parts)
+    for _ in range(200):
+        q = torch.rand(G, 1)
+        net.learn([torch.rand(G, D), torch.nn.functional.one_hot(torch.randint(5, (G,)), 5).float(),
+                   torch.cat((q, 1 - q), -1)])
+    assert int(net.num_committed.min()) > 50
+    rows = int(net.num_committed.max()) + 1
+    for x in (torch.rand(G, D), torch.rand(G, 3, D)):
+        for nets in (None, T([1, 4, 5])):
+            xs = x if nets is None else x[nets]
+            w = net.weights_0[:, :rows] if nets is None else net.weights_0[nets, :rows]
+            xv = xs if xs.ndim == 3 else xs[:, None]
+            for (dims, _), got in zip(parts, net._part_matches(xs, rows, nets)):
+                idx = T(dims)
+                xp, wp = xv[..., idx], w[..., idx]
+                want = torch.minimum(xp[:, :, None], wp[:, None]).sum(-1) / xp.sum(-1, keepdim=True)
+                assert torch.equal(got, want if xs.ndim == 3 else want[:, 0])
+
+
 def test_part_vigilance_reads_the_best_node_that_passes_the_parts():
     """The node of highest choice fails the part for the query; the readout takes the next
     node that passes (the uncommitted one if none does), from the same weights."""

@@ -278,7 +278,12 @@ class FusionART(nn.Module):
         if not dtype.is_floating_point:
             raise ValueError(f"dtype={dtype} must be a floating dtype")
         self.part_vigilance = _check_parts(part_vigilance, dims[state_channel % C])
-        self._part_idx = [torch.tensor(d, dtype=torch.long, device=device) for d, _ in self.part_vigilance]
+        # every part's dims laid end to end (a dim shared by two parts appears in both), and each part's slice
+        ends = [0]
+        for d, _ in self.part_vigilance:
+            ends.append(ends[-1] + len(d))
+        self._part_layout = (torch.tensor([i for d, _ in self.part_vigilance for i in d], dtype=torch.long,
+                                          device=device), list(zip(ends[:-1], ends[1:])))
         self.num_networks, self.max_nodes, self.on_full = num_networks, max_nodes, on_full
         self.match_tracking, self.match_tracking_step = bool(match_tracking), float(match_tracking_step)
         self.overwrite_on_state_match = bool(overwrite_on_state_match)
@@ -416,16 +421,16 @@ class FusionART(nn.Module):
         for k, (x, w) in enumerate(zip(inputs, self.weights)):
             if k == skip:
                 continue
-            w = _pick(w, nets, rows)
+            if x is None and self.gamma[k] == 0:
+                continue
             norm_w = _pick(self._norms(k), nets, rows)  # [G, N]
             if x is None:  # N ∧ w = w
-                if self.gamma[k] == 0:
-                    continue
                 overlap = norm_w = norm_w[:, None] if queries is not None else norm_w
             else:
                 xv = x if x.ndim == 3 else x[:, None]
-                # [G, M, N]
-                overlap = self._state_overlap(xv, rows, nets) if k == self.state_channel else self._overlap(xv, w)
+                # [G, M, N]; the state channel's overlaps come from the cache, without a copy of its templates
+                overlap = self._state_overlap(xv, rows, nets) if k == self.state_channel else \
+                    self._overlap(xv, _pick(w, nets, rows))
                 if x.ndim == 2:
                     overlap = overlap[:, 0]
                 else:
@@ -518,15 +523,27 @@ class FusionART(nn.Module):
 
     def _part_matches(self, x: torch.Tensor, rows: int, nets: torch.Tensor | None = None) -> list[torch.Tensor]:
         """Per part of :attr:`part_vigilance`, ``|x_p ∧ w_p| / |x_p|`` ``[G, (M,) rows]`` for
-        state inputs ``x`` ``[G, (M,) D]`` (1 where ``|x_p| = 0``)."""
-        w = _pick(getattr(self, f"weights_{self.state_channel}"), nets, rows)
+        state inputs ``x`` ``[G, (M,) D]`` (1 where ``|x_p| = 0``).
+
+        The parts' dims are gathered from the templates in one indexing op (only those dims,
+        only ``rows`` nodes, only networks ``nets``) and their ``min`` taken once; each part
+        then sums its own slice, in its own dim order, so every value is that of a separate
+        ``min``-then-``sum`` over the part."""
+        union, slices = self._part_layout
+        union = union.to(x.device)
+        w = getattr(self, f"weights_{self.state_channel}")
+        if nets is None:
+            wp = w[:, :rows].index_select(-1, union)  # [G, rows, U]
+        else:
+            node = torch.arange(rows, device=w.device)
+            wp = w[nets[:, None, None], node[None, :, None], union[None, None, :]]  # [S, rows, U]
         xv = x if x.ndim == 3 else x[:, None]
+        xp = xv.index_select(-1, union)  # [G, M, U]
+        mins = torch.minimum(xp[:, :, None, :], wp[:, None])  # [G, M, rows, U]
         out = []
-        for idx in self._part_idx:
-            idx = idx.to(x.device)
-            xp = xv.index_select(-1, idx)
-            ov = self._overlap(xp, w.index_select(-1, idx))  # [G, M, rows]
-            norm = xp.sum(-1, keepdim=True)
+        for a, b in slices:
+            ov = mins[..., a:b].sum(-1)  # [G, M, rows]
+            norm = xp[..., a:b].sum(-1, keepdim=True)
             m = torch.where(norm > 0, ov / norm.clamp_min(1e-30), 1.0)
             out.append(m if x.ndim == 3 else m[:, 0])
         return out
@@ -601,18 +618,16 @@ class FusionART(nn.Module):
         scale = self.gamma[action_channel] / (self.alpha[action_channel] + norms_a)
         # rows beyond n_g are masked on the [G, (M,) N] base: -inf + a finite term stays -inf.
         base = base.masked_fill(~self._valid_rows(rows, base.ndim, nets=nets), float("-inf"))
-        if base.ndim == 3:  # [G, M, N] -> [G, M, N, A]
-            Ta = base[..., None] + (scale * wa)[:, None]
-        else:
-            Ta = base[..., None] + scale * wa
         if num_actions is not None and num_actions != wa.shape[-1]:
             raise ValueError(f"num_actions={num_actions} differs from the action channel's {wa.shape[-1]} dims")
         x = inputs[self.state_channel]
+        # a node kept from answering is -inf on the smaller of the two terms; the sum is -inf all the same
         if self.part_vigilance and x is not None:  # only nodes that could have learned x answer
-            Ta = Ta.masked_fill(~self._parts_pass(x, rows, nets)[..., None], float("-inf"))
+            base = base.masked_fill(~self._parts_pass(x, rows, nets), float("-inf"))
+        term = scale * wa  # [G, N, A]
         if self.readout_action_vigilance:  # only nodes that could have learned the action answer for it
-            fails = wa < self.rho[action_channel]  # [G, N, A]
-            Ta = Ta.masked_fill(fails[:, None] if Ta.ndim == 4 else fails, float("-inf"))
+            term = term.masked_fill(wa < self.rho[action_channel], float("-inf"))
+        Ta = base[..., None] + (term[:, None] if base.ndim == 3 else term)  # [G, (M,) N, A]
         J = Ta.argmax(-2)  # [G, (M,) A]
         if self.readout_vigilance and x is not None:  # a winner the state could not resonate with: uncommitted
             xv = x if x.ndim == 3 else x[:, None]
