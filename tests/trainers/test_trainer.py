@@ -145,6 +145,7 @@ def test_an_interrupted_extension_is_resumed_not_reused(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         Trainer(resume, callbacks=[stop_at_nine], trials=12).train()
     assert not (tmp_path / "b" / "summary.json").exists()
+    assert json.loads((tmp_path / "b" / "summary_6.json").read_text())["trials"] == 6  # the 6-trial run's, kept
     assert summary_on_disk(tmp_path / "b")["partial"] == 9
     resumed = run_one(base + ["trials=12", f"out={tmp_path / 'b'}"], verbose=False)
     drop = ("wall_time_s", "agent_steps_per_s")

@@ -8,7 +8,8 @@ Seeding: ``torch.manual_seed(seed)``; the env's generator gets ``seed`` and the
 learner's ``seed + 1``. A run folder holds ``config.json``, ``metrics.csv`` (one row per
 window, mean and std over runs), TorchRL logger output (``logs/`` CSV,
 ``tensorboard/``), ``checkpoint/`` (a ``torchrl.checkpoint.Checkpoint``), ``summary.json``
-and ``curves.png``.
+and ``curves.png``. A finished run extended with ``resume=RUN trials=N`` keeps its earlier
+summary as ``summary_<trials>.json``.
 """
 from __future__ import annotations
 
@@ -161,6 +162,8 @@ class Trainer:
                 raise ValueError(f"trials={t.trials} is below the {completed} trials that {self.out} has already "
                                  f"completed; give trials >= {completed}")
             self._trim_metrics()
+            if self._extend:  # the finished shorter run's summary is kept beside the new one, not lost
+                self._keep_summary(t.trials)
             if self._extend:  # the folder's config as a straight run of the new length would have saved it
                 save_config(dataclasses.replace(self.cfg, trainer=dataclasses.replace(t, resume=None)),
                             self.out / "config.json")
@@ -260,6 +263,17 @@ class Trainer:
                         value = row.get(name, math.nan)
                         if not math.isnan(value):
                             logger.log_scalar(f"train/{name}", value, step=row["trial"])
+
+    def _keep_summary(self, trials: int) -> None:
+        """Before extending a finished run to ``trials``, move its ``summary.json`` (of fewer
+        trials) to ``summary_<its trials>.json``, so the shorter run's figures stay on disk."""
+        path = self.out / "summary.json"
+        try:
+            old = json.loads(path.read_text())
+        except (FileNotFoundError, json.JSONDecodeError):
+            return
+        if isinstance(old.get("trials"), int) and old["trials"] < trials:
+            path.replace(self.out / f"summary_{old['trials']}.json")
 
     def _finish(self) -> dict:
         last = self.recorder.windows()[-1]
