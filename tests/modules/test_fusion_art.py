@@ -115,21 +115,35 @@ def test_part_vigilance_resets_a_node_that_differs_on_the_part():
     assert net.learn([cc(0.0, 0.5), a0, q]).item() == 1
 
 
-def test_part_matches_equal_a_separate_min_and_sum_per_part():
+@pytest.mark.parametrize("equal_sizes", [False, True])
+def test_part_matches_equal_a_separate_min_and_sum_per_part(equal_sizes):
     """The parts' matches, computed from one gather of their dims, equal eq. (4) on each part
     alone, bit for bit: parts of 1 to 10 dims, a dim in two parts, one or several queries, all
     networks or a subset."""
     torch.manual_seed(0)
     D, G = 30, 7
-    parts = ((tuple(range(10)), 0.5), ((3, 17), 0.6), (tuple(range(12, 29, 2)), 0.7), ((5,), 0.9))
+    if equal_sizes:  # as name[*] gives: one complement-coded pair per part
+        parts = tuple(((i, i + 10), 0.6) for i in range(5)) + (((2, 25), 0.5),)
+    else:
+        parts = ((tuple(range(10)), 0.5), ((3, 17), 0.6), (tuple(range(12, 29, 2)), 0.7), ((5,), 0.9))
     net = FusionART((D, 5, 2), 0.1, 1.0, (0.5, 0.5, 0.0), 0.2, num_networks=G, part_vigilance=parts)
     for _ in range(200):
         q = torch.rand(G, 1)
         net.learn([torch.rand(G, D), torch.nn.functional.one_hot(torch.randint(5, (G,)), 5).float(),
                    torch.cat((q, 1 - q), -1)])
     assert int(net.num_committed.min()) > 50
+    x1 = torch.rand(G, D)
+    for step in range(3):  # the same query again, and after a learn that changes the weights (kept matches go)
+        rows = int(net.num_committed.max()) + 1
+        for nets in (None, T([1, 4, 5])):
+            xs = x1 if nets is None else x1[nets]
+            got, want = net._part_matches(xs, rows, nets), net._part_matches_fresh(xs[:, None], rows, nets)
+            assert all(torch.equal(g, w[:, 0]) for g, w in zip(got, want))
+        q = torch.rand(G, 1)
+        net.learn([x1 if step else torch.rand(G, D), torch.nn.functional.one_hot(torch.randint(5, (G,)), 5).float(),
+                   torch.cat((q, 1 - q), -1)])
     rows = int(net.num_committed.max()) + 1
-    for x in (torch.rand(G, D), torch.rand(G, 3, D)):
+    for x in (torch.rand(G, D), torch.rand(G, 3, D), torch.stack((x1, torch.rand(G, D)), 1)):
         for nets in (None, T([1, 4, 5])):
             xs = x if nets is None else x[nets]
             w = net.weights_0[:, :rows] if nets is None else net.weights_0[nets, :rows]

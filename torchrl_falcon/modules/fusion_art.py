@@ -308,6 +308,8 @@ class FusionART(nn.Module):
         self._norm_cache: dict[int, tuple] = {}
         # state-channel overlaps |x ∧ w_j| of recent queries (see _state_overlap).
         self._overlap_cache: list[_OverlapEntry] = []
+        self._part_w_cache = None  # (key of the state weights, their part dims)
+        self._part_cache: list[tuple] = []  # (w, version, rows, nets, x [S, D], matches [[S, rows], ...])
         #: candidates ranked before a full sort under match tracking (see _tracked_search).
         self.search_prefix = 32
         #: recent state queries whose overlaps are kept (0 turns the cache off).
@@ -340,6 +342,18 @@ class FusionART(nn.Module):
         if hit is None or hit[0] != key:
             hit = (key, w.sum(-1))
             self._norm_cache[k] = hit
+        return hit[1]
+
+    def _part_weights(self) -> torch.Tensor:
+        """The state templates' part dims (:attr:`part_vigilance`, laid end to end) ``[G,
+        capacity, U]``, contiguous, cached like :meth:`_norms`; :meth:`learn` refreshes the
+        row it writes."""
+        w = getattr(self, f"weights_{self.state_channel}")
+        key = (w.data_ptr(), w._version, tuple(w.shape), w.device)
+        hit = self._part_w_cache
+        if hit is None or hit[0] != key:
+            hit = (key, w.index_select(-1, self._part_layout[0].to(w.device)))
+            self._part_w_cache = hit
         return hit[1]
 
     def _resize(self, capacity: int) -> None:
@@ -525,27 +539,53 @@ class FusionART(nn.Module):
         """Per part of :attr:`part_vigilance`, ``|x_p ∧ w_p| / |x_p|`` ``[G, (M,) rows]`` for
         state inputs ``x`` ``[G, (M,) D]`` (1 where ``|x_p| = 0``).
 
-        The parts' dims are gathered from the templates in one indexing op (only those dims,
-        only ``rows`` nodes, only networks ``nets``) and their ``min`` taken once; each part
-        then sums its own slice, in its own dim order, so every value is that of a separate
-        ``min``-then-``sum`` over the part."""
-        union, slices = self._part_layout
-        union = union.to(x.device)
+        A step presents the same state up to three times before the weights change (to act, to
+        read ``Q(s, a)`` for the TD target, to learn), so the matches of the last
+        :attr:`overlap_cache_size` queries are kept while the state weights' in-place version,
+        the rows and the networks read stay the same; any write drops them. A kept value is
+        the one computed for that query."""
         w = getattr(self, f"weights_{self.state_channel}")
-        if nets is None:
-            wp = w[:, :rows].index_select(-1, union)  # [G, rows, U]
-        else:
-            node = torch.arange(rows, device=w.device)
-            wp = w[nets[:, None, None], node[None, :, None], union[None, None, :]]  # [S, rows, U]
         xv = x if x.ndim == 3 else x[:, None]
+        live = [e for e in self._part_cache if e[0] is w and e[1] == w._version and e[2] == rows
+                and (e[3] is None) == (nets is None) and (nets is None or torch.equal(e[3], nets))]
+        per_query, missing = [], []
+        for m in range(xv.shape[1]):
+            hit = next((e for e in live if torch.equal(e[4], xv[:, m])), None)
+            per_query.append(None if hit is None else hit[5])
+            if hit is None:
+                missing.append(m)
+        if missing:
+            fresh = self._part_matches_fresh(xv[:, missing], rows, nets)  # per part [G, len(missing), rows]
+            for i, m in enumerate(missing):
+                per_query[m] = [f[:, i] for f in fresh]
+                live.insert(0, (w, w._version, rows, None if nets is None else nets.clone(), xv[:, m].clone(),
+                                per_query[m]))
+        self._part_cache = live[:self.overlap_cache_size]
+        if x.ndim == 2:
+            return per_query[0]
+        return [torch.stack([q[p] for q in per_query], 1) for p in range(len(self.part_vigilance))]
+
+    def _part_matches_fresh(self, xv: torch.Tensor, rows: int, nets: torch.Tensor | None) -> list[torch.Tensor]:
+        """:meth:`_part_matches` computed for queries ``xv`` ``[G, M, D]``: the parts' dims of
+        the templates are kept apart (:meth:`_part_weights`) and their ``min`` taken once; each part then sums its own
+        slice, in its own dim order, so every value is that of a separate ``min``-then-``sum``
+        over the part."""
+        union, slices = self._part_layout
+        union = union.to(xv.device)
+        wp = _pick(self._part_weights(), nets, rows)  # [G, rows, U]
         xp = xv.index_select(-1, union)  # [G, M, U]
         mins = torch.minimum(xp[:, :, None, :], wp[:, None])  # [G, M, rows, U]
+        size = slices[0][1] - slices[0][0]
+        if all(b - a == size for a, b in slices):  # parts of one size (as name[*] gives): one sum for all
+            ov = mins.view(*mins.shape[:-1], len(slices), size).sum(-1)  # [G, M, rows, P]
+            norm = xp.view(*xp.shape[:-1], len(slices), size).sum(-1)[:, :, None]  # [G, M, 1, P]
+            m = torch.where(norm > 0, ov / norm.clamp_min(1e-30), 1.0)
+            return list(m.unbind(-1))
         out = []
         for a, b in slices:
             ov = mins[..., a:b].sum(-1)  # [G, M, rows]
             norm = xp[..., a:b].sum(-1, keepdim=True)
-            m = torch.where(norm > 0, ov / norm.clamp_min(1e-30), 1.0)
-            out.append(m if x.ndim == 3 else m[:, 0])
+            out.append(torch.where(norm > 0, ov / norm.clamp_min(1e-30), 1.0))
         return out
 
     def _parts_pass(self, x: torch.Tensor, rows: int, nets: torch.Tensor | None = None) -> torch.Tensor:
@@ -826,9 +866,18 @@ class FusionART(nn.Module):
             else:
                 w.index_put_((nets, idx), upd)
                 norms.index_put_((nets, idx), upd.sum(-1))
+            key_before = (w.data_ptr(), version_before, tuple(w.shape), w.device)
             self._norm_cache[k] = ((w.data_ptr(), w._version, tuple(w.shape), w.device), norms)
             if k == self.state_channel:
                 self._patch_overlaps(idx, upd, version_before, nets)
+                if self._part_w_cache is not None and self._part_w_cache[0] == key_before:
+                    pw = self._part_w_cache[1]  # still current before this write: refresh the row written
+                    row = upd.index_select(-1, self._part_layout[0].to(upd.device))
+                    if nets is None:
+                        pw.scatter_(1, idx[:, None, None].expand(-1, 1, pw.shape[-1]), row[:, None])
+                    else:
+                        pw.index_put_((nets, idx), row)
+                    self._part_w_cache = (self._norm_cache[k][0], pw)
         if nets is None:
             self.num_committed += new.long()
             self.overwrites += (overwrite & found).long()
