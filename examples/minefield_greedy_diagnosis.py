@@ -47,6 +47,8 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
     if not hasattr(policy, "q_values") or not hasattr(policy, "net"):
         raise ValueError(f"{run}: learner {cfg.learner!r} is not TD-FALCON; this diagnosis reads TD-FALCON runs "
                          f"(which node answered each move)")
+    # the bearing one-hot's dims in the state templates: a node that absorbed several bearings holds none
+    bearing_dims = torch.tensor(policy.encoder.encoded_dims(range(10, 18)))
     gen = torch.Generator().manual_seed(seed)
     mine, success, collision = OUTCOMES.index("mine"), OUTCOMES.index("success"), OUTCOMES.index("collision")
     timeout = OUTCOMES.index("timeout")
@@ -142,6 +144,13 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
               "its reward"] += int((beaten & (q.gather(-1, ci)[..., 0] < u - 1e-6)).sum())
             c["steps with a move closer and no mine on its sonar ray: outranked, the best such move's node's "
               "value interval wider than 0.25"] += int((beaten & ((hi - q).gather(-1, ci)[..., 0] > 0.25)).sum())
+            node = J.reshape(mask.shape).gather(-1, ci)[..., 0].reshape(-1)  # the node read for that move
+            w = policy.net.weights[0][torch.arange(node.numel()), node.clamp(max=policy.net.capacity - 1)]
+            blind = (w[:, bearing_dims].sum(-1) == 0).reshape(d_now.shape) & ~fresh.gather(-1, ci)[..., 0]
+            c["steps with a move closer and no mine on its sonar ray: outranked, the best such move's node holds "
+              "no bearing (it absorbed several)"] += int((beaten & blind).sum())
+            c["steps with a move closer and no mine on its sonar ray: not outranked, the best such move's node "
+              "holds no bearing"] += int((offered & ~beaten & blind).sum())
             c["successes"] += int(((outcome == success) & counted).sum())
             td = td["next"]
             done = td["done"][..., 0]
