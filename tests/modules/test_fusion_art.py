@@ -178,6 +178,42 @@ def test_part_vigilance_reads_the_best_node_that_passes_the_parts():
             FusionART((4, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), 0.5, part_vigilance=bad)
 
 
+def test_readout_prefer_reads_a_committed_node_that_holds_the_part():
+    """Node 0 absorbed two bearings (its bearing dims are 0) and has the highest choice; node 1
+    holds the query's bearing. readout_prefer reads node 1; where no committed node holds the
+    bearing, the usual winner answers (not the uncommitted node). Learning is unchanged."""
+    a0 = T([[1.0, 0.0]])
+
+    def state(sonar, bearing):  # one complement-coded sonar and a 2-bearing one-hot
+        return torch.cat((cc(sonar), torch.nn.functional.one_hot(T([bearing]), 2).float()), -1)
+
+    def make(**kw):
+        net = FusionART((4, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), (0.2, 0.5, 0.0), uncommitted_value=0.5,
+                        readout_action_vigilance=True, **kw)
+        net.learn([state(0.5, 0), a0, T([[0.1, 0.9]])])
+        net.learn([state(0.5, 1), a0, T([[0.1, 0.9]])])  # into node 0: it holds no bearing now
+        return net
+
+    plain, prefer = make(), make(readout_prefer=(((2, 3), 1.0),))
+    assert all(torch.equal(a, b) for a, b in zip(plain.weights, prefer.weights))  # learning is unchanged
+    assert plain.weights[0][0, 0, 2:].tolist() == [0.0, 0.0]
+    # node 1: bearing 0, action 0, a sonar box away from the query, so node 0 wins the plain choice
+    for net in (plain, prefer):
+        net.weights[0][0, 1] = state(0.9, 0)[0]
+        net.weights[1][0, 1] = a0[0]
+        net.weights[2][0, 1] = T([0.4, 0.6])
+        net.num_committed.fill_(2)
+    x = state(0.5, 0)
+    assert plain.action_winners([x, None, None]).tolist() == [[0, 2]]
+    assert prefer.action_winners([x, None, None]).tolist() == [[1, 2]]  # action 1: no committed node, uncommitted
+    assert prefer.q_values([x, None, None])[0, 0].item() == pytest.approx(0.4)
+    assert plain.q_values([x, None, None])[0, 0].item() == pytest.approx(0.1)
+    y = state(0.5, 1)  # no committed node holds bearing 1: the usual winner answers
+    assert prefer.action_winners([y, None, None]).tolist() == plain.action_winners([y, None, None]).tolist()
+    with pytest.raises(ValueError, match="readout_prefer"):
+        FusionART((4, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), 0.5, readout_prefer=[((9,), 1.0)])
+
+
 def test_readout_action_vigilance_reads_only_nodes_of_the_action():
     """Without the switch, a node coded for action 0 answers for actions 1 and 2 where it has
     the highest choice; with it, those actions read the uncommitted node."""

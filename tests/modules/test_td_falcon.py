@@ -324,7 +324,7 @@ def test_state_dict_carries_the_exploration_generator():
 
 
 @pytest.mark.parametrize("schedule", ["fixed", "visits", "readout_vigilance", "part_vigilance",
-                                      "readout_action_vigilance"])
+                                      "readout_action_vigilance", "readout_prefer"])
 @pytest.mark.parametrize("env_name", ["minefield", "pursuit"])
 def test_reading_only_the_active_agents_changes_no_active_agent(env_name, schedule):
     """Under ``move_order="turns"`` the policy reads and learns only the networks of the agent
@@ -346,7 +346,9 @@ def test_reading_only_the_active_agents_changes_no_active_agent(env_name, schedu
                  "visits": dict(td_learning_schedule="visits", reward_as_target=False, td_learning_rate=0.1),
                  "part_vigilance": dict(part_vigilance=((("mine_sonar" if env_name == "minefield" else "sonar"),
                                                          0.9),)),
-                 "readout_action_vigilance": dict(readout_action_vigilance=True)}[schedule]
+                 "readout_action_vigilance": dict(readout_action_vigilance=True),
+                 "readout_prefer": dict(readout_prefer=((("target_bearing" if env_name == "minefield" else "sonar"),
+                                                         1.0),))}[schedule]
         policy = TDFalconPolicy.for_env(env, "lab", seed=1, complement_dims=complement, initial_capacity=2, **extra)
         policy.subset_fraction, policy.subset_min_skipped = fraction, 0
         td, movers, ended = env.reset(), [], 0
@@ -395,3 +397,12 @@ def test_part_vigilance_names_env_parts():
     for bad in ((("mine_sonar", 1.2),), (("mine_sonar", 0.5), ("mine_sonar", 0.6)), ("mine_sonar",)):
         with pytest.raises(ValueError, match="part_vigilance"):
             TDFalconPolicy.for_env(env, "lab", part_vigilance=bad)
+    # readout_prefer names parts the same way, and its errors name it
+    prefer = TDFalconPolicy.for_env(env, "lab", part_vigilance=(("mine_sonar[*]", 0.6),),
+                                    readout_prefer=(("target_bearing", 1.0),))
+    assert prefer.net.readout_prefer == ((tuple(range(20, 28)), 1.0),)  # the bearing one-hot, after 20 sonar dims
+    assert len(prefer.net.part_vigilance) == 5
+    with pytest.raises(ValueError, match="readout_prefer names the part 'radar'"):
+        TDFalconPolicy.for_env(env, "lab", readout_prefer=(("radar", 1.0),))
+    with pytest.raises(ValueError, match="readout_prefer"):
+        TDFalconPolicy.for_env(env, "lab", readout_prefer=(("target_bearing", 2.0),))

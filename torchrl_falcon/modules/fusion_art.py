@@ -84,10 +84,10 @@ def _per_channel(name: str, value, n: int, low: float, high: float, open_low: bo
     return values
 
 
-def _check_parts(parts, dim: int) -> tuple[tuple[tuple[int, ...], float], ...]:
-    """``part_vigilance`` as ``((dims, ρ_p), ...)``, checked against the state channel's ``dim``."""
+def _check_parts(parts, dim: int, name: str = "part_vigilance") -> tuple[tuple[tuple[int, ...], float], ...]:
+    """``part_vigilance`` (or ``readout_prefer``) as ``((dims, ρ_p), ...)``, checked against the state channel's ``dim``."""
     if not isinstance(parts, (list, tuple)):
-        raise ValueError(f"part_vigilance={parts!r} must be a sequence of (dims, rho) pairs")
+        raise ValueError(f"{name}={parts!r} must be a sequence of (dims, rho) pairs")
     out = []
     for part in parts:
         ok = isinstance(part, (list, tuple)) and len(part) == 2 and isinstance(part[0], (list, tuple, range))
@@ -96,7 +96,7 @@ def _check_parts(parts, dim: int) -> tuple[tuple[tuple[int, ...], float], ...]:
             isinstance(d, int) and not isinstance(d, bool) and 0 <= d < dim for d in dims)
         rho = part[1] if ok else None
         if not ok or isinstance(rho, bool) or not isinstance(rho, (int, float)) or not 0.0 <= rho <= 1.0:
-            raise ValueError(f"part_vigilance holds {part!r}; each part must be (dims, rho) with distinct state dims "
+            raise ValueError(f"{name} holds {part!r}; each part must be (dims, rho) with distinct state dims "
                              f"in [0, {dim}) and rho in [0, 1]")
         out.append((dims, float(rho)))
     return tuple(out)
@@ -169,6 +169,15 @@ class FusionART(nn.Module):
       channel's vigilance for ``e_a`` (``w_j^a[a] ≥ ρ_a``; the uncommitted node always does).
       In the paper's readout the action term is only part of the choice, so where no node
       of ``a`` resembles the state, a node coded for another action can answer ``Q(s, a)``.
+    * ``readout_prefer`` [()]: parts of the state channel, as ``(dims, ρ_p)`` pairs like
+      ``part_vigilance``, that :meth:`q_values` prefers but learning does not test: each
+      action is read from its node of highest choice among the *committed* nodes that also
+      pass these parts, where one exists, and as without them otherwise. Fuzzy AND lets a
+      node absorb states that differ on a part that carries little of ``|x|`` (a one-hot
+      bearing is 1 of 11 units of a minefield state); such a node then answers for every
+      value of that part, and with the choice function's lean towards smaller templates it
+      outbids the nodes that hold the part. This reads those nodes only where no node
+      holding the part resembles the state. None of this is in the paper.
     * ``value_readout`` [``"first"``]: the value :meth:`q_values` reads from the winner's
       complement-coded value template ``(w0, w1)``: ``"first"`` is ``w0`` (the lower end
       of the interval ``[w0, 1 - w1]`` the node has absorbed); ``"center"`` is its midpoint
@@ -228,6 +237,7 @@ class FusionART(nn.Module):
         readout_vigilance: bool = False,
         part_vigilance: Sequence[tuple[Sequence[int], float]] = (),
         readout_action_vigilance: bool = False,
+        readout_prefer: Sequence[tuple[Sequence[int], float]] = (),
         state_channel: int = 0,
         compile: bool = False,
         dtype: torch.dtype = torch.float32,
@@ -278,11 +288,14 @@ class FusionART(nn.Module):
         if not dtype.is_floating_point:
             raise ValueError(f"dtype={dtype} must be a floating dtype")
         self.part_vigilance = _check_parts(part_vigilance, dims[state_channel % C])
-        # every part's dims laid end to end (a dim shared by two parts appears in both), and each part's slice
+        self.readout_prefer = _check_parts(readout_prefer, dims[state_channel % C], "readout_prefer")
+        # every part's dims laid end to end (a dim shared by two parts appears in both), and each part's slice:
+        # the part_vigilance parts, then the readout_prefer ones
+        every = self.part_vigilance + self.readout_prefer
         ends = [0]
-        for d, _ in self.part_vigilance:
+        for d, _ in every:
             ends.append(ends[-1] + len(d))
-        self._part_layout = (torch.tensor([i for d, _ in self.part_vigilance for i in d], dtype=torch.long,
+        self._part_layout = (torch.tensor([i for d, _ in every for i in d], dtype=torch.long,
                                           device=device), list(zip(ends[:-1], ends[1:])))
         self.num_networks, self.max_nodes, self.on_full = num_networks, max_nodes, on_full
         self.match_tracking, self.match_tracking_step = bool(match_tracking), float(match_tracking_step)
@@ -536,7 +549,7 @@ class FusionART(nn.Module):
         self._overlap_cache = keep
 
     def _part_matches(self, x: torch.Tensor, rows: int, nets: torch.Tensor | None = None) -> list[torch.Tensor]:
-        """Per part of :attr:`part_vigilance`, ``|x_p ∧ w_p| / |x_p|`` ``[G, (M,) rows]`` for
+        """Per part of :attr:`part_vigilance`, then of :attr:`readout_prefer`, ``|x_p ∧ w_p| / |x_p|`` ``[G, (M,) rows]`` for
         state inputs ``x`` ``[G, (M,) D]`` (1 where ``|x_p| = 0``).
 
         A step presents the same state up to three times before the weights change (to act, to
@@ -563,7 +576,7 @@ class FusionART(nn.Module):
         self._part_cache = live[:self.overlap_cache_size]
         if x.ndim == 2:
             return per_query[0]
-        return [torch.stack([q[p] for q in per_query], 1) for p in range(len(self.part_vigilance))]
+        return [torch.stack([q[p] for q in per_query], 1) for p in range(len(self._part_layout[1]))]
 
     def _part_matches_fresh(self, xv: torch.Tensor, rows: int, nets: torch.Tensor | None) -> list[torch.Tensor]:
         """:meth:`_part_matches` computed for queries ``xv`` ``[G, M, D]``: the parts' dims of
@@ -590,8 +603,12 @@ class FusionART(nn.Module):
 
     def _parts_pass(self, x: torch.Tensor, rows: int, nets: torch.Tensor | None = None) -> torch.Tensor:
         """Whether each node passes every part test for ``x``: ``[G, (M,) rows]`` bool."""
+        return self._pass(self._part_matches(x, rows, nets)[:len(self.part_vigilance)], self.part_vigilance)
+
+    @staticmethod
+    def _pass(matches: list, parts) -> torch.Tensor:
         ok = None
-        for m, (_, rho) in zip(self._part_matches(x, rows, nets), self.part_vigilance):
+        for m, (_, rho) in zip(matches, parts):
             ok = (m >= rho) if ok is None else ok & (m >= rho)
         return ok
 
@@ -669,6 +686,11 @@ class FusionART(nn.Module):
             term = term.masked_fill(wa < self.rho[action_channel], float("-inf"))
         Ta = base[..., None] + (term[:, None] if base.ndim == 3 else term)  # [G, (M,) N, A]
         J = Ta.argmax(-2)  # [G, (M,) A]
+        if self.readout_prefer and x is not None:  # a committed node that passes the preferred parts, if any
+            prefer = self._pass(self._part_matches(x, rows, nets)[len(self.part_vigilance):], self.readout_prefer)
+            prefer = prefer & self._valid_rows(rows, prefer.ndim, include_uncommitted=False, nets=nets)
+            Tp = Ta.masked_fill(~prefer[..., None], float("-inf"))
+            J = torch.where(Tp.amax(-2) > float("-inf"), Tp.argmax(-2), J)
         if self.readout_vigilance and x is not None:  # a winner the state could not resonate with: uncommitted
             xv = x if x.ndim == 3 else x[:, None]
             overlap = self._state_overlap(xv, rows, nets)  # [G, M, N], cached
@@ -831,7 +853,7 @@ class FusionART(nn.Module):
         rows = self._rows(extra=1, nets=nets)
         T, m = self._terms(inputs, rows, need_match=True, nets=nets)
         if self.part_vigilance:  # extra matches, tested after the channels' (see _resonance_tests)
-            m = m + self._part_matches(inputs[self.state_channel], rows, nets)
+            m = m + self._part_matches(inputs[self.state_channel], rows, nets)[:len(self.part_vigilance)]
         n = _pick(self.num_committed, nets)
         T = T.masked_fill(~self._valid_rows(rows, 2, nets=nets), float("-inf"))
         if self.match_tracking:

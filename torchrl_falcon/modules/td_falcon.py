@@ -32,12 +32,12 @@ def bounded_q_target(q: torch.Tensor, reward: torch.Tensor, q_next: torch.Tensor
 
 
 def _part_dims(part_vigilance, observation_parts: Mapping[str, int] | None,
-               observation_dim: int) -> list[tuple[range, float]]:
-    """The observation dims of each named part of ``part_vigilance``, with its ρ."""
+               observation_dim: int, field: str = "part_vigilance") -> list[tuple[range, float]]:
+    """The observation dims of each named part of ``part_vigilance`` (the config field ``field``), with its ρ."""
     if not part_vigilance:
         return []
     if observation_parts is None:
-        raise ValueError(f"part_vigilance={part_vigilance!r} names observation parts, but the observation's parts "
+        raise ValueError(f"{field}={part_vigilance!r} names observation parts, but the observation's parts "
                          f"are unknown; pass observation_parts (TDFalconPolicy.for_env reads env.part_dims)")
     starts, at = {}, 0
     for name, dim in observation_parts.items():
@@ -50,7 +50,7 @@ def _part_dims(part_vigilance, observation_parts: Mapping[str, int] | None,
         name, _, index = spec.partition("[")
         dims = starts.get(name)
         if dims is None:
-            raise ValueError(f"part_vigilance names the part {name!r}; the observation's parts are {list(starts)}")
+            raise ValueError(f"{field} names the part {name!r}; the observation's parts are {list(starts)}")
         if not index:
             out.append((dims, rho))
         elif index == "*]":  # one part per dim
@@ -58,7 +58,7 @@ def _part_dims(part_vigilance, observation_parts: Mapping[str, int] | None,
         elif index[:-1].isdigit() and index.endswith("]") and int(index[:-1]) < len(dims):
             out.append((dims[int(index[:-1]):int(index[:-1]) + 1], rho))
         else:
-            raise ValueError(f"part_vigilance names {spec!r}; write a part as 'name', 'name[i]' (one of its "
+            raise ValueError(f"{field} names {spec!r}; write a part as 'name', 'name[i]' (one of its "
                              f"{len(dims)} dims) or 'name[*]' (each of its dims apart)")
     return out
 
@@ -181,8 +181,10 @@ class TDFalconPolicy(TensorDictModuleBase):
             complement_dims = minefield_complement_dims(observation_dim)
         self.config, self.group, self.num_actions, self.num_networks = cfg, group, num_actions, num_networks
         self.encoder = ComplementCoder(observation_dim, complement_dims)
-        parts = _part_dims(cfg.part_vigilance, observation_parts, observation_dim)
-        parts = tuple((self.encoder.encoded_dims(dims), rho) for dims, rho in parts)
+        parts, prefer = (tuple((self.encoder.encoded_dims(dims), rho)
+                               for dims, rho in _part_dims(spec, observation_parts, observation_dim, field))
+                         for field, spec in (("part_vigilance", cfg.part_vigilance),
+                                             ("readout_prefer", cfg.readout_prefer)))
         self.net = FusionART(
             (self.encoder.output_dim, num_actions, 2), cfg.alpha, cfg.beta, cfg.gamma, cfg.rho,
             num_networks=num_networks, initial_capacity=initial_capacity, max_nodes=cfg.max_nodes,
@@ -192,7 +194,7 @@ class TDFalconPolicy(TensorDictModuleBase):
             uncommitted_value=cfg.initial_q, compile=compile,
             learning_rule=("fuzzy_and", "fuzzy_and", cfg.value_learning), value_readout=cfg.value_readout,
             readout_vigilance=cfg.readout_vigilance, part_vigilance=parts,
-            readout_action_vigilance=cfg.readout_action_vigilance,
+            readout_action_vigilance=cfg.readout_action_vigilance, readout_prefer=prefer,
             dtype=dtype, device=device)
         self.register_buffer("epsilon", torch.full((num_networks,), float(cfg.epsilon), device=device))
         self.register_buffer("trials", torch.zeros(num_networks, dtype=torch.long, device=device))

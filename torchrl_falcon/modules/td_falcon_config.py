@@ -71,6 +71,11 @@ class TDFalconConfig:
         readout_action_vigilance: read ``Q(s, a)`` only from nodes whose action template passes
             the action vigilance for ``a`` (a node of ``a``); False (the paper's readout) lets
             a node of another action answer where it has the highest choice.
+        readout_prefer: named parts of the observation as ``((part, ρ_p), ...)``, like
+            ``part_vigilance``, that only the readout tests: ``Q(s, a)`` is read from the best
+            committed node of ``a`` that passes them where one exists (e.g.
+            ``(("target_bearing", 1.0),)``: a node that holds the state's bearing, not one that
+            absorbed several), and as without them otherwise. ``()``: the paper's readout.
         max_nodes, on_full: optional hard cap on nodes per agent and what happens at it.
 
     Examples:
@@ -104,6 +109,7 @@ class TDFalconConfig:
     readout_vigilance: bool = False
     part_vigilance: tuple[tuple[str, float], ...] = ()
     readout_action_vigilance: bool = False
+    readout_prefer: tuple[tuple[str, float], ...] = ()
     max_nodes: int | None = None
     on_full: Literal["error", "skip"] = "error"
 
@@ -133,14 +139,15 @@ class TDFalconConfig:
                      "readout_vigilance", "readout_action_vigilance"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name}={getattr(self, name)!r} must be a bool")
-        parts = self.part_vigilance
-        if not isinstance(parts, (tuple, list)) or any(
-                not isinstance(p, (tuple, list)) or len(p) != 2 or not isinstance(p[0], str) or not p[0]
-                or isinstance(p[1], bool) or not isinstance(p[1], (int, float)) or not 0.0 <= p[1] <= 1.0
-                for p in parts) or len({p[0] for p in parts}) != len(parts):
-            raise ValueError(f"part_vigilance={parts!r} must be a sequence of (part name, rho in [0, 1]) pairs with "
-                             f"distinct names")
-        object.__setattr__(self, "part_vigilance", tuple((str(n), float(r)) for n, r in parts))
+        for field in ("part_vigilance", "readout_prefer"):
+            parts = getattr(self, field)
+            if not isinstance(parts, (tuple, list)) or any(
+                    not isinstance(p, (tuple, list)) or len(p) != 2 or not isinstance(p[0], str) or not p[0]
+                    or isinstance(p[1], bool) or not isinstance(p[1], (int, float)) or not 0.0 <= p[1] <= 1.0
+                    for p in parts) or len({p[0] for p in parts}) != len(parts):
+                raise ValueError(f"{field}={parts!r} must be a sequence of (part name, rho in [0, 1]) pairs with "
+                                 f"distinct names")
+            object.__setattr__(self, field, tuple((str(n), float(r)) for n, r in parts))
         for name in ("alpha", "beta", "gamma", "rho"):
             v = getattr(self, name)
             if not isinstance(v, (tuple, list)) or len(v) != 3:

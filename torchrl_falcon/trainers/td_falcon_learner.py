@@ -24,7 +24,7 @@ class TDFalconLearnerConfig:
     ``"none"`` (the pursuit state of Table II is complement-coded by the env already) or
     comma-separated observation indices. ``part_vigilance`` is ``"part:rho,part:rho"``
     (e.g. ``"mine_sonar:0.9"``; a part may be ``name[i]``, one dim, or ``name[*]``, each dim
-    apart), or ``"none"``.
+    apart), or ``"none"``; ``readout_prefer`` is written the same way.
     """
 
     params: str = "paper"
@@ -56,6 +56,7 @@ class TDFalconLearnerConfig:
     readout_vigilance: bool | None = None
     part_vigilance: str | None = None
     readout_action_vigilance: bool | None = None
+    readout_prefer: str | None = None
     max_nodes: int | None = None
     on_full: str | None = None
 
@@ -64,7 +65,7 @@ class TDFalconLearnerConfig:
 OVERRIDES = tuple(f.name for f in dataclasses.fields(TDFalconConfig))
 
 
-def _part_vigilance(value: str) -> tuple[tuple[str, float], ...]:
+def _part_vigilance(value: str, field: str = "part_vigilance") -> tuple[tuple[str, float], ...]:
     """``"mine_sonar:0.9,vehicle_sonar:0.9"`` -> ``(("mine_sonar", 0.9), ("vehicle_sonar", 0.9))``."""
     if value in ("none", ""):
         return ()
@@ -76,7 +77,7 @@ def _part_vigilance(value: str) -> tuple[tuple[str, float], ...]:
         except ValueError:
             out.append(None)
         if out[-1] is None or not out[-1][0]:
-            raise ValueError(f"learner.part_vigilance={value!r} must be 'none' or comma-separated 'part:rho' items "
+            raise ValueError(f"learner.{field}={value!r} must be 'none' or comma-separated 'part:rho' items "
                              f"(e.g. 'mine_sonar:0.9'); {item!r} is not one")
     return tuple(out)
 
@@ -109,8 +110,9 @@ class TDFalconLearner:
     def __init__(self, env: EnvBase, config: TDFalconLearnerConfig, seed: int):
         self.env, self.config, self.seed = env, config, seed
         overrides = {name: getattr(config, name) for name in OVERRIDES if getattr(config, name) is not None}
-        if "part_vigilance" in overrides:
-            overrides["part_vigilance"] = _part_vigilance(overrides["part_vigilance"])
+        for field in ("part_vigilance", "readout_prefer"):
+            if field in overrides:
+                overrides[field] = _part_vigilance(overrides[field], field)
         self._policy = TDFalconPolicy.for_env(
             env, config.params, group=config.group, seed=seed, initial_capacity=config.initial_capacity,
             compile=config.compile,
