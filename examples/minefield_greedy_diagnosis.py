@@ -170,6 +170,8 @@ def table(run: str | Path, c: Counter) -> str:
         closer = "steps with a move closer and no mine on its sonar ray"
         base = c["mine hits"] if key.startswith("mine hits:") else \
             c[f"{closer}: another move's Q above every such move"] if key.startswith(f"{closer}: outranked") else \
+            c[closer] - c[f"{closer}: another move's Q above every such move"] \
+            if key.startswith(f"{closer}: not outranked") else \
             c[key.split(":")[0]] if key.startswith("steps with a move closer") and ":" in key else \
             c["collisions"] if key.startswith("collisions:") else \
             c["time-outs"] if key.startswith("time-outs:") else c["vehicle-steps"]
