@@ -175,9 +175,10 @@ class FusionART(nn.Module):
       pass these parts, where one exists, and as without them otherwise. Fuzzy AND lets a
       node absorb states that differ on a part that carries little of ``|x|`` (a one-hot
       bearing is 1 of 11 units of a minefield state); such a node then answers for every
-      value of that part, and with the choice function's lean towards smaller templates it
-      outbids the nodes that hold the part. This reads those nodes only where no node
-      holding the part resembles the state. None of this is in the paper.
+      value of that part. Where its other dims hold the state, its choice is close to 1, and
+      it outbids every node that holds the part but misses the state elsewhere. This reads
+      such nodes only where no committed node that holds the part can answer. None of this
+      is in the paper.
     * ``value_readout`` [``"first"``]: the value :meth:`q_values` reads from the winner's
       complement-coded value template ``(w0, w1)``: ``"first"`` is ``w0`` (the lower end
       of the interval ``[w0, 1 - w1]`` the node has absorbed); ``"center"`` is its midpoint
