@@ -126,22 +126,22 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
                 c[f"steps with a move closer and no mine on its sonar ray, at distance {name}"] += int(band.sum())
                 c[f"steps with a move closer and no mine on its sonar ray, at distance {name}: went closer"] += \
                     int((band & went).sum())
-            q_closer = q.masked_fill(~safe_closer, -1.0).amax(-1)
-            beaten = offered & (top[..., 0] > q_closer)
+            q_closer, ci = q.masked_fill(~safe_closer, -1.0).max(-1, keepdim=True)  # the best such move
+            beaten = offered & (top[..., 0] > q_closer[..., 0])
             c["steps with a move closer and no mine on its sonar ray: another move's Q above every such move"] += \
                 int(beaten.sum())
             # what outranked it: a move never learned in this state (the uncommitted node's initial Q)
-            # or a learned value; and whether that move itself went closer (a mine on its ray)
+            # or a learned value
+            top_fresh = fresh.gather(-1, pick[..., None])[..., 0]
             c["steps with a move closer and no mine on its sonar ray: outranked by the uncommitted node"] += \
-                int((beaten & fresh.gather(-1, pick[..., None])[..., 0]).sum())
+                int((beaten & top_fresh).sum())
             c["steps with a move closer and no mine on its sonar ray: outranked by a learned node"] += \
-                int((beaten & ~fresh.gather(-1, pick[..., None])[..., 0]).sum())
+                int((beaten & ~top_fresh).sum())
             # the best such move's own value: below the reward it would get (U of the cell it reaches),
             # read from a node whose value interval spans more than a quarter of [0, 1]
-            ci = q.masked_fill(~safe_closer, -1.0).argmax(-1, keepdim=True)
             u = torch.where(d_next == 0, 1.0, 1.0 / (1.0 + d_next.float())).gather(-1, ci)[..., 0]
             c["steps with a move closer and no mine on its sonar ray: outranked, the best such move's Q below "
-              "its reward"] += int((beaten & (q.gather(-1, ci)[..., 0] < u - 1e-6)).sum())
+              "its reward"] += int((beaten & (q_closer[..., 0] < u - 1e-6)).sum())
             c["steps with a move closer and no mine on its sonar ray: outranked, the best such move's node's "
               "value interval wider than 0.25"] += int((beaten & ((hi - q).gather(-1, ci)[..., 0] > 0.25)).sum())
             node = J.reshape(mask.shape).gather(-1, ci)[..., 0].reshape(-1)  # the node read for that move

@@ -84,6 +84,12 @@ def _per_channel(name: str, value, n: int, low: float, high: float, open_low: bo
     return values
 
 
+def _weights_key(w: torch.Tensor, version: int | None = None) -> tuple:
+    """What a cache derived from weight tensor ``w`` is valid for: its storage, shape, device and
+    in-place version (``version`` instead of the current one, if given)."""
+    return w.data_ptr(), w._version if version is None else version, tuple(w.shape), w.device
+
+
 def _check_parts(parts, dim: int, name: str = "part_vigilance") -> tuple[tuple[tuple[int, ...], float], ...]:
     """``part_vigilance`` (or ``readout_prefer``) as ``((dims, ρ_p), ...)``, checked against the state channel's ``dim``."""
     if not isinstance(parts, (list, tuple)):
@@ -351,7 +357,7 @@ class FusionART(nn.Module):
         :meth:`learn` refreshes the rows it wrote and re-keys the cache.
         """
         w = getattr(self, f"weights_{k}")
-        key = (w.data_ptr(), w._version, tuple(w.shape), w.device)
+        key = _weights_key(w)
         hit = self._norm_cache.get(k)
         if hit is None or hit[0] != key:
             hit = (key, w.sum(-1))
@@ -359,11 +365,11 @@ class FusionART(nn.Module):
         return hit[1]
 
     def _part_weights(self) -> torch.Tensor:
-        """The state templates' part dims (:attr:`part_vigilance`, laid end to end) ``[G,
-        capacity, U]``, contiguous, cached like :meth:`_norms`; :meth:`learn` refreshes the
-        row it writes."""
+        """The state templates' part dims (those of :attr:`part_vigilance`, then of
+        :attr:`readout_prefer`, laid end to end) ``[G, capacity, U]``, contiguous, cached like
+        :meth:`_norms`; :meth:`learn` refreshes the row it writes."""
         w = getattr(self, f"weights_{self.state_channel}")
-        key = (w.data_ptr(), w._version, tuple(w.shape), w.device)
+        key = _weights_key(w)
         hit = self._part_w_cache
         if hit is None or hit[0] != key:
             hit = (key, w.index_select(-1, self._part_layout[0].to(w.device)))
@@ -550,8 +556,9 @@ class FusionART(nn.Module):
         self._overlap_cache = keep
 
     def _part_matches(self, x: torch.Tensor, rows: int, nets: torch.Tensor | None = None) -> list[torch.Tensor]:
-        """Per part of :attr:`part_vigilance`, then of :attr:`readout_prefer`, ``|x_p ∧ w_p| / |x_p|`` ``[G, (M,) rows]`` for
-        state inputs ``x`` ``[G, (M,) D]`` (1 where ``|x_p| = 0``).
+        """Per part of :attr:`part_vigilance`, then of :attr:`readout_prefer`,
+        ``|x_p ∧ w_p| / |x_p|`` ``[G, (M,) rows]`` for state inputs ``x`` ``[G, (M,) D]`` (1
+        where ``|x_p| = 0``).
 
         A step presents the same state up to three times before the weights change (to act, to
         read ``Q(s, a)`` for the TD target, to learn), so the matches of the last
@@ -581,9 +588,9 @@ class FusionART(nn.Module):
 
     def _part_matches_fresh(self, xv: torch.Tensor, rows: int, nets: torch.Tensor | None) -> list[torch.Tensor]:
         """:meth:`_part_matches` computed for queries ``xv`` ``[G, M, D]``: the parts' dims of
-        the templates are kept apart (:meth:`_part_weights`) and their ``min`` taken once; each part then sums its own
-        slice, in its own dim order, so every value is that of a separate ``min``-then-``sum``
-        over the part."""
+        the templates are kept apart (:meth:`_part_weights`) and their ``min`` taken once; each
+        part then sums its own slice, in its own dim order, so every value is that of a
+        separate ``min``-then-``sum`` over the part."""
         union, slices = self._part_layout
         union = union.to(xv.device)
         wp = _pick(self._part_weights(), nets, rows)  # [G, rows, U]
@@ -602,12 +609,10 @@ class FusionART(nn.Module):
             out.append(torch.where(norm > 0, ov / norm.clamp_min(1e-30), 1.0))
         return out
 
-    def _parts_pass(self, x: torch.Tensor, rows: int, nets: torch.Tensor | None = None) -> torch.Tensor:
-        """Whether each node passes every part test for ``x``: ``[G, (M,) rows]`` bool."""
-        return self._pass(self._part_matches(x, rows, nets)[:len(self.part_vigilance)], self.part_vigilance)
-
     @staticmethod
     def _pass(matches: list, parts) -> torch.Tensor:
+        """Whether each node passes every part's test, from the parts' ``matches`` ``[G, (M,) rows]``
+        and the ``(dims, ρ_p)`` ``parts``: ``[G, (M,) rows]`` bool."""
         ok = None
         for m, (_, rho) in zip(matches, parts):
             ok = (m >= rho) if ok is None else ok & (m >= rho)
@@ -680,15 +685,17 @@ class FusionART(nn.Module):
             raise ValueError(f"num_actions={num_actions} differs from the action channel's {wa.shape[-1]} dims")
         x = inputs[self.state_channel]
         # a node kept from answering is -inf on the smaller of the two terms; the sum is -inf all the same
-        if self.part_vigilance and x is not None:  # only nodes that could have learned x answer
-            base = base.masked_fill(~self._parts_pass(x, rows, nets), float("-inf"))
+        parts = self._part_matches(x, rows, nets) if (self.part_vigilance or self.readout_prefer) and x is not None \
+            else None  # per part of part_vigilance, then of readout_prefer
+        if self.part_vigilance and parts is not None:  # only nodes that could have learned x answer
+            base = base.masked_fill(~self._pass(parts[:len(self.part_vigilance)], self.part_vigilance), float("-inf"))
         term = scale * wa  # [G, N, A]
         if self.readout_action_vigilance:  # only nodes that could have learned the action answer for it
             term = term.masked_fill(wa < self.rho[action_channel], float("-inf"))
         Ta = base[..., None] + (term[:, None] if base.ndim == 3 else term)  # [G, (M,) N, A]
         J = Ta.argmax(-2)  # [G, (M,) A]
-        if self.readout_prefer and x is not None:  # a committed node that passes the preferred parts, if any
-            prefer = self._pass(self._part_matches(x, rows, nets)[len(self.part_vigilance):], self.readout_prefer)
+        if self.readout_prefer and parts is not None:  # a committed node that passes the preferred parts, if any
+            prefer = self._pass(parts[len(self.part_vigilance):], self.readout_prefer)
             prefer = prefer & self._valid_rows(rows, prefer.ndim, include_uncommitted=False, nets=nets)
             Tp = Ta.masked_fill(~prefer[..., None], float("-inf"))
             J = torch.where(Tp.amax(-2) > float("-inf"), Tp.argmax(-2), J)
@@ -889,11 +896,10 @@ class FusionART(nn.Module):
             else:
                 w.index_put_((nets, idx), upd)
                 norms.index_put_((nets, idx), upd.sum(-1))
-            key_before = (w.data_ptr(), version_before, tuple(w.shape), w.device)
-            self._norm_cache[k] = ((w.data_ptr(), w._version, tuple(w.shape), w.device), norms)
+            self._norm_cache[k] = (_weights_key(w), norms)
             if k == self.state_channel:
                 self._patch_overlaps(idx, upd, version_before, nets)
-                if self._part_w_cache is not None and self._part_w_cache[0] == key_before:
+                if self._part_w_cache is not None and self._part_w_cache[0] == _weights_key(w, version_before):
                     pw = self._part_w_cache[1]  # still current before this write: refresh the row written
                     row = upd.index_select(-1, self._part_layout[0].to(upd.device))
                     if nets is None:

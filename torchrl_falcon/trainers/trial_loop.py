@@ -162,9 +162,9 @@ class Trainer:
                 raise ValueError(f"trials={t.trials} is below the {completed} trials that {self.out} has already "
                                  f"completed; give trials >= {completed}")
             self._trim_metrics()
-            if self._extend:  # the finished shorter run's summary is kept beside the new one, not lost
-                self._keep_summary(t.trials)
-            if self._extend:  # the folder's config as a straight run of the new length would have saved it
+            if self._extend:
+                self._keep_summary(t.trials)  # the finished shorter run's summary is kept, not lost
+                # the folder's config as a straight run of the new length would have saved it
                 save_config(dataclasses.replace(self.cfg, trainer=dataclasses.replace(t, resume=None)),
                             self.out / "config.json")
             if completed >= t.trials:  # finished: nothing to train (no extra batch), the summary is rewritten
