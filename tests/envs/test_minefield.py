@@ -42,7 +42,8 @@ def test_check_env_specs(B, K, reward_scheme, preset):
 
 @pytest.mark.parametrize("options", [dict(move_order="sequential"), dict(move_order="turns"), dict(swap_collision=True),
                                      dict(target_range=True), dict(initial_heading="target"),
-                                     dict(bearing_rule="octant"), dict(vehicle_sonar="vehicles_or_boundary")])
+                                     dict(bearing_rule="octant"), dict(vehicle_sonar="vehicles_or_boundary"),
+                                     dict(lookahead=True), dict(lookahead=True, move_order="turns")])
 def test_check_env_specs_options(options):
     env = MinefieldEnv(num_agents=4, batch_size=[8], seed=0, **options)
     check_env_specs(env, break_when_any_done="both")
@@ -190,6 +191,21 @@ def test_ended_vehicles_are_removed():
     assert td["agents", "outcome"][0, :, 0].tolist() == [COLLISION, COLLISION, 0]
     assert td["agents", "done"][0, :2].all() and td["agents", "reward"][0, :2].eq(0).all()
     assert td["agents", "steps"][0, :, 0].tolist() == [1, 1, 2]
+
+
+def test_lookahead_aid_marks_mine_and_target_moves():
+    assert ("agents", "lookahead") not in MinefieldEnv().reset().keys(True)  # off by default
+    env = MinefieldEnv(num_agents=2, size=7, num_mines=1, lookahead=True)
+    # vehicle 0 at (3, 3) facing north: a mine ahead at (2, 3), the target to its right at (3, 4);
+    # vehicle 1 in the corner (0, 0) facing north: ahead, half left and left leave the field.
+    td = layout(env, [[2, 3]], target=[3, 4], positions=[[3, 3], [0, 0]], headings=[N, N])
+    look = td["agents", "lookahead"][0]
+    nan = float("nan")
+    expected = torch.tensor([[nan, nan, 0.0, nan, 1.0], [nan, nan, nan, nan, nan]])
+    assert torch.equal(look.isnan(), expected.isnan()) and torch.equal(look.nan_to_num(-1), expected.nan_to_num(-1))
+    assert td["agents", "observation"].shape == (1, 2, 18)  # the aid is not part of the state
+    with pytest.raises(ValueError, match="lookahead=1 must be a bool"):
+        MinefieldEnv(lookahead=1)
 
 
 def test_sequential_and_swap_collisions():

@@ -406,3 +406,23 @@ def test_part_vigilance_names_env_parts():
         TDFalconPolicy.for_env(env, "lab", readout_prefer=(("radar", 1.0),))
     with pytest.raises(ValueError, match="readout_prefer"):
         TDFalconPolicy.for_env(env, "lab", readout_prefer=(("target_bearing", 2.0),))
+
+
+def test_lookahead_values_replace_q_when_acting_only():
+    """The env's lookahead aid (NaN: no say) overrides the predicted Q in forward; learning ignores it."""
+    from tensordict import TensorDict
+
+    policy = TDFalconPolicy(18, A, 2, "lab", seed=0)  # empty: every Q reads initial_q = 0.5
+    nan = float("nan")
+    look = torch.tensor([[[nan, nan, nan, 1.0, nan], [0.0, nan, 0.0, 0.0, 0.0]]])
+    td = TensorDict({("agents", "observation"): rand_obs(1, 2), ("agents", "lookahead"): look}, [1])
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        out = policy(td.clone())
+    assert out["agents", "action"].tolist() == [[3, 1]]  # onto the target; the one move not onto a mine
+    torch.testing.assert_close(out["agents", "action_value"][0, 1], torch.tensor([0.0, 0.5, 0.0, 0.0, 0.0]))
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        plain = policy(td.exclude(("agents", "lookahead")))
+    assert torch.equal(plain["agents", "action_value"], torch.full((1, 2, A), 0.5))
+    with pytest.raises(ValueError, match="lookahead"):
+        policy(TensorDict({("agents", "observation"): rand_obs(1, 2),
+                           ("agents", "lookahead"): torch.zeros(1, 2, A - 1)}, [1]))

@@ -269,3 +269,20 @@ def test_bp_learns_on_a_tiny_field(tmp_path):
     random = _success(tmp_path, "random", 100, field)
     learned = _success(tmp_path, "bp", 400, field, "learner.architecture=state", "learner.output=linear")
     assert learned > random + 0.1, (learned, random)
+
+
+def test_lookahead_aid_steers_the_acting_policy_not_the_value_network():
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    env = MinefieldEnv(num_agents=2, size=8, num_mines=8, batch_size=[3], seed=0, lookahead=True)
+    learner = QLearner(env, RPROPConfig(), seed=0)
+    td = env.reset()
+    look = torch.full((3, 2, 5), float("nan"))
+    look[..., 4] = 1.0  # pretend every right turn reaches the target
+    td["agents", "lookahead"] = look
+    td["agents", "action_mask"] = torch.ones(3, 2, 5, dtype=torch.bool)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        acted = learner.policy(td.clone())
+    assert (acted["agents", "action"] == 4).all() and (acted["agents", "action_value"][..., 4] == 1.0).all()
+    valued = learner.value_network(td.clone())  # what DQNLoss reads: the network's own Q
+    assert not (valued["agents", "action_value"][..., 4] == 1.0).any()

@@ -242,3 +242,14 @@ def test_cli_train_plot_and_errors(tmp_path):
     assert out.returncode == 2 and "unknown option 'trialz'" in out.stderr
     out = subprocess.run(run + ["train", "--help"], capture_output=True, text=True)
     assert "env.num_mines" in out.stdout and "learner.rho" in out.stdout and "trainer.checkpoint_every" in out.stdout
+
+
+def test_lookahead_aid_runs_for_the_learners_that_apply_it(tmp_path):
+    for learner in sorted(LEARNERS):
+        cfg = tiny(tmp_path, f"learner={learner}", "env.lookahead=true", name=learner)
+        if LEARNERS[learner].cls.supports_lookahead:
+            assert Trainer(cfg).train()["trials"] == 6
+        else:
+            with pytest.raises(ValueError, match=f"env.lookahead=true is an aid that learner='{learner}'"):
+                Trainer(cfg).train()
+    assert {k for k, v in LEARNERS.items() if v.cls.supports_lookahead} >= {"td_falcon", "bp", "rprop"}

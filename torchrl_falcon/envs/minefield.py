@@ -6,7 +6,7 @@ from typing import Literal
 import numpy as np
 import torch
 from tensordict import TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from ._base import BatchedGridEnv
@@ -112,6 +112,15 @@ class MinefieldEnv(BatchedGridEnv):
     * ``vehicle_sonar`` [``"vehicles"``], ``target_range`` [False] as above.
     * ``min_start_distance`` [1]: the smallest Chebyshev distance from a vehicle's
       start to the target; layouts are redrawn until it holds.
+    * ``lookahead`` [False]: a **domain-knowledge aid** the paper does not describe, the
+      one-step lookahead of the public reimplementation of this paper and of the authors'
+      lab code (``docs/FALCON_NOTES.md``). With it the env also emits
+      ``("agents", "lookahead")`` ``[B, K, 5]``: for each action the Q value that the aid
+      injects when acting, 0.0 for a move onto a mine, 1.0 for a move onto the target,
+      NaN where it says nothing (a free cell, or a move off the field). A policy that
+      supports it (``TDFalconPolicy``, the BP/RPROP learners' acting policy) acts on
+      these values in place of its own; learning never reads them. Never use it for a
+      headline result.
 
     A move that would leave the field is blocked: the vehicle turns but stays in its
     cell. ``action_mask`` marks those moves so that a masked policy never makes them.
@@ -153,6 +162,7 @@ class MinefieldEnv(BatchedGridEnv):
         vehicle_sonar: Literal["vehicles", "vehicles_or_boundary"] = "vehicles",
         target_range: bool = False,
         min_start_distance: int = 1,
+        lookahead: bool = False,
         batch_size: int | tuple[int] | list[int] | torch.Size = (1,),
         device: str | torch.device | None = "cpu",
         seed: int | None = None,
@@ -185,7 +195,8 @@ class MinefieldEnv(BatchedGridEnv):
                             ("vehicle_sonar", vehicle_sonar)):
             if value not in _OPTIONS[name]:
                 raise ValueError(f"{name}={value!r} is not valid; expected one of {_OPTIONS[name]}")
-        for name, value in (("swap_collision", swap_collision), ("target_range", target_range)):
+        for name, value in (("swap_collision", swap_collision), ("target_range", target_range),
+                            ("lookahead", lookahead)):
             if not isinstance(value, bool):
                 raise ValueError(f"{name}={value!r} must be a bool")
         batch_size = torch.Size([batch_size] if isinstance(batch_size, int) else batch_size)
@@ -196,6 +207,7 @@ class MinefieldEnv(BatchedGridEnv):
         self.reward_scheme, self.initial_heading, self.move_order = reward_scheme, initial_heading, move_order
         self.swap_collision, self.bearing_rule, self.vehicle_sonar = swap_collision, bearing_rule, vehicle_sonar
         self.target_range, self.min_start_distance = target_range, min_start_distance
+        self.lookahead = lookahead
         self.agent_names = [f"vehicle_{i}" for i in range(num_agents)]
         self.group_map = {"agents": self.agent_names}
         self.observation_dim = 18 + int(target_range)
@@ -229,6 +241,8 @@ class MinefieldEnv(BatchedGridEnv):
                      vehicle_sonar=unit(K, 5), target_bearing=unit(K, 8))
         if self.target_range:
             parts["target_range"] = unit(K, 1)
+        if self.lookahead:  # NaN where the aid says nothing
+            parts["lookahead"] = Unbounded(shape=(K, NUM_ACTIONS), dtype=torch.float32, device=dev)
         agents = Composite(
             **parts, action_mask=flag(K, NUM_ACTIONS), mask=flag(K), success=flag(K, 1),
             outcome=Categorical(len(OUTCOMES), shape=(K, 1), dtype=torch.int64, device=dev),
@@ -483,8 +497,9 @@ class MinefieldEnv(BatchedGridEnv):
         terminated = ((outcome != ACTIVE) & (outcome != TIMEOUT))[..., None]
         truncated = (outcome == TIMEOUT)[..., None]
         done = terminated | truncated
+        extra = {"lookahead": self._lookahead(ids, dest)} if self.lookahead else {}
         agents = dict(
-            observation=torch.cat(list(parts.values()), -1), **parts, action_mask=action_mask,
+            observation=torch.cat(list(parts.values()), -1), **parts, action_mask=action_mask, **extra,
             # clones: these would otherwise be views of state buffers that change in place.
             mask=self._turn_mask(active, ids) if self.move_order == "turns" else active,
             success=(outcome == SUCCESS)[..., None], outcome=outcome[..., None].clone(),
@@ -496,6 +511,17 @@ class MinefieldEnv(BatchedGridEnv):
         root = dict(step_count=self._t[ids][:, None].clone(), done=all_done,
                     terminated=all_done & ~root_trunc, truncated=root_trunc)
         return agents, root
+
+    def _lookahead(self, ids, dest: torch.Tensor) -> torch.Tensor:
+        """The aid's injected Q per action ``[n, K, 5]``: 0 onto a mine, 1 onto the target, else NaN."""
+        S = self.size
+        inside = ((dest >= 0) & (dest < S)).all(-1)
+        d = dest.clamp(0, S - 1)
+        cell = (d[..., 0] * S + d[..., 1]).flatten(1)
+        mine = self._mines[ids].flatten(1).gather(1, cell).view(inside.shape) & inside
+        target = (dest == self._target[ids][:, None, None]).all(-1)
+        out = torch.full(inside.shape, float("nan"), device=dest.device)
+        return out.masked_fill(mine, 0.0).masked_fill(target, 1.0)
 
     def _vehicle_sonar(self, pos: torch.Tensor, rays: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
         K = self.num_agents

@@ -13,6 +13,7 @@ from .encoding import ComplementCoder, minefield_complement_dims
 from .exploration import allowed_actions, decay_epsilon_, greedy_random_ties, is_exploring
 from .exploration import explore as explore_action
 from .fusion_art import FusionART
+from .lookahead import apply_lookahead
 from .td_falcon_config import TDFalconConfig, make_config
 
 
@@ -76,7 +77,10 @@ class TDFalconPolicy(TensorDictModuleBase):
     ``(group, "action_value")`` and picks ``(group, "action")`` ε-greedily: with
     probability ε a uniformly random allowed action, otherwise an allowed action of
     highest Q with ties broken at random (so the greedy action is taken with probability
-    ``1 - ε + ε/|A|``, as in the lab code). Masked actions are never chosen. Under
+    ``1 - ε + ε/|A|``, as in the lab code). Masked actions are never chosen. Where the
+    input holds ``(group, "lookahead")`` ``[B, K, A]`` (an env's domain-knowledge aid,
+    ``MinefieldEnv(lookahead=True)``), its non-NaN entries replace the predicted Q before
+    the choice. Under
     ``set_exploration_type(DETERMINISTIC | MODE | MEAN)`` it acts greedily.
     TorchRL's ``EGreedyModule`` is not used: it holds a single ε annealed per frame by
     ``step()``, while here each of the ``G`` networks decays its own ε at the end of each
@@ -313,6 +317,9 @@ class TDFalconPolicy(TensorDictModuleBase):
             upper = None if upper is None else torch.zeros_like(full).index_copy(0, nets, upper)
         mask = tensordict.get((g, "action_mask"), None)
         mask = None if mask is None else self._flat(mask, (g, "action_mask"), 1).bool()
+        look = tensordict.get((g, "lookahead"), None)  # the env's aid (MinefieldEnv(lookahead=True))
+        if look is not None:
+            q = apply_lookahead(q, self._flat(look, (g, "lookahead"), 1))
         action = self.select(q if nets is None else q.nan_to_num(0.0), mask, is_exploring(), upper=upper)
         tensordict.set((g, "action_value"), q.reshape(*lead, self.num_actions))
         tensordict.set((g, "action"), action.reshape(lead))

@@ -51,6 +51,7 @@ class MinefieldConfig:
     vehicle_sonar: str = "vehicles"
     target_range: bool = False
     min_start_distance: int = 1
+    lookahead: bool = False
 
 
 @dataclass

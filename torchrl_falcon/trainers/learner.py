@@ -34,6 +34,9 @@ class Learner:
 
     #: collector steps per batch (1 = online learning, one env step per update).
     steps_per_batch: int = 1
+    #: whether the acting policy applies an env's ``(group, "lookahead")`` aid values
+    #: (``MinefieldEnv(lookahead=True)``); the trainer refuses the aid for a learner without it.
+    supports_lookahead: bool = False
 
     def __init__(self, env: EnvBase, config, seed: int):
         self.env, self.config, self.seed = env, config, seed

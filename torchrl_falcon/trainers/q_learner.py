@@ -61,6 +61,7 @@ from torchrl.envs import EnvBase
 from torchrl.objectives import DQNLoss, HardUpdate, ValueEstimators
 
 from ..modules.exploration import TrialEpsilonGreedy
+from ..modules.lookahead import LookaheadOverride
 from ..modules.q_network import ARCHITECTURES, OUTPUTS, QNetwork, q_value_network
 from .learner import Learner
 
@@ -205,9 +206,10 @@ def step_rows(optimizer: torch.optim.Optimizer, rows: torch.Tensor) -> None:
 class QLearner(Learner):
     """Q-learning agents with MLP value networks (one per agent per field), BP or RPROP.
 
-    The policy is ``TensorDictSequential(value_network, TrialEpsilonGreedy)``: the
-    Q-network and ``QValueModule`` pick the greedy allowed action, then ε-greedy explores
-    as TD-FALCON does. :meth:`update` learns from a collector batch ``[B]`` or ``[B, T]``
+    The policy is the value network then ``TrialEpsilonGreedy``: the Q-network and
+    ``QValueModule`` pick the greedy allowed action (on the env's lookahead values where it
+    emits them, :class:`~torchrl_falcon.modules.lookahead.LookaheadOverride`), then ε-greedy
+    explores as TD-FALCON does. :meth:`update` learns from a collector batch ``[B]`` or ``[B, T]``
     step by step (see the module docstring for targets, batching and the optimizers) and
     decays ε for the fields whose trial ended.
 
@@ -228,6 +230,7 @@ class QLearner(Learner):
     """
 
     steps_per_batch = 1
+    supports_lookahead = True
 
     def __init__(self, env: EnvBase, config: BPConfig, seed: int):
         super().__init__(env, config, seed)
@@ -242,7 +245,10 @@ class QLearner(Learner):
         self.value_network = q_value_network(self.qnet, g)
         self.explorer = TrialEpsilonGreedy(A, B * K, epsilon=config.epsilon, epsilon_decay=config.epsilon_decay,
                                            epsilon_min=config.epsilon_min, group=g, seed=seed, device=env.device)
-        self._policy = TensorDictSequential(self.value_network, self.explorer)
+        # the acting policy: the value network with the env's lookahead aid (a no-op without
+        # its key) before the greedy choice; DQNLoss reads the value network alone.
+        self._policy = TensorDictSequential(self.value_network[0], LookaheadOverride(g), self.value_network[1],
+                                            self.explorer)
 
         self.loss = DQNLoss(self.value_network, loss_function="l2", delay_value=config.target_network,
                             action_space="categorical", reduction="none")

@@ -106,6 +106,7 @@ class TDFalconLearner:
     """
 
     steps_per_batch = 1
+    supports_lookahead = True
 
     def __init__(self, env: EnvBase, config: TDFalconLearnerConfig, seed: int):
         self.env, self.config, self.seed = env, config, seed
