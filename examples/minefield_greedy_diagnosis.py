@@ -33,6 +33,7 @@ from pathlib import Path
 import torch
 
 from torchrl_falcon.envs.minefield import OUTCOMES
+from torchrl_falcon.modules.lookahead import apply_lookahead
 
 
 def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
@@ -61,6 +62,8 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
             running = (td["agents", "outcome"][..., 0] == OUTCOMES.index("active")) & (ended < trials)[:, None]
             q, hi, J = policy.q_values(obs.reshape(-1, obs.shape[-1]), upper=True, winners=True)
             q, hi = q.reshape(mask.shape), hi.reshape(mask.shape)  # each winner's value interval [q, hi]
+            look = td.get(("agents", "lookahead"), None)  # env.lookahead=true: act as the policy does
+            q = apply_lookahead(q, look)
             # which node answered each action: the uncommitted one, or a node of another action
             fresh = (J >= policy.net.num_committed[:, None]).reshape(mask.shape)
             other = policy.net.lacks_action(J).reshape(mask.shape)
@@ -91,6 +94,9 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
             c["mine hits: a safe allowed move existed"] += int((hit & safe).sum())
             c["mine hits: in a tie"] += int((hit & tie).sum())
             c["mine hits: with every allowed Q 0"] += int((hit & zero).sum())
+            if look is not None:
+                c["mine hits: the lookahead aid had marked the move (injected Q 0)"] += \
+                    int((hit & (look.gather(-1, pick[..., None])[..., 0] == 0)).sum())
             c["mine hits: the move's Q read from the uncommitted node"] += \
                 int((hit & fresh.gather(-1, pick[..., None])[..., 0]).sum())
             c["mine hits: the move's Q read from a node of another action"] += \
