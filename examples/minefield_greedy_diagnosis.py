@@ -126,9 +126,9 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
             c["steps with a move closer and no mine on its sonar ray"] += int(offered.sum())
             c["steps with a move closer and no mine on its sonar ray: the greedy move went closer"] += \
                 int((offered & went).sum())
-            for lo, hi in ((1, 2), (3, 5), (6, 10 ** 6)):
-                band = offered & (d_now >= lo) & (d_now <= hi)
-                name = f"{lo}-{hi}" if hi < 10 ** 6 else f"{lo}+"
+            for near, far in ((1, 2), (3, 5), (6, 10 ** 6)):  # (not lo/hi: hi is the value intervals' top)
+                band = offered & (d_now >= near) & (d_now <= far)
+                name = f"{near}-{far}" if far < 10 ** 6 else f"{near}+"
                 c[f"steps with a move closer and no mine on its sonar ray, at distance {name}"] += int(band.sum())
                 c[f"steps with a move closer and no mine on its sonar ray, at distance {name}: went closer"] += \
                     int((band & went).sum())

@@ -100,3 +100,10 @@ def test_minefield_diagnosis_counts_partition(tmp_path):
         if key.startswith(f"{closer}: outranked"):
             assert value <= beaten, key
     assert c["mine hits"] + c["collisions"] + c["time-outs"] + c["successes"] <= c["trials"] * 2
+    # a value channel that stores Q (value_learning=replace) keeps point templates: no interval is wider than 0
+    run = tmp_path / "replace"
+    run_one(["learner.params=lab", "learner.value_learning=replace", "agents=2", "trials=20", "seeds=2",
+             "window=10", "progress=false", "logging.figures=false", f"out={run}"], verbose=False)
+    c = diag.diagnose(run, 5)
+    assert c[f"{closer}: another move's Q above every such move"] > 0
+    assert c[f"{closer}: outranked, the best such move's node's value interval wider than 0.25"] == 0
