@@ -40,12 +40,13 @@ def random_state(G: int, gen: torch.Generator) -> torch.Tensor:
     return torch.cat((s, 1 - s, b), -1)
 
 
-def filled_net(G: int, N: int, device: str, compile: bool = False) -> FusionART:
+def filled_net(G: int, N: int, device: str, compile: bool = False, params: dict = PARAMS, **switches) -> FusionART:
+    """G networks of N random committed nodes (FusionART ``params`` and ``switches``)."""
     gen = torch.Generator().manual_seed(0)
     # capped at N with on_full="skip": learn still runs the whole search, but the node count
     # stays N while timing (random inputs would otherwise add a node almost every step).
-    net = FusionART(DIMS, **PARAMS, num_networks=G, initial_capacity=N + 1, max_nodes=N, on_full="skip",
-                    device=device, compile=compile)
+    net = FusionART(DIMS, **params, **switches, num_networks=G, initial_capacity=N + 1, max_nodes=N,
+                    on_full="skip", device=device, compile=compile)
     lo, hi = torch.rand(G, N, 10, generator=gen).sort(-1).values, torch.rand(G, N, 10, generator=gen)
     lo, hi = torch.minimum(lo, hi), torch.maximum(lo, hi)
     bearing = torch.nn.functional.one_hot(torch.randint(0, 8, (G, N), generator=gen), 8).float()
@@ -68,8 +69,8 @@ def timeit(fn, min_time: float = 0.5, min_reps: int = 3) -> float:
     return (time.perf_counter() - t0) / reps
 
 
-def bench_ours(G: int, N: int, device: str, compile: bool = False) -> tuple[float, float]:
-    net = filled_net(G, N, device, compile)
+def agent_step(net: FusionART, G: int, device: str):
+    """One agent-step of ``net``'s G networks: Q for every action, then one learn (8 states in turn)."""
     gen = torch.Generator().manual_seed(1)
     xs = [random_state(G, gen).to(device) for _ in range(8)]
     acts = torch.nn.functional.one_hot(torch.randint(0, A, (G,), generator=gen), A).float().to(device)
@@ -84,7 +85,12 @@ def bench_ours(G: int, N: int, device: str, compile: bool = False) -> tuple[floa
         if device == "cuda":
             torch.cuda.synchronize()
 
-    t = timeit(step)
+    return step
+
+
+def bench_ours(G: int, N: int, device: str, compile: bool = False) -> tuple[float, float]:
+    net = filled_net(G, N, device, compile)
+    t = timeit(agent_step(net, G, device))
     rows = int(net.num_committed.max()) + 1
     ws = [w[:, :rows] for w in net.weights]
 

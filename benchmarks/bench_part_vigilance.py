@@ -12,7 +12,8 @@ the node count held fixed, against the plain lab-style FusionART:
 One agent-step is ``FusionART.q_values`` for one state (all actions) plus one
 ``FusionART.learn``, for G networks at once (G = 10: one vehicle × 10 seeds; G = 40: four
 vehicles × 10 seeds), on N committed nodes inserted directly (random templates, capped at N
-so that timing does not grow them), divided by G. The states rotate over 8 inputs, so the
+so that timing does not grow them), divided by G, the best of 3 timings. The states rotate
+over 8 inputs, so the
 part-match cache of the last 3 queries mostly misses, as in training where the state
 changes every step. The templates are random boxes, not a trained network's: the resonance
 search may scan more (or fewer) candidates than in training, so the table is the cost of
@@ -29,13 +30,11 @@ import os
 import torch
 
 from _machine import cpu_name  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
-from bench_falcon import A, DIMS, random_state, timeit  # noqa: E402
-
-from torchrl_falcon.modules import FusionART
+from bench_falcon import agent_step, filled_net, timeit  # noqa: E402
 
 LAB = dict(alpha=0.1, beta=1.0, gamma=(0.5, 0.5, 0.0), rho=(0.2, 0.2, 0.5), match_tracking=True,
            overwrite_on_state_match=True, uncommitted_value=0.0)
-# the state layout of random_state: 10 sonar values (5 mine, 5 vehicle), their complements, 8 bearing dims
+# the state layout of bench_falcon.random_state: 10 sonar values (5 mine, 5 vehicle), their complements, 8 bearing dims
 RAYS = [((i, 10 + i), 0.6) for i in range(5)]
 BEARING = [(tuple(range(20, 28)), 1.0)]
 CASES = {
@@ -46,37 +45,10 @@ CASES = {
 }
 
 
-def filled(G: int, N: int, **switches) -> FusionART:
-    gen = torch.Generator().manual_seed(0)
-    net = FusionART(DIMS, **LAB, **switches, num_networks=G, initial_capacity=N + 1, max_nodes=N, on_full="skip")
-    lo, hi = torch.rand(G, N, 10, generator=gen), torch.rand(G, N, 10, generator=gen)
-    lo, hi = torch.minimum(lo, hi), torch.maximum(lo, hi)
-    bearing = torch.nn.functional.one_hot(torch.randint(0, 8, (G, N), generator=gen), 8).float()
-    q = torch.rand(G, N, 1, generator=gen)
-    rows = [torch.cat((lo, 1 - hi, bearing), -1),
-            torch.nn.functional.one_hot(torch.randint(0, A, (G, N), generator=gen), A).float(),
-            torch.cat((q, 1 - q), -1)]
-    for w, r in zip(net.weights, rows):
-        w[:, :N] = r
-    net.num_committed.fill_(N)
-    return net
-
-
-def agent_step_us(G: int, N: int, **switches) -> float:
-    net = filled(G, N, **switches)
-    gen = torch.Generator().manual_seed(1)
-    xs = [random_state(G, gen) for _ in range(8)]
-    acts = torch.nn.functional.one_hot(torch.randint(0, A, (G,), generator=gen), A).float()
-    i = [0]
-
-    def step():
-        x = xs[i[0] % len(xs)]
-        i[0] += 1
-        q = net.q_values([x, None, None])
-        qa = q.gather(1, acts.argmax(-1, keepdim=True))
-        net.learn([x, acts, torch.cat((qa, 1 - qa), -1)])
-
-    return timeit(step) / G * 1e6
+def agent_step_us(G: int, N: int, repeats: int = 3, **switches) -> float:
+    """The best of ``repeats`` timings (a shared machine's noise only adds time)."""
+    step = agent_step(filled_net(G, N, "cpu", params=LAB, **switches), G, "cpu")
+    return min(timeit(step) for _ in range(repeats)) / G * 1e6
 
 
 def main() -> None:
