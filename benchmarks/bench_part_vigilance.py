@@ -13,9 +13,8 @@ One agent-step is ``FusionART.q_values`` for one state (all actions) plus one
 ``FusionART.learn``, for G networks at once (G = 10: one vehicle × 10 seeds; G = 40: four
 vehicles × 10 seeds), on N committed nodes inserted directly (random templates, capped at N
 so that timing does not grow them), divided by G, the best of 3 timings. The states rotate
-over 8 inputs, so the
-part-match cache of the last 3 queries mostly misses, as in training where the state
-changes every step. The templates are random boxes, not a trained network's: the resonance
+over 8 inputs, so the part-match cache of the last 3 queries mostly misses, as in training
+where the state changes every step. The templates are random boxes, not a trained network's: the resonance
 search may scan more (or fewer) candidates than in training, so the table is the cost of
 the mechanics at a given node count, not a training throughput (a training run's wall time
 also grows with the node count, which these switches raise: see the minefield README).
