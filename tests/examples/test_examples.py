@@ -107,3 +107,10 @@ def test_minefield_diagnosis_counts_partition(tmp_path):
     c = diag.diagnose(run, 5)
     assert c[f"{closer}: another move's Q above every such move"] > 0
     assert c[f"{closer}: outranked, the best such move's node's value interval wider than 0.25"] == 0
+    # with the lookahead aid the diagnosis acts on it as the policy does, and counts the marked mine hits
+    run = tmp_path / "lookahead"
+    run_one(["learner.params=lab", "env.lookahead=true", "agents=2", "trials=20", "seeds=2", "window=10",
+             "progress=false", "logging.figures=false", f"out={run}"], verbose=False)
+    c = diag.diagnose(run, 5)
+    marked = c["mine hits: the lookahead aid had marked the move (injected Q 0)"]
+    assert "mine hits: the lookahead aid had marked the move (injected Q 0)" in c and 0 <= marked <= c["mine hits"]
