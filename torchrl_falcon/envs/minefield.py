@@ -492,12 +492,12 @@ class MinefieldEnv(BatchedGridEnv):
         if self.target_range:
             parts["target_range"] = 1.0 / (1.0 + chebyshev(pos, target[:, None]).float()[..., None])
         dest = pos[:, :, None] + self._dirs[rays]
-        action_mask = ((dest >= 0) & (dest < S)).all(-1)
-        action_mask = action_mask | ~action_mask.any(-1, keepdim=True)
+        inside = ((dest >= 0) & (dest < S)).all(-1)  # [n, K, 5]: the moves that stay on the field
+        action_mask = inside | ~inside.any(-1, keepdim=True)
         terminated = ((outcome != ACTIVE) & (outcome != TIMEOUT))[..., None]
         truncated = (outcome == TIMEOUT)[..., None]
         done = terminated | truncated
-        extra = {"lookahead": self._lookahead(ids, dest)} if self.lookahead else {}
+        extra = {"lookahead": self._lookahead(ids, dest, inside)} if self.lookahead else {}
         agents = dict(
             observation=torch.cat(list(parts.values()), -1), **parts, action_mask=action_mask, **extra,
             # clones: these would otherwise be views of state buffers that change in place.
@@ -512,10 +512,10 @@ class MinefieldEnv(BatchedGridEnv):
                     terminated=all_done & ~root_trunc, truncated=root_trunc)
         return agents, root
 
-    def _lookahead(self, ids, dest: torch.Tensor) -> torch.Tensor:
-        """The aid's injected Q per action ``[n, K, 5]``: 0 onto a mine, 1 onto the target, else NaN."""
+    def _lookahead(self, ids, dest: torch.Tensor, inside: torch.Tensor) -> torch.Tensor:
+        """The aid's injected Q per action ``[n, K, 5]`` for the moves to ``dest`` (``inside``: on the
+        field): 0 onto a mine, 1 onto the target, else NaN."""
         S = self.size
-        inside = ((dest >= 0) & (dest < S)).all(-1)
         d = dest.clamp(0, S - 1)
         cell = (d[..., 0] * S + d[..., 1]).flatten(1)
         mine = self._mines[ids].flatten(1).gather(1, cell).view(inside.shape) & inside

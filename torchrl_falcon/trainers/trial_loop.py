@@ -116,11 +116,11 @@ class Trainer:
             torch.set_num_threads(t.threads)
         torch.manual_seed(t.seed)
         entry = ENVS[cfg.env]
-        self.env = entry.make(cfg.env_options, batch_size=t.seeds, seed=t.seed, device=t.device)
         if getattr(cfg.env_options, "lookahead", False) and not LEARNERS[cfg.learner].cls.supports_lookahead:
             raise ValueError(f"env.lookahead=true is an aid that learner={cfg.learner!r} does not apply; use a learner "
                              f"whose policy does ({sorted(k for k, v in LEARNERS.items() if v.cls.supports_lookahead)}) "
                              f"or env.lookahead=false")
+        self.env = entry.make(cfg.env_options, batch_size=t.seeds, seed=t.seed, device=t.device)
         self.learner = LEARNERS[cfg.learner].cls(self.env, cfg.learner_options, t.seed + 1)
         self.recorder = TrialRecorder(t.seeds, t.trials, t.window, entry.summarize, entry.group)
         self.progress = _Progress()
