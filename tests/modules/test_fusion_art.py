@@ -178,6 +178,44 @@ def test_part_vigilance_reads_the_best_node_that_passes_the_parts():
             FusionART((4, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), 0.5, part_vigilance=bad)
 
 
+def test_readout_part_fallback_reads_the_ordinary_winner_where_no_node_passes_the_parts():
+    """Where the part-tested readout reads the uncommitted node, the fallback reads the node
+    the readout without parts would (a node of the action under readout_action_vigilance);
+    where a node passes the parts it changes nothing, and learning is unchanged."""
+    a0 = T([[1.0, 0.0]])
+    parts = (((0, 2), 0.9),)
+
+    def make(**kw):
+        net = FusionART((4, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), (0.5, 0.5, 0.0), uncommitted_value=0.0,
+                        part_vigilance=parts, **kw)
+        net.learn([cc(1.0, 0.0), a0, T([[0.8, 0.2]])])
+        net.learn([cc(0.0, 1.0), a0, T([[0.2, 0.8]])])
+        return net
+
+    strict, fall, fall_rav = make(), make(readout_part_fallback=True), \
+        make(readout_part_fallback=True, readout_action_vigilance=True)
+    assert all(torch.equal(a, b) for a, b in zip(strict.weights, fall.weights))  # learning is unchanged
+    x = cc(0.05, 0.0)  # node 1 passes the part: the fallback changes nothing
+    torch.testing.assert_close(fall.q_values([x, None, None]), strict.q_values([x, None, None]))
+    y = cc(0.5, 0.0)  # no node passes the part: the strict readout reads 0 for both actions
+    assert strict.action_winners([y, None, None]).tolist() == [[2, 2]]
+    assert strict.q_values([y, None, None])[0].tolist() == [0.0, 0.0]
+    for net, rav in ((fall, False), (fall_rav, True)):  # the winners of the readout without parts
+        plain = FusionART((4, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), (0.5, 0.5, 0.0), uncommitted_value=0.0,
+                          readout_action_vigilance=rav)
+        plain.load_state_dict(net.state_dict())
+        assert net.action_winners([y, None, None]).tolist() == plain.action_winners([y, None, None]).tolist()
+    assert fall.action_winners([y, None, None]).tolist() == [[0, 2]]  # action 0: node 0 wins the plain choice
+    assert fall.q_values([y, None, None])[0].tolist() == pytest.approx([0.8, 0.0])
+    both = fall_rav.q_values([torch.stack((x, y), 1), None, None])  # [G, M, D] as [G, D] one by one
+    torch.testing.assert_close(both[:, 1], fall_rav.q_values([y, None, None]))
+    torch.testing.assert_close(both[:, 0], fall_rav.q_values([x, None, None]))
+    with pytest.raises(ValueError, match="readout_part_fallback"):
+        FusionART((4, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), 0.5, readout_part_fallback=True)
+    with pytest.raises(ValueError, match="readout_part_fallback"):
+        FusionART((4, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), 0.5, part_vigilance=parts, readout_part_fallback=1)
+
+
 def test_readout_prefer_reads_a_committed_node_that_holds_the_part():
     """Node 0 absorbed two bearings (its bearing dims are 0) and has the highest choice; node 1
     holds the query's bearing. readout_prefer reads node 1; where no committed node holds the

@@ -324,7 +324,7 @@ def test_state_dict_carries_the_exploration_generator():
 
 
 @pytest.mark.parametrize("schedule", ["fixed", "visits", "readout_vigilance", "part_vigilance",
-                                      "readout_action_vigilance", "readout_prefer"])
+                                      "readout_action_vigilance", "readout_prefer", "readout_part_fallback"])
 @pytest.mark.parametrize("env_name", ["minefield", "pursuit"])
 def test_reading_only_the_active_agents_changes_no_active_agent(env_name, schedule):
     """Under ``move_order="turns"`` the policy reads and learns only the networks of the agent
@@ -348,7 +348,10 @@ def test_reading_only_the_active_agents_changes_no_active_agent(env_name, schedu
                                                          0.9),)),
                  "readout_action_vigilance": dict(readout_action_vigilance=True),
                  "readout_prefer": dict(readout_prefer=((("target_bearing" if env_name == "minefield" else "sonar"),
-                                                         1.0),))}[schedule]
+                                                         1.0),)),
+                 "readout_part_fallback": dict(readout_part_fallback=True, readout_action_vigilance=True,
+                                               part_vigilance=((("mine_sonar" if env_name == "minefield"
+                                                                 else "sonar"), 0.9),))}[schedule]
         policy = TDFalconPolicy.for_env(env, "lab", seed=1, complement_dims=complement, initial_capacity=2, **extra)
         policy.subset_fraction, policy.subset_min_skipped = fraction, 0
         td, movers, ended = env.reset(), [], 0

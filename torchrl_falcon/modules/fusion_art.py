@@ -185,6 +185,15 @@ class FusionART(nn.Module):
       it outbids every node that holds the part but misses the state elsewhere. This reads
       such nodes only where no committed node that holds the part can answer. None of this
       is in the paper.
+    * ``readout_part_fallback`` [False], with ``part_vigilance``: where the readout above
+      reads an action from the uncommitted node (no committed node of it that passes the
+      parts outbids it: a state never learned in, read as ``uncommitted_value``), read it from the
+      action's node of highest choice without the part tests (still a node of the action
+      under ``readout_action_vigilance``), as the readout without ``part_vigilance`` would.
+      The parts still keep nodes apart in learning, and decide the readout wherever a node
+      passes them; only the never-learned states borrow the nearest node's value, so that
+      the actions there are not all tied at ``uncommitted_value``. None of this is in the
+      paper.
     * ``value_readout`` [``"first"``]: the value :meth:`q_values` reads from the winner's
       complement-coded value template ``(w0, w1)``: ``"first"`` is ``w0`` (the lower end
       of the interval ``[w0, 1 - w1]`` the node has absorbed); ``"center"`` is its midpoint
@@ -204,7 +213,7 @@ class FusionART(nn.Module):
             learned (winner ``-1``).
         match_tracking, match_tracking_step, overwrite_on_state_match, overwrite_channels,
             uncommitted_value, learning_rule, value_readout, readout_vigilance, part_vigilance,
-            readout_action_vigilance: the
+            readout_action_vigilance, readout_prefer, readout_part_fallback: the
             switches above (``learning_rule`` is one name or one per channel; ``part_vigilance``
             dims index the state channel's input).
         state_channel: the channel that match tracking and the overwrite rule look at.
@@ -245,6 +254,7 @@ class FusionART(nn.Module):
         part_vigilance: Sequence[tuple[Sequence[int], float]] = (),
         readout_action_vigilance: bool = False,
         readout_prefer: Sequence[tuple[Sequence[int], float]] = (),
+        readout_part_fallback: bool = False,
         state_channel: int = 0,
         compile: bool = False,
         dtype: torch.dtype = torch.float32,
@@ -296,6 +306,12 @@ class FusionART(nn.Module):
             raise ValueError(f"dtype={dtype} must be a floating dtype")
         self.part_vigilance = _check_parts(part_vigilance, dims[state_channel % C])
         self.readout_prefer = _check_parts(readout_prefer, dims[state_channel % C], "readout_prefer")
+        if not isinstance(readout_part_fallback, bool):
+            raise ValueError(f"readout_part_fallback={readout_part_fallback!r} must be a bool")
+        if readout_part_fallback and not self.part_vigilance:
+            raise ValueError("readout_part_fallback=True needs part_vigilance: it changes what the readout does "
+                             "where no node passes the parts, and there are none")
+        self.readout_part_fallback = readout_part_fallback
         # every part's dims laid end to end (a dim shared by two parts appears in both), and each part's slice:
         # the part_vigilance parts, then the readout_prefer ones
         every = self.part_vigilance + self.readout_prefer
@@ -687,6 +703,7 @@ class FusionART(nn.Module):
         # a node kept from answering is -inf on the smaller of the two terms; the sum is -inf all the same
         parts = self._part_matches(x, rows, nets) if (self.part_vigilance or self.readout_prefer) and x is not None \
             else None  # per part of part_vigilance, then of readout_prefer
+        loose = base  # before the part tests, for readout_part_fallback
         if self.part_vigilance and parts is not None:  # only nodes that could have learned x answer
             base = base.masked_fill(~self._pass(parts[:len(self.part_vigilance)], self.part_vigilance), float("-inf"))
         term = scale * wa  # [G, N, A]
@@ -699,6 +716,10 @@ class FusionART(nn.Module):
             prefer = prefer & self._valid_rows(rows, prefer.ndim, include_uncommitted=False, nets=nets)
             Tp = Ta.masked_fill(~prefer[..., None], float("-inf"))
             J = torch.where(Tp.amax(-2) > float("-inf"), Tp.argmax(-2), J)
+        if self.readout_part_fallback and parts is not None:  # no node passes the parts: the ordinary winner
+            n = _pick(self.num_committed, nets).view(-1, *([1] * (J.ndim - 1)))
+            J_loose = (loose[..., None] + (term[:, None] if base.ndim == 3 else term)).argmax(-2)
+            J = torch.where((J == n) & (J_loose != n), J_loose, J)
         if self.readout_vigilance and x is not None:  # a winner the state could not resonate with: uncommitted
             xv = x if x.ndim == 3 else x[:, None]
             overlap = self._state_overlap(xv, rows, nets)  # [G, M, N], cached

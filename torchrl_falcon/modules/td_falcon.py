@@ -199,7 +199,7 @@ class TDFalconPolicy(TensorDictModuleBase):
             learning_rule=("fuzzy_and", "fuzzy_and", cfg.value_learning), value_readout=cfg.value_readout,
             readout_vigilance=cfg.readout_vigilance, part_vigilance=parts,
             readout_action_vigilance=cfg.readout_action_vigilance, readout_prefer=prefer,
-            dtype=dtype, device=device)
+            readout_part_fallback=cfg.readout_part_fallback, dtype=dtype, device=device)
         self.register_buffer("epsilon", torch.full((num_networks,), float(cfg.epsilon), device=device))
         self.register_buffer("trials", torch.zeros(num_networks, dtype=torch.long, device=device))
         if cfg.td_learning_schedule == "visits":  # learns per node ``[G, capacity]``, for α = 1 / (n + 1)

@@ -76,6 +76,10 @@ class TDFalconConfig:
             committed node of ``a`` that passes them where one exists (e.g.
             ``(("target_bearing", 1.0),)``: a node that holds the state's bearing, not one that
             absorbed several), and as without them otherwise. ``()``: the paper's readout.
+        readout_part_fallback: with ``part_vigilance``, read ``Q(s, a)`` from the action's
+            node of highest choice without the part tests where the part-tested readout would
+            read the uncommitted node (a state no node of ``a`` that passes the parts has
+            learned in), instead of ``initial_q``. False: such actions read ``initial_q``.
         max_nodes, on_full: optional hard cap on nodes per agent and what happens at it.
 
     Examples:
@@ -110,6 +114,7 @@ class TDFalconConfig:
     part_vigilance: tuple[tuple[str, float], ...] = ()
     readout_action_vigilance: bool = False
     readout_prefer: tuple[tuple[str, float], ...] = ()
+    readout_part_fallback: bool = False
     max_nodes: int | None = None
     on_full: Literal["error", "skip"] = "error"
 
@@ -136,7 +141,7 @@ class TDFalconConfig:
         if self.tie_break not in ("random", "upper"):
             raise ValueError(f"tie_break={self.tie_break!r} is not valid; expected 'random' or 'upper'")
         for name in ("match_tracking", "overwrite_on_state_match", "bootstrap_truncated", "reward_as_target",
-                     "readout_vigilance", "readout_action_vigilance"):
+                     "readout_vigilance", "readout_action_vigilance", "readout_part_fallback"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name}={getattr(self, name)!r} must be a bool")
         for field in ("part_vigilance", "readout_prefer"):

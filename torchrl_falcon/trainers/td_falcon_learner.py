@@ -57,6 +57,7 @@ class TDFalconLearnerConfig:
     part_vigilance: str | None = None
     readout_action_vigilance: bool | None = None
     readout_prefer: str | None = None
+    readout_part_fallback: bool | None = None
     max_nodes: int | None = None
     on_full: str | None = None
 
