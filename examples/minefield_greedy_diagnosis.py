@@ -67,6 +67,14 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
             # which node answered each action: the uncommitted one, or a node of another action
             fresh = (J >= policy.net.num_committed[:, None]).reshape(mask.shape)
             other = policy.net.lacks_action(J).reshape(mask.shape)
+            borrowed = None  # learner.readout_part_fallback: the moves read from a node that fails the parts
+            if policy.net.readout_part_fallback:
+                policy.net.readout_part_fallback = False
+                try:
+                    strict = policy.q_values(obs.reshape(-1, obs.shape[-1]), winners=True)[-1]
+                finally:
+                    policy.net.readout_part_fallback = True
+                borrowed = ((strict >= policy.net.num_committed[:, None]) & (J != strict)).reshape(mask.shape)
             qm = q.masked_fill(~mask, -1.0)
             top = qm.amax(-1, keepdim=True)
             best = (qm == top) & mask
@@ -101,6 +109,11 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
                 int((hit & fresh.gather(-1, pick[..., None])[..., 0]).sum())
             c["mine hits: the move's Q read from a node of another action"] += \
                 int((hit & other.gather(-1, pick[..., None])[..., 0]).sum())
+            if borrowed is not None:
+                c["steps where some allowed move's Q is read through the part fallback"] += \
+                    int(((borrowed & mask).any(-1) & counted).sum())
+                c["mine hits: the move's Q read through the part fallback (no node of it passed the parts)"] += \
+                    int((hit & borrowed.gather(-1, pick[..., None])[..., 0]).sum())
             crash = (outcome == collision) & counted
             seen = obs[..., 5:10]
             c["collisions"] += int(crash.sum())
@@ -108,6 +121,9 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
             c["collisions: a vehicle on the chosen ray"] += int((crash & (seen.gather(-1, pick[..., None])[..., 0] > 0)).sum())
             c["collisions: no vehicle on any ray"] += int((crash & ~(seen > 0).any(-1)).sum())
             c["collisions: in a tie"] += int((crash & tie).sum())
+            if borrowed is not None:
+                c["collisions: the move's Q read through the part fallback"] += \
+                    int((crash & borrowed.gather(-1, pick[..., None])[..., 0]).sum())
             # under env.move_order=turns only the mover is counted above; the vehicle it hit is this
             c["vehicles hit while another moved (move_order=turns)"] += \
                 int(((outcome == collision) & running & ~active).sum())

@@ -114,3 +114,12 @@ def test_minefield_diagnosis_counts_partition(tmp_path):
     c = diag.diagnose(run, 5)
     marked = c["mine hits: the lookahead aid had marked the move (injected Q 0)"]
     assert "mine hits: the lookahead aid had marked the move (injected Q 0)" in c and 0 <= marked <= c["mine hits"]
+    # with readout_part_fallback it counts the moves read through the fallback, apart from the uncommitted reads
+    run = tmp_path / "fallback"
+    run_one(["learner.params=lab", "learner.part_vigilance=mine_sonar[*]:0.6,target_bearing:1.0",
+             "learner.readout_action_vigilance=true", "learner.readout_part_fallback=true", "agents=2", "trials=20",
+             "seeds=2", "window=10", "progress=false", "logging.figures=false", f"out={run}"], verbose=False)
+    c = diag.diagnose(run, 5)
+    assert c["steps where some allowed move's Q is read through the part fallback"] > 0  # new states are common
+    hits = "mine hits: the move's Q read through the part fallback (no node of it passed the parts)"
+    assert c[hits] + c["mine hits: the move's Q read from the uncommitted node"] <= c["mine hits"]
