@@ -5,7 +5,8 @@ field without learning (ties between equal Q values broken at random, as in trai
 counts, per vehicle-step:
 
 * the steps where every allowed action reads the same Q (a *tie*: the greedy choice is
-  then a coin toss), and those where every allowed Q is exactly 0;
+  then a coin toss), those where every allowed Q is exactly 0, and those where every
+  allowed Q is below 0.01 (values too small to carry what was learned);
 * every mine hit: was the mine visible (the sonar on the chosen ray read 1, the next cell)?
   was a safe allowed move available? was the choice a tie?
 * every time-out: how far from the target did the vehicle end (Chebyshev distance), and,
@@ -94,6 +95,8 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
             c["vehicle-steps"] += int(counted.sum())
             c["steps where all allowed Q are equal"] += int((tie & counted).sum())
             c["steps where all allowed Q are 0"] += int((zero & counted).sum())
+            small = (q.masked_fill(~mask, 0.0) < 0.01).all(-1)  # a near-tie: tiny values the coin no longer decides
+            c["steps where all allowed Q are below 0.01"] += int((small & counted).sum())
             hit = (outcome == mine) & counted
             sonar = obs[..., :5].gather(-1, pick[..., None])[..., 0]
             safe = (mask & (obs[..., :5] < 1.0)).any(-1)
@@ -102,6 +105,7 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
             c["mine hits: a safe allowed move existed"] += int((hit & safe).sum())
             c["mine hits: in a tie"] += int((hit & tie).sum())
             c["mine hits: with every allowed Q 0"] += int((hit & zero).sum())
+            c["mine hits: with every allowed Q below 0.01"] += int((hit & small).sum())
             if look is not None:
                 c["mine hits: the lookahead aid had marked the move (injected Q 0)"] += \
                     int((hit & (look.gather(-1, pick[..., None])[..., 0] == 0)).sum())
