@@ -20,13 +20,18 @@ each vehicle senses the field after the vehicles before it moved, the paper's "e
 individual AV repeats the cycles of sense, act, and learn"), a named deviation from the
 env's default simultaneous moves; ``lab_turns_facing`` adds the lab code's start facing the
 target (``env.initial_heading=target``), the two env switches that gained most in the
-ablations. These four are run only when asked for (``--params``).
+ablations. ``rays_mean`` adds to ``lab_turns_facing`` a vigilance of its own for each sonar
+ray and the bearing, readouts from the move's own nodes (or its ordinary winner where none
+passes those parts), initial Q 0 and sample-mean Q values (``sweep.MINEFIELD_VARIANTS``).
+These five are run only when asked for (``--params``).
 
 Usage::
 
     python examples/minefield_figs3_5.py                       # the full grid, both parameter sets
     python examples/minefield_figs3_5.py --params lab --jobs 2  # one set, two processes
     python examples/minefield_figs3_5.py --tiny                 # smoke run (seconds), writes to a temp dir
+    python examples/minefield_figs3_5.py --params rays_mean --rewards delayed --agents 1,4 --jobs 2 \
+        --results docs/results/minefield/rays_mean              # the rays + sample-mean set, in its own folder
 """
 from __future__ import annotations
 
@@ -42,7 +47,7 @@ from torchrl_falcon.trainers.sweep import minefield_params, run_many
 ROOT = Path(__file__).resolve().parents[1]
 
 #: the parameter sets --params takes (learner sets, and sweep.MINEFIELD_VARIANTS names).
-PARAMS = ("lab", "paper", "vigilant", "lab_turns", "vigilant_turns", "lab_turns_facing")
+PARAMS = ("lab", "paper", "vigilant", "lab_turns", "vigilant_turns", "lab_turns_facing", "rays_mean")
 #: what the paper reports after 3000 trials (Section V-D, Figs. 3-5), where it gives a number.
 PAPER = {("immediate", 4): "98% success, 1.95 normalized steps", ("delayed", 4): "2.34 normalized steps",
          ("immediate", 8): "95% success (Fig. 9)", ("immediate", 1): "> 90% success (Fig. 8)"}

@@ -253,3 +253,22 @@ def test_lookahead_aid_runs_for_the_learners_that_apply_it(tmp_path):
             with pytest.raises(ValueError, match=f"env.lookahead=true is an aid that learner='{learner}'"):
                 Trainer(cfg).train()
     assert {k for k, v in LEARNERS.items() if v.cls.supports_lookahead} >= {"td_falcon", "bp", "rprop"}
+
+
+@pytest.mark.parametrize("reward", ["immediate", "delayed"])
+def test_named_minefield_variants_run_and_carry_their_switches(tmp_path, reward):
+    """Every named set of the minefield examples builds a valid config under both rewards, runs
+    a few trials, and sets what it names (the lab code's TD target under delayed reward, and
+    the rays_mean set's sample mean of r under immediate reward)."""
+    from torchrl_falcon.trainers.sweep import MINEFIELD_VARIANTS, config_of, minefield_params
+
+    for name in MINEFIELD_VARIANTS:
+        items = [f"config=minefield_{reward}", *minefield_params(name, reward), "agents=2", "trials=4", "seeds=2",
+                 "window=2", "progress=false", "logging.figures=false", f"out={tmp_path / name}"]
+        cfg = config_of(items)
+        assert cfg.env_options.move_order == "turns"
+        assert Trainer(cfg).train()["trials"] == 4
+    cfg = config_of([f"config=minefield_{reward}", *minefield_params("rays_mean", reward)])
+    learner = cfg.learner_options
+    assert learner.readout_part_fallback is True and learner.value_learning == "replace"
+    assert learner.td_discount == (0.9 if reward == "delayed" else 0.0) and learner.reward_as_target is False

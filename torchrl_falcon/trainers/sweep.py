@@ -123,11 +123,25 @@ def cells_on_disk(cells: Sequence, runs: Sequence[str | Path]) -> tuple[list, li
 
 
 #: named minefield parameter sets of the example scripts: a learner parameter set plus env
-#: switches. Any other name is a plain ``learner.params`` set.
+#: and learner switches. Any other name is a plain ``learner.params`` set. ``rays_mean`` is
+#: ``lab_turns_facing`` with a vigilance of its own for each sonar ray and for the bearing,
+#: readouts from nodes of the move (falling back to the move's ordinary winner where no node
+#: passes the parts), initial Q 0, and each node's Q the sample mean of its targets
+#: (docs/results/minefield/README.md).
 MINEFIELD_VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
     "lab_turns": ("lab", ("env.move_order=turns",)),
     "vigilant_turns": ("vigilant", ("env.move_order=turns",)),
     "lab_turns_facing": ("lab", ("env.move_order=turns", "env.initial_heading=target")),
+    "rays_mean": ("lab", ("env.move_order=turns", "env.initial_heading=target",
+                          "learner.part_vigilance=mine_sonar[*]:0.6,vehicle_sonar[*]:0.6,target_bearing:1.0",
+                          "learner.readout_action_vigilance=true", "learner.readout_part_fallback=true",
+                          "learner.initial_q=0.0", "learner.td_learning_schedule=visits",
+                          "learner.value_learning=replace", "learner.td_learning_rate=0.05")),
+}
+#: extra overrides of a variant under immediate reward (the lab code's ``Q = r`` as a sample
+#: mean: the TD target with γ = 0).
+MINEFIELD_IMMEDIATE: dict[str, tuple[str, ...]] = {
+    "rays_mean": ("learner.reward_as_target=false", "learner.td_discount=0.0"),
 }
 
 
@@ -143,6 +157,8 @@ def minefield_params(params: str, reward: str) -> list[str]:
          'learner.reward_as_target=false', 'learner.td_discount=0.9']
         >>> minefield_params("paper", "immediate")
         ['learner.params=paper']
+        >>> minefield_params("rays_mean", "immediate")[-2:]  # Q = r as a sample mean
+        ['learner.reward_as_target=false', 'learner.td_discount=0.0']
     """
     if reward not in ("immediate", "delayed"):
         raise ValueError(f"reward={reward!r} is not valid; expected 'immediate' or 'delayed'")
@@ -150,4 +166,6 @@ def minefield_params(params: str, reward: str) -> list[str]:
     out = [f"learner.params={base}", *env]
     if base in ("lab", "vigilant") and reward == "delayed":
         out += ["learner.reward_as_target=false", "learner.td_discount=0.9"]
+    if reward == "immediate":
+        out += list(MINEFIELD_IMMEDIATE.get(params, ()))
     return out
