@@ -170,6 +170,11 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
               "its reward"] += int((beaten & (q_closer[..., 0] < u - 1e-6)).sum())
             c["steps with a move closer and no mine on its sonar ray: outranked, the best such move's node's "
               "value interval wider than 0.25"] += int((beaten & ((hi - q).gather(-1, ci)[..., 0] > 0.25)).sum())
+            c["steps with a move closer and no mine on its sonar ray: outranked, the best such move read from the "
+              "uncommitted node (never learned there)"] += int((beaten & fresh.gather(-1, ci)[..., 0]).sum())
+            if borrowed is not None:
+                c["steps with a move closer and no mine on its sonar ray: outranked, the best such move read through "
+                  "the part fallback"] += int((beaten & borrowed.gather(-1, ci)[..., 0]).sum())
             node = J.reshape(mask.shape).gather(-1, ci)[..., 0].reshape(-1)  # the node read for that move
             w = policy.net.weights[0][torch.arange(node.numel()), node.clamp(max=policy.net.capacity - 1)]
             blind = (w[:, bearing_dims].sum(-1) == 0).reshape(d_now.shape) & ~fresh.gather(-1, ci)[..., 0]
