@@ -709,7 +709,8 @@ class FusionART(nn.Module):
         term = scale * wa  # [G, N, A]
         if self.readout_action_vigilance:  # only nodes that could have learned the action answer for it
             term = term.masked_fill(wa < self.rho[action_channel], float("-inf"))
-        Ta = base[..., None] + (term[:, None] if base.ndim == 3 else term)  # [G, (M,) N, A]
+        term = term[:, None] if base.ndim == 3 else term  # broadcast over the queries M
+        Ta = base[..., None] + term  # [G, (M,) N, A]
         J = Ta.argmax(-2)  # [G, (M,) A]
         if self.readout_prefer and parts is not None:  # a committed node that passes the preferred parts, if any
             prefer = self._pass(parts[len(self.part_vigilance):], self.readout_prefer)
@@ -718,7 +719,7 @@ class FusionART(nn.Module):
             J = torch.where(Tp.amax(-2) > float("-inf"), Tp.argmax(-2), J)
         if self.readout_part_fallback and parts is not None:  # no node passes the parts: the ordinary winner
             n = _pick(self.num_committed, nets).view(-1, *([1] * (J.ndim - 1)))
-            J_loose = (loose[..., None] + (term[:, None] if base.ndim == 3 else term)).argmax(-2)
+            J_loose = (loose[..., None] + term).argmax(-2)
             J = torch.where((J == n) & (J_loose != n), J_loose, J)
         if self.readout_vigilance and x is not None:  # a winner the state could not resonate with: uncommitted
             xv = x if x.ndim == 3 else x[:, None]
