@@ -22,8 +22,9 @@ env's default simultaneous moves; ``lab_turns_facing`` adds the lab code's start
 target (``env.initial_heading=target``), the two env switches that gained most in the
 ablations. ``rays_mean`` adds to ``lab_turns_facing`` a vigilance of its own for each sonar
 ray and the bearing, readouts from the move's own nodes (or its ordinary winner where none
-passes those parts), initial Q 0 and sample-mean Q values (``sweep.MINEFIELD_VARIANTS``).
-These five are run only when asked for (``--params``).
+passes those parts), initial Q 0 and sample-mean Q values (``sweep.MINEFIELD_VARIANTS``);
+``rays_keep`` is ``rays_mean`` whose fallback still tests the sonar ray each move takes.
+These six are run only when asked for (``--params``).
 
 Usage::
 
@@ -47,7 +48,7 @@ from torchrl_falcon.trainers.sweep import minefield_params, run_many
 ROOT = Path(__file__).resolve().parents[1]
 
 #: the parameter sets --params takes (learner sets, and sweep.MINEFIELD_VARIANTS names).
-PARAMS = ("lab", "paper", "vigilant", "lab_turns", "vigilant_turns", "lab_turns_facing", "rays_mean")
+PARAMS = ("lab", "paper", "vigilant", "lab_turns", "vigilant_turns", "lab_turns_facing", "rays_mean", "rays_keep")
 #: what the paper reports after 3000 trials (Section V-D, Figs. 3-5), where it gives a number.
 PAPER = {("immediate", 4): "98% success, 1.95 normalized steps", ("delayed", 4): "2.34 normalized steps",
          ("immediate", 8): "95% success (Fig. 9)", ("immediate", 1): "> 90% success (Fig. 8)"}

@@ -216,6 +216,41 @@ def test_readout_part_fallback_reads_the_ordinary_winner_where_no_node_passes_th
         FusionART((4, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), 0.5, part_vigilance=parts, readout_part_fallback=1)
 
 
+def test_readout_fallback_keep_borrows_only_from_nodes_that_pass_the_actions_kept_parts():
+    """Two rays, one part each, action a kept on ray a. No node passes both parts for the
+    query. The plain fallback reads action 0 from node 0, whose ray 0 differs; keeping ray 0
+    reads node 1, which holds ray 0. Keeping a part no node passes reads the uncommitted node."""
+    a0 = T([[1.0, 0.0]])
+    parts = (((0, 2), 0.9), ((1, 3), 0.9))  # ray 0 and ray 1, complement-coded
+
+    def make(**kw):
+        net = FusionART((4, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), (0.5, 0.5, 0.0), uncommitted_value=0.0,
+                        part_vigilance=parts, readout_part_fallback=True, **kw)
+        net.learn([cc(0.1, 0.0), a0, T([[0.8, 0.2]])])  # node 0: ray 0 far from the query's, ray 1 equal
+        net.learn([cc(1.0, 1.0), a0, T([[0.2, 0.8]])])  # node 1: ray 0 equal, ray 1 far
+        return net
+
+    plain, keep = make(), make(readout_fallback_keep=((0,), (1,)))
+    assert all(torch.equal(a, b) for a, b in zip(plain.weights, keep.weights))  # learning is unchanged
+    y = cc(1.0, 0.0)
+    assert plain.action_winners([y, None, None]).tolist() == [[0, 2]]  # node 0 has the higher choice
+    assert keep.action_winners([y, None, None]).tolist() == [[1, 2]]  # only node 1 holds ray 0
+    assert keep.q_values([y, None, None])[0].tolist() == pytest.approx([0.2, 0.0])
+    both = make(readout_fallback_keep=((0, 1), (0, 1)))  # every part kept: the fallback never borrows
+    assert both.action_winners([y, None, None]).tolist() == [[2, 2]]
+    x = cc(0.1, 0.0)  # node 0 passes every part: the kept parts change nothing
+    assert keep.action_winners([x, None, None]).tolist() == plain.action_winners([x, None, None]).tolist()
+    queries = torch.stack((x, y), 1)  # [G, M, D] as [G, D] one by one
+    torch.testing.assert_close(keep.q_values([queries, None, None])[:, 1], keep.q_values([y, None, None]))
+    with pytest.raises(ValueError, match="readout_fallback_keep"):
+        FusionART((4, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), 0.5, part_vigilance=parts, readout_fallback_keep=((0,), (1,)))
+    with pytest.raises(ValueError, match="readout_fallback_keep"):
+        FusionART((4, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), 0.5, part_vigilance=parts, readout_part_fallback=True,
+                  readout_fallback_keep=((0,), (2,)))  # there is no part 2
+    with pytest.raises(ValueError, match="readout_fallback_keep has 1 entries"):
+        make(readout_fallback_keep=((0,),)).q_values([y, None, None])  # one entry for two actions
+
+
 def test_readout_prefer_reads_a_committed_node_that_holds_the_part():
     """Node 0 absorbed two bearings (its bearing dims are 0) and has the highest choice; node 1
     holds the query's bearing. readout_prefer reads node 1; where no committed node holds the

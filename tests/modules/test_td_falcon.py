@@ -324,7 +324,8 @@ def test_state_dict_carries_the_exploration_generator():
 
 
 @pytest.mark.parametrize("schedule", ["fixed", "visits", "readout_vigilance", "part_vigilance",
-                                      "readout_action_vigilance", "readout_prefer", "readout_part_fallback"])
+                                      "readout_action_vigilance", "readout_prefer", "readout_part_fallback",
+                                      "readout_fallback_keep"])
 @pytest.mark.parametrize("env_name", ["minefield", "pursuit"])
 def test_reading_only_the_active_agents_changes_no_active_agent(env_name, schedule):
     """Under ``move_order="turns"`` the policy reads and learns only the networks of the agent
@@ -351,7 +352,13 @@ def test_reading_only_the_active_agents_changes_no_active_agent(env_name, schedu
                                                          1.0),)),
                  "readout_part_fallback": dict(readout_part_fallback=True, readout_action_vigilance=True,
                                                part_vigilance=((("mine_sonar" if env_name == "minefield"
-                                                                 else "sonar"), 0.9),))}[schedule]
+                                                                 else "sonar"), 0.9),)),
+                 # the move's own ray (minefield) or a part kept for every move (pursuit)
+                 "readout_fallback_keep": dict(readout_part_fallback=True, readout_action_vigilance=True,
+                                               part_vigilance=(("mine_sonar[*]", 0.9), ("vehicle_sonar", 0.9))
+                                               if env_name == "minefield" else (("sonar", 0.9), ("prey_bearing", 1.0)),
+                                               readout_fallback_keep=("mine_sonar[@]",) if env_name == "minefield"
+                                               else ("prey_bearing",))}[schedule]
         policy = TDFalconPolicy.for_env(env, "lab", seed=1, complement_dims=complement, initial_capacity=2, **extra)
         policy.subset_fraction, policy.subset_min_skipped = fraction, 0
         td, movers, ended = env.reset(), [], 0
@@ -429,3 +436,23 @@ def test_lookahead_values_replace_q_when_acting_only():
     with pytest.raises(ValueError, match="lookahead"):
         policy(TensorDict({("agents", "observation"): rand_obs(1, 2),
                            ("agents", "lookahead"): torch.zeros(1, 2, A - 1)}, [1]))
+
+
+def test_readout_fallback_keep_names_the_part_of_each_move():
+    """``"name[@]"`` is the part ``name[a]`` for move ``a``, a plain name is kept for every move,
+    and names that part_vigilance does not test, or a keep without the fallback, fail early."""
+    env = MinefieldEnv(num_agents=2, batch_size=[2], seed=0)
+    parts = (("mine_sonar[*]", 0.6), ("vehicle_sonar[*]", 0.6), ("target_bearing", 1.0))
+    policy = TDFalconPolicy.for_env(env, "lab", part_vigilance=parts, readout_part_fallback=True,
+                                    readout_fallback_keep=("mine_sonar[@]", "target_bearing"))
+    assert policy.net.readout_fallback_keep == tuple((a, 10) for a in range(5))  # ray a, then the bearing
+    td = policy(env.reset())
+    assert td["agents", "action"].shape == (2, 2)
+    with pytest.raises(ValueError, match="'target_bearing\\[0\\]'"):
+        TDFalconPolicy.for_env(env, "lab", part_vigilance=parts, readout_part_fallback=True,
+                               readout_fallback_keep=("target_bearing[@]",))
+    with pytest.raises(ValueError, match="needs readout_part_fallback=True"):
+        TDFalconPolicy.for_env(env, "lab", part_vigilance=parts, readout_fallback_keep=("mine_sonar[@]",))
+    with pytest.raises(ValueError, match="distinct part names"):
+        TDFalconPolicy.for_env(env, "lab", part_vigilance=parts, readout_part_fallback=True,
+                               readout_fallback_keep=("mine_sonar[@]", "mine_sonar[@]"))

@@ -272,3 +272,6 @@ def test_named_minefield_variants_run_and_carry_their_switches(tmp_path, reward)
     learner = cfg.learner_options
     assert learner.readout_part_fallback is True and learner.value_learning == "replace"
     assert learner.td_discount == (0.9 if reward == "delayed" else 0.0) and learner.reward_as_target is False
+    keep = config_of([f"config=minefield_{reward}", *minefield_params("rays_keep", reward)]).learner_options
+    assert keep.readout_fallback_keep == "mine_sonar[@],vehicle_sonar[@]"
+    assert dataclasses.replace(keep, readout_fallback_keep=None) == learner  # rays_mean plus the kept rays

@@ -90,6 +90,16 @@ def _weights_key(w: torch.Tensor, version: int | None = None) -> tuple:
     return w.data_ptr(), w._version if version is None else version, tuple(w.shape), w.device
 
 
+def _check_keep(keep, num_parts: int) -> tuple[tuple[int, ...], ...]:
+    """``readout_fallback_keep`` as a tuple of index tuples, each index one of the ``num_parts`` parts."""
+    if not isinstance(keep, (tuple, list)) or any(
+            not isinstance(k, (tuple, list)) or any(isinstance(i, bool) or not isinstance(i, int)
+                                                    or not 0 <= i < num_parts for i in k) for k in keep):
+        raise ValueError(f"readout_fallback_keep={keep!r} must be one sequence per action of indices into "
+                         f"part_vigilance (0 to {num_parts - 1})")
+    return tuple(tuple(int(i) for i in k) for k in keep)
+
+
 def _check_parts(parts, dim: int, name: str = "part_vigilance") -> tuple[tuple[tuple[int, ...], float], ...]:
     """``part_vigilance`` (or ``readout_prefer``) as ``((dims, ρ_p), ...)``, checked against the state channel's ``dim``."""
     if not isinstance(parts, (list, tuple)):
@@ -194,6 +204,13 @@ class FusionART(nn.Module):
       passes them; only the never-learned states borrow the nearest node's value, so that
       the actions there are not all tied at ``uncommitted_value``. None of this is in the
       paper.
+    * ``readout_fallback_keep`` [()], with ``readout_part_fallback``: per action (one entry
+      per dim of the action channel), the indices into ``part_vigilance`` of the parts that
+      the fallback still tests for that action, e.g. the sonar ray a move takes. The
+      fallback then reads ``Q(s, a)`` from the action's node of highest choice among the
+      nodes that pass those parts (the uncommitted node always does), and borrows only
+      across the other parts. ``()``: the fallback tests no part. None of this is in the
+      paper.
     * ``value_readout`` [``"first"``]: the value :meth:`q_values` reads from the winner's
       complement-coded value template ``(w0, w1)``: ``"first"`` is ``w0`` (the lower end
       of the interval ``[w0, 1 - w1]`` the node has absorbed); ``"center"`` is its midpoint
@@ -213,7 +230,7 @@ class FusionART(nn.Module):
             learned (winner ``-1``).
         match_tracking, match_tracking_step, overwrite_on_state_match, overwrite_channels,
             uncommitted_value, learning_rule, value_readout, readout_vigilance, part_vigilance,
-            readout_action_vigilance, readout_prefer, readout_part_fallback: the
+            readout_action_vigilance, readout_prefer, readout_part_fallback, readout_fallback_keep: the
             switches above (``learning_rule`` is one name or one per channel; ``part_vigilance``
             dims index the state channel's input).
         state_channel: the channel that match tracking and the overwrite rule look at.
@@ -255,6 +272,7 @@ class FusionART(nn.Module):
         readout_action_vigilance: bool = False,
         readout_prefer: Sequence[tuple[Sequence[int], float]] = (),
         readout_part_fallback: bool = False,
+        readout_fallback_keep: Sequence[Sequence[int]] = (),
         state_channel: int = 0,
         compile: bool = False,
         dtype: torch.dtype = torch.float32,
@@ -312,6 +330,10 @@ class FusionART(nn.Module):
             raise ValueError("readout_part_fallback=True needs part_vigilance: it changes what the readout does "
                              "where no node passes the parts, and there are none")
         self.readout_part_fallback = readout_part_fallback
+        self.readout_fallback_keep = _check_keep(readout_fallback_keep, len(self.part_vigilance))
+        if self.readout_fallback_keep and not readout_part_fallback:
+            raise ValueError("readout_fallback_keep needs readout_part_fallback=True: it names the parts the "
+                             "fallback still tests")
         # every part's dims laid end to end (a dim shared by two parts appears in both), and each part's slice:
         # the part_vigilance parts, then the readout_prefer ones
         every = self.part_vigilance + self.readout_prefer
@@ -634,6 +656,22 @@ class FusionART(nn.Module):
             ok = (m >= rho) if ok is None else ok & (m >= rho)
         return ok
 
+    def _keep_pass(self, matches: list, num_actions: int) -> torch.Tensor:
+        """Whether each node passes, for each action, the parts :attr:`readout_fallback_keep`
+        names for it, from the ``part_vigilance`` ``matches`` ``[G, (M,) rows]``: ``[G, (M,) rows, A]`` bool."""
+        keep = self.readout_fallback_keep
+        if len(keep) != num_actions:
+            raise ValueError(f"readout_fallback_keep has {len(keep)} entries; the action channel has {num_actions} "
+                             f"dims (one entry per action)")
+        fails = torch.stack([m < rho for m, (_, rho) in zip(matches, self.part_vigilance)], -1)  # [G, (M,) rows, P]
+        tested = getattr(self, "_keep_tested", None)
+        if tested is None or tested.device != fails.device:  # [P, A]: whether action a tests part p
+            tested = torch.zeros(len(self.part_vigilance), num_actions, dtype=torch.bool, device=fails.device)
+            for a, idx in enumerate(keep):
+                tested[list(idx), a] = True
+            self._keep_tested = tested
+        return ~(fails[..., :, None] & tested).any(-2)  # [G, (M,) rows, A]
+
     def _valid_rows(self, rows: int, ndim: int, include_uncommitted: bool = True,
                     nets: torch.Tensor | None = None) -> torch.Tensor:
         j = torch.arange(rows, device=self.num_committed.device)
@@ -719,7 +757,10 @@ class FusionART(nn.Module):
             J = torch.where(Tp.amax(-2) > float("-inf"), Tp.argmax(-2), J)
         if self.readout_part_fallback and parts is not None:  # no node passes the parts: the ordinary winner
             n = _pick(self.num_committed, nets).view(-1, *([1] * (J.ndim - 1)))
-            J_loose = (loose[..., None] + term).argmax(-2)
+            Tl = loose[..., None] + term  # [G, (M,) N, A]
+            if self.readout_fallback_keep:  # only nodes that pass the action's kept parts answer for it
+                Tl = Tl.masked_fill(~self._keep_pass(parts[:len(self.part_vigilance)], Tl.shape[-1]), float("-inf"))
+            J_loose = Tl.argmax(-2)
             J = torch.where((J == n) & (J_loose != n), J_loose, J)
         if self.readout_vigilance and x is not None:  # a winner the state could not resonate with: uncommitted
             xv = x if x.ndim == 3 else x[:, None]

@@ -64,6 +64,34 @@ def _part_dims(part_vigilance, observation_parts: Mapping[str, int] | None,
     return out
 
 
+def _part_labels(part_vigilance, observation_parts: Mapping[str, int]) -> list[str]:
+    """The name of each part :func:`_part_dims` expands ``part_vigilance`` into: ``"name"``,
+    ``"name[i]"``, and ``"name[0]"``, ``"name[1]"``, ... for ``"name[*]"``."""
+    out = []
+    for spec, _ in part_vigilance:
+        name, _, index = spec.partition("[")
+        out += [f"{name}[{i}]" for i in range(int(observation_parts[name]))] if index == "*]" else [spec]
+    return out
+
+
+def _fallback_keep(keep, part_vigilance, observation_parts, num_actions: int) -> tuple[tuple[int, ...], ...]:
+    """``readout_fallback_keep`` names as, per action, indices into the expanded ``part_vigilance``."""
+    if not keep:
+        return ()
+    labels = _part_labels(part_vigilance, observation_parts)
+    out = []
+    for a in range(num_actions):
+        idx = []
+        for spec in keep:
+            label = spec.replace("[@]", f"[{a}]")
+            if label not in labels:
+                raise ValueError(f"readout_fallback_keep names {spec!r}, which for action {a} is the part "
+                                 f"{label!r}; part_vigilance tests the parts {labels}")
+            idx.append(labels.index(label))
+        out.append(tuple(idx))
+    return tuple(out)
+
+
 class TDFalconPolicy(TensorDictModuleBase):
     """TD-FALCON agents, one fusion-ART network per agent and per parallel run.
 
@@ -199,7 +227,10 @@ class TDFalconPolicy(TensorDictModuleBase):
             learning_rule=("fuzzy_and", "fuzzy_and", cfg.value_learning), value_readout=cfg.value_readout,
             readout_vigilance=cfg.readout_vigilance, part_vigilance=parts,
             readout_action_vigilance=cfg.readout_action_vigilance, readout_prefer=prefer,
-            readout_part_fallback=cfg.readout_part_fallback, dtype=dtype, device=device)
+            readout_part_fallback=cfg.readout_part_fallback,
+            readout_fallback_keep=_fallback_keep(cfg.readout_fallback_keep, cfg.part_vigilance, observation_parts,
+                                                 num_actions),
+            dtype=dtype, device=device)
         self.register_buffer("epsilon", torch.full((num_networks,), float(cfg.epsilon), device=device))
         self.register_buffer("trials", torch.zeros(num_networks, dtype=torch.long, device=device))
         if cfg.td_learning_schedule == "visits":  # learns per node ``[G, capacity]``, for α = 1 / (n + 1)

@@ -80,6 +80,12 @@ class TDFalconConfig:
             node of highest choice without the part tests where the part-tested readout would
             read the uncommitted node (a state no node of ``a`` that passes the parts has
             learned in), instead of ``initial_q``. False: such actions read ``initial_q``.
+        readout_fallback_keep: with ``readout_part_fallback``, the parts of ``part_vigilance``
+            that the fallback still tests, as names: ``"name[@]"`` is the part ``name[a]``
+            for action ``a`` (e.g. ``("mine_sonar[@]", "vehicle_sonar[@]")``: in
+            :class:`~torchrl_falcon.envs.MinefieldEnv` move ``a`` goes along sonar ray ``a``,
+            so a move borrows no value across the ray it takes), and a plain part name is tested for every
+            action. ``()``: the fallback tests no part.
         max_nodes, on_full: optional hard cap on nodes per agent and what happens at it.
 
     Examples:
@@ -115,6 +121,7 @@ class TDFalconConfig:
     readout_action_vigilance: bool = False
     readout_prefer: tuple[tuple[str, float], ...] = ()
     readout_part_fallback: bool = False
+    readout_fallback_keep: tuple[str, ...] = ()
     max_nodes: int | None = None
     on_full: Literal["error", "skip"] = "error"
 
@@ -153,6 +160,14 @@ class TDFalconConfig:
                 raise ValueError(f"{field}={parts!r} must be a sequence of (part name, rho in [0, 1]) pairs with "
                                  f"distinct names")
             object.__setattr__(self, field, tuple((str(n), float(r)) for n, r in parts))
+        keep = self.readout_fallback_keep
+        if not isinstance(keep, (tuple, list)) or any(not isinstance(k, str) or not k for k in keep) \
+                or len(set(keep)) != len(keep):
+            raise ValueError(f"readout_fallback_keep={keep!r} must be a sequence of distinct part names "
+                             f"('name', 'name[i]' or 'name[@]', the part of each action)")
+        object.__setattr__(self, "readout_fallback_keep", tuple(keep))
+        if keep and not self.readout_part_fallback:
+            raise ValueError(f"readout_fallback_keep={tuple(keep)!r} needs readout_part_fallback=True")
         for name in ("alpha", "beta", "gamma", "rho"):
             v = getattr(self, name)
             if not isinstance(v, (tuple, list)) or len(v) != 3:

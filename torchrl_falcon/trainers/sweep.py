@@ -127,7 +127,8 @@ def cells_on_disk(cells: Sequence, runs: Sequence[str | Path]) -> tuple[list, li
 #: ``lab_turns_facing`` with a vigilance of its own for each sonar ray and for the bearing,
 #: readouts from nodes of the move (falling back to the move's ordinary winner where no node
 #: passes the parts), initial Q 0, and each node's Q the sample mean of its targets
-#: (docs/results/minefield/README.md).
+#: (docs/results/minefield/README.md). ``rays_keep`` is ``rays_mean`` whose fallback still tests
+#: the mine and vehicle sonar ray that each move takes (``learner.readout_fallback_keep``).
 MINEFIELD_VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
     "lab_turns": ("lab", ("env.move_order=turns",)),
     "vigilant_turns": ("vigilant", ("env.move_order=turns",)),
@@ -138,10 +139,13 @@ MINEFIELD_VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
                           "learner.initial_q=0.0", "learner.td_learning_schedule=visits",
                           "learner.value_learning=replace", "learner.td_learning_rate=0.05")),
 }
+MINEFIELD_VARIANTS["rays_keep"] = ("lab", MINEFIELD_VARIANTS["rays_mean"][1]
+                                   + ("learner.readout_fallback_keep=mine_sonar[@],vehicle_sonar[@]",))
 #: extra overrides of a variant under immediate reward (the lab code's ``Q = r`` as a sample
 #: mean: the TD target with γ = 0).
 MINEFIELD_IMMEDIATE: dict[str, tuple[str, ...]] = {
     "rays_mean": ("learner.reward_as_target=false", "learner.td_discount=0.0"),
+    "rays_keep": ("learner.reward_as_target=false", "learner.td_discount=0.0"),
 }
 
 

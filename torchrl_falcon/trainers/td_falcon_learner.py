@@ -24,7 +24,8 @@ class TDFalconLearnerConfig:
     ``"none"`` (the pursuit state of Table II is complement-coded by the env already) or
     comma-separated observation indices. ``part_vigilance`` is ``"part:rho,part:rho"``
     (e.g. ``"mine_sonar:0.9"``; a part may be ``name[i]``, one dim, or ``name[*]``, each dim
-    apart), or ``"none"``; ``readout_prefer`` is written the same way.
+    apart), or ``"none"``; ``readout_prefer`` is written the same way. ``readout_fallback_keep``
+    is comma-separated part names (``"mine_sonar[@],vehicle_sonar[@]"``) or ``"none"``.
     """
 
     params: str = "paper"
@@ -58,6 +59,7 @@ class TDFalconLearnerConfig:
     readout_action_vigilance: bool | None = None
     readout_prefer: str | None = None
     readout_part_fallback: bool | None = None
+    readout_fallback_keep: str | None = None
     max_nodes: int | None = None
     on_full: str | None = None
 
@@ -115,6 +117,10 @@ class TDFalconLearner:
         for field in ("part_vigilance", "readout_prefer"):
             if field in overrides:
                 overrides[field] = _part_vigilance(overrides[field], field)
+        if "readout_fallback_keep" in overrides:
+            value = overrides["readout_fallback_keep"]
+            overrides["readout_fallback_keep"] = () if value in ("none", "") else tuple(
+                v.strip() for v in value.split(","))
         self._policy = TDFalconPolicy.for_env(
             env, config.params, group=config.group, seed=seed, initial_capacity=config.initial_capacity,
             compile=config.compile,
