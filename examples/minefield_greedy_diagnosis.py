@@ -10,7 +10,8 @@ counts, per vehicle-step:
 * every mine hit: was the mine visible (the sonar on the chosen ray read 1, the next cell)?
   was a safe allowed move available? was the choice a tie?
 * every time-out: how far from the target did the vehicle end (Chebyshev distance), and,
-  next to it, was the target behind the vehicle's final heading?
+  next to it, was the target behind the vehicle's final heading? and had it been circling
+  the target (its last 8 moves all ended next to the target, with the target behind)?
 * every collision of a vehicle that moved (under ``env.move_order=turns``, the vehicle it hit
   is counted apart): did the vehicle's sonar show another vehicle at all (any of the 5
   vehicle rays), on the ray it chose, or none (then its state could not tell it where the
@@ -57,6 +58,7 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
     c: Counter = Counter()
     td = env.reset()
     ended = torch.zeros(env.batch_size[0], dtype=torch.long)
+    circling = None  # [B, K]: each vehicle's moves in a row that ended next to the target, the target behind
     with torch.no_grad():
         while bool((ended < trials).any()):
             obs, mask, active = td["agents", "observation"], td["agents", "action_mask"], td["agents", "mask"]
@@ -139,6 +141,10 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
             behind = (bearing >= 3) & (bearing <= 5)
             c["time-outs: ended next to the target, the target behind (bearing 135-225°)"] += \
                 int((late & (dist == 1) & behind).sum())
+            circling = torch.zeros_like(dist) if circling is None else circling
+            circling = torch.where(active, (circling + 1) * ((dist == 1) & behind), circling)
+            c["time-outs: circling the target (its last 8 moves ended next to it, the target behind)"] += \
+                int((late & (circling >= 8)).sum())
             c["time-outs: ended at distance 2"] += int((late & (dist == 2)).sum())
             c["time-outs: ended farther"] += int((late & (dist > 2)).sum())
             c["moves that went closer to the target"] += int((went & counted).sum())
@@ -187,6 +193,7 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
             done = td["done"][..., 0]
             ended += done.long()
             if bool(done.any()):
+                circling = circling.masked_fill(done[:, None], 0)
                 td = env.reset(td.clone().set("_reset", td["done"]))
     c["trials"] = int(trials * env.batch_size[0])
     return c
