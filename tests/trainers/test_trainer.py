@@ -275,3 +275,6 @@ def test_named_minefield_variants_run_and_carry_their_switches(tmp_path, reward)
     keep = config_of([f"config=minefield_{reward}", *minefield_params("rays_keep", reward)]).learner_options
     assert keep.readout_fallback_keep == "mine_sonar[@],vehicle_sonar[@]"
     assert dataclasses.replace(keep, readout_fallback_keep=None) == learner  # rays_mean plus the kept rays
+    ranged = config_of([f"config=minefield_{reward}", *minefield_params("rays_range", reward)])
+    assert ranged.env_options.target_range is True and ranged.learner_options.part_vigilance.endswith(",target_range:0.9")
+    assert dataclasses.replace(ranged.learner_options, part_vigilance=keep.part_vigilance) == keep

@@ -128,7 +128,9 @@ def cells_on_disk(cells: Sequence, runs: Sequence[str | Path]) -> tuple[list, li
 #: readouts from nodes of the move (falling back to the move's ordinary winner where no node
 #: passes the parts), initial Q 0, and each node's Q the sample mean of its targets
 #: (docs/results/minefield/README.md). ``rays_keep`` is ``rays_mean`` whose fallback still tests
-#: the mine and vehicle sonar ray that each move takes (``learner.readout_fallback_keep``).
+#: the mine and vehicle sonar ray that each move takes (``learner.readout_fallback_keep``);
+#: ``rays_range`` adds the target range to the state (``env.target_range=true``), with a part
+#: of its own (ρ 0.9), so that a vehicle next to the target is in a state of its own.
 MINEFIELD_VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
     "lab_turns": ("lab", ("env.move_order=turns",)),
     "vigilant_turns": ("vigilant", ("env.move_order=turns",)),
@@ -141,11 +143,15 @@ MINEFIELD_VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
 }
 MINEFIELD_VARIANTS["rays_keep"] = ("lab", MINEFIELD_VARIANTS["rays_mean"][1]
                                    + ("learner.readout_fallback_keep=mine_sonar[@],vehicle_sonar[@]",))
+MINEFIELD_VARIANTS["rays_range"] = ("lab", tuple(
+    o + ",target_range:0.9" if o.startswith("learner.part_vigilance=") else o for o in MINEFIELD_VARIANTS["rays_keep"][1])
+    + ("env.target_range=true",))
 #: extra overrides of a variant under immediate reward (the lab code's ``Q = r`` as a sample
 #: mean: the TD target with γ = 0).
 MINEFIELD_IMMEDIATE: dict[str, tuple[str, ...]] = {
     "rays_mean": ("learner.reward_as_target=false", "learner.td_discount=0.0"),
     "rays_keep": ("learner.reward_as_target=false", "learner.td_discount=0.0"),
+    "rays_range": ("learner.reward_as_target=false", "learner.td_discount=0.0"),
 }
 
 
