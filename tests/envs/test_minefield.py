@@ -438,3 +438,27 @@ def test_part_dims_name_the_observation_in_order(target_range):
     assert sum(env.part_dims.values()) == env.observation_dim
     parts = torch.cat([td["next", "agents", name] for name in env.part_dims], -1)
     assert torch.equal(parts, td["next", "agents", "observation"])
+
+
+def test_a_vehicle_next_to_the_target_at_135_degrees_can_circle_it_forever():
+    """The state has no range, and a vehicle turns at most 90° per move. Next to the target,
+    on one of its four sides, with the target 135° to its right, no move reaches the
+    target, and the +90° move leads to the same position relative to the target: four
+    such moves circle it back to the start, the target read at 135° all the way. A policy
+    whose best move for "target at 135°" is +90° (the move closer when the target is far)
+    circles until the time-out (the greedy diagnosis counts these)."""
+    env = MinefieldEnv(num_agents=1, size=8, num_mines=1, max_steps=30)
+    layout = dict(mines=torch.tensor([[[0, 0]]]), target=torch.tensor([[4, 4]]), positions=torch.tensor([[[4, 3]]]),
+                  headings=torch.tensor([[7]]))  # west of the target, facing north-west
+    td = env.reset_from_layout(**layout)
+    assert td["agents", "target_bearing"][0, 0].argmax().item() == 3  # 135°, clockwise from the heading
+    for action in range(5):  # no move reaches the target
+        env.reset_from_layout(**layout)
+        out = env.step(td.clone().set(("agents", "action"), torch.tensor([[action]])))
+        assert out["next", "agents", "outcome"][0, 0, 0].item() != OUTCOMES.index("success")
+    td = env.reset_from_layout(**layout)
+    for _ in range(4):
+        td = env.step(td.set(("agents", "action"), torch.tensor([[4]])))["next"]
+        assert (env._pos[0, 0] - env._target[0]).abs().max().item() == 1
+        assert td["agents", "target_bearing"][0, 0].argmax().item() == 3
+    assert env._pos[0, 0].tolist() == [4, 3] and env._heading[0, 0].item() == 7  # back where it started
