@@ -58,7 +58,8 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
     c: Counter = Counter()
     td = env.reset()
     ended = torch.zeros(env.batch_size[0], dtype=torch.long)
-    circling = None  # [B, K]: each vehicle's moves in a row that ended next to the target, the target behind
+    # [B, K]: each vehicle's moves in a row that ended next to the target, the target behind
+    circling = torch.zeros(env.batch_size[0], env.num_agents, dtype=torch.long)
     with torch.no_grad():
         while bool((ended < trials).any()):
             obs, mask, active = td["agents", "observation"], td["agents", "action_mask"], td["agents", "mask"]
@@ -141,7 +142,6 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
             behind = (bearing >= 3) & (bearing <= 5)
             c["time-outs: ended next to the target, the target behind (bearing 135-225°)"] += \
                 int((late & (dist == 1) & behind).sum())
-            circling = torch.zeros_like(dist) if circling is None else circling
             circling = torch.where(active, (circling + 1) * ((dist == 1) & behind), circling)
             c["time-outs: circling the target (its last 8 moves ended next to it, the target behind)"] += \
                 int((late & (circling >= 8)).sum())

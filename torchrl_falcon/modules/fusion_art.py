@@ -334,6 +334,11 @@ class FusionART(nn.Module):
         if self.readout_fallback_keep and not readout_part_fallback:
             raise ValueError("readout_fallback_keep needs readout_part_fallback=True: it names the parts the "
                              "fallback still tests")
+        # [P, A]: whether the fallback for action a tests part p of part_vigilance
+        self._keep_tested = torch.zeros(len(self.part_vigilance), len(self.readout_fallback_keep), dtype=torch.bool,
+                                        device=device)
+        for a, idx in enumerate(self.readout_fallback_keep):
+            self._keep_tested[list(idx), a] = True
         # every part's dims laid end to end (a dim shared by two parts appears in both), and each part's slice:
         # the part_vigilance parts, then the readout_prefer ones
         every = self.part_vigilance + self.readout_prefer
@@ -664,13 +669,7 @@ class FusionART(nn.Module):
             raise ValueError(f"readout_fallback_keep has {len(keep)} entries; the action channel has {num_actions} "
                              f"dims (one entry per action)")
         fails = torch.stack([m < rho for m, (_, rho) in zip(matches, self.part_vigilance)], -1)  # [G, (M,) rows, P]
-        tested = getattr(self, "_keep_tested", None)
-        if tested is None or tested.device != fails.device:  # [P, A]: whether action a tests part p
-            tested = torch.zeros(len(self.part_vigilance), num_actions, dtype=torch.bool, device=fails.device)
-            for a, idx in enumerate(keep):
-                tested[list(idx), a] = True
-            self._keep_tested = tested
-        return ~(fails[..., :, None] & tested).any(-2)  # [G, (M,) rows, A]
+        return ~(fails[..., :, None] & self._keep_tested).any(-2)  # [G, (M,) rows, A]
 
     def _valid_rows(self, rows: int, ndim: int, include_uncommitted: bool = True,
                     nets: torch.Tensor | None = None) -> torch.Tensor:

@@ -32,9 +32,10 @@ def bounded_q_target(q: torch.Tensor, reward: torch.Tensor, q_next: torch.Tensor
     return (q + learning_rate * td_err * (1.0 - q)).clamp(0.0, 1.0), td_err
 
 
-def _part_dims(part_vigilance, observation_parts: Mapping[str, int] | None,
-               observation_dim: int, field: str = "part_vigilance") -> list[tuple[range, float]]:
-    """The observation dims of each named part of ``part_vigilance`` (the config field ``field``), with its ρ."""
+def _expand_parts(part_vigilance, observation_parts: Mapping[str, int] | None,
+                  observation_dim: int, field: str = "part_vigilance") -> list[tuple[str, range, float]]:
+    """Each part ``part_vigilance`` (the config field ``field``) names, as ``(label, dims, ρ)``:
+    ``"name"``, ``"name[i]"``, and ``"name[0]"``, ``"name[1]"``, ... for ``"name[*]"``."""
     if not part_vigilance:
         return []
     if observation_parts is None:
@@ -53,34 +54,22 @@ def _part_dims(part_vigilance, observation_parts: Mapping[str, int] | None,
         if dims is None:
             raise ValueError(f"{field} names the part {name!r}; the observation's parts are {list(starts)}")
         if not index:
-            out.append((dims, rho))
+            out.append((spec, dims, rho))
         elif index == "*]":  # one part per dim
-            out += [(dims[i:i + 1], rho) for i in range(len(dims))]
+            out += [(f"{name}[{i}]", dims[i:i + 1], rho) for i in range(len(dims))]
         elif index[:-1].isdigit() and index.endswith("]") and int(index[:-1]) < len(dims):
-            out.append((dims[int(index[:-1]):int(index[:-1]) + 1], rho))
+            out.append((spec, dims[int(index[:-1]):int(index[:-1]) + 1], rho))
         else:
             raise ValueError(f"{field} names {spec!r}; write a part as 'name', 'name[i]' (one of its "
                              f"{len(dims)} dims) or 'name[*]' (each of its dims apart)")
     return out
 
 
-def _part_labels(part_vigilance, observation_parts: Mapping[str, int]) -> list[str]:
-    """The name of each part :func:`_part_dims` expands ``part_vigilance`` into: ``"name"``,
-    ``"name[i]"``, and ``"name[0]"``, ``"name[1]"``, ... for ``"name[*]"``."""
+def _fallback_keep(keep, labels: list[str], num_actions: int) -> tuple[tuple[int, ...], ...]:
+    """``readout_fallback_keep`` names as, per action, indices into the expanded ``part_vigilance``
+    (whose part ``labels`` :func:`_expand_parts` gives)."""
     out = []
-    for spec, _ in part_vigilance:
-        name, _, index = spec.partition("[")
-        out += [f"{name}[{i}]" for i in range(int(observation_parts[name]))] if index == "*]" else [spec]
-    return out
-
-
-def _fallback_keep(keep, part_vigilance, observation_parts, num_actions: int) -> tuple[tuple[int, ...], ...]:
-    """``readout_fallback_keep`` names as, per action, indices into the expanded ``part_vigilance``."""
-    if not keep:
-        return ()
-    labels = _part_labels(part_vigilance, observation_parts)
-    out = []
-    for a in range(num_actions):
+    for a in range(num_actions if keep else 0):
         idx = []
         for spec in keep:
             label = spec.replace("[@]", f"[{a}]")
@@ -213,10 +202,11 @@ class TDFalconPolicy(TensorDictModuleBase):
             complement_dims = minefield_complement_dims(observation_dim)
         self.config, self.group, self.num_actions, self.num_networks = cfg, group, num_actions, num_networks
         self.encoder = ComplementCoder(observation_dim, complement_dims)
-        parts, prefer = (tuple((self.encoder.encoded_dims(dims), rho)
-                               for dims, rho in _part_dims(spec, observation_parts, observation_dim, field))
-                         for field, spec in (("part_vigilance", cfg.part_vigilance),
-                                             ("readout_prefer", cfg.readout_prefer)))
+        expanded, preferred = (_expand_parts(spec, observation_parts, observation_dim, field)
+                               for field, spec in (("part_vigilance", cfg.part_vigilance),
+                                                   ("readout_prefer", cfg.readout_prefer)))
+        parts, prefer = (tuple((self.encoder.encoded_dims(dims), rho) for _, dims, rho in e)
+                         for e in (expanded, preferred))
         self.net = FusionART(
             (self.encoder.output_dim, num_actions, 2), cfg.alpha, cfg.beta, cfg.gamma, cfg.rho,
             num_networks=num_networks, initial_capacity=initial_capacity, max_nodes=cfg.max_nodes,
@@ -228,7 +218,7 @@ class TDFalconPolicy(TensorDictModuleBase):
             readout_vigilance=cfg.readout_vigilance, part_vigilance=parts,
             readout_action_vigilance=cfg.readout_action_vigilance, readout_prefer=prefer,
             readout_part_fallback=cfg.readout_part_fallback,
-            readout_fallback_keep=_fallback_keep(cfg.readout_fallback_keep, cfg.part_vigilance, observation_parts,
+            readout_fallback_keep=_fallback_keep(cfg.readout_fallback_keep, [label for label, _, _ in expanded],
                                                  num_actions),
             dtype=dtype, device=device)
         self.register_buffer("epsilon", torch.full((num_networks,), float(cfg.epsilon), device=device))
