@@ -8,9 +8,14 @@ and keeps everything else, 4 vehicles, immediate reward, 3000 trials, 10 seeds b
 * from the **lab** base (the authors' code's learner parameters, the env's defaults): each
   env choice the lab code makes differently (start facing the target, sequential moves, the
   octant bearing, vehicle sonars that also see the boundary), target range in the state, the
-  paper's exploration schedule, and all the lab code's env choices at once.
+  paper's exploration schedule, and all the lab code's env choices at once;
+* from the **rays_keep** base (the best set so far, ``sweep.MINEFIELD_VARIANTS``), one
+  switch *taken away* at a time: the kept rays, the fallback, the part tests, the vehicle or
+  bearing part, the sample-mean values, the initial Q 0, taking turns and facing the target.
+  Its switches depend on each other (the kept rays need the fallback, the fallback needs the
+  parts), so leaving one out of the best set is what shows which of them carry it.
 
-The two base rows are the 3000-trial runs of ``examples/minefield_figs3_5.py`` (run here
+The base rows are the 3000-trial runs of ``examples/minefield_figs3_5.py`` (run here
 if missing). Every run is resumable.
 
 Writes ``docs/results/minefield/ablations.md`` (the table), ``ablations.csv`` and
@@ -20,6 +25,7 @@ Usage::
 
     python examples/minefield_ablations.py --jobs 2     # every row (about 5 min per row per core)
     python examples/minefield_ablations.py --only lab   # the rows from one base
+    python examples/minefield_ablations.py --only rays_keep --jobs 2   # the best set, one switch out
     python examples/minefield_ablations.py --report-only
     python examples/minefield_ablations.py --tiny       # smoke run in a temporary folder
 """
@@ -32,13 +38,22 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from torchrl_falcon.trainers.sweep import run_many
+from torchrl_falcon.trainers.sweep import minefield_params, run_many
 
 ROOT = Path(__file__).resolve().parents[1]
 
 #: the lab code's env choices (shared/docs/FALCON_NOTES.md), switched on together in one row.
 LAB_ENV = ["env.initial_heading=target", "env.move_order=sequential", "env.bearing_rule=octant",
            "env.vehicle_sonar=vehicles_or_boundary"]
+
+#: the lab set's value rules (``td_falcon_config.FALCON_CONFIGS["lab"]``): ``Q = r`` learned by eq. (5).
+LAB_VALUES = ["learner.td_learning_schedule=fixed", "learner.value_learning=fuzzy_and", "learner.td_learning_rate=0.5",
+              "learner.reward_as_target=true", "learner.td_discount=0.5"]
+#: the switches that leave no part test on (rays_keep without its parts).
+NO_PARTS = ["learner.part_vigilance=none", "learner.readout_action_vigilance=false",
+            "learner.readout_part_fallback=false", "learner.readout_fallback_keep=none"]
+#: the bases a row can start from: learner sets, or a sweep.MINEFIELD_VARIANTS name.
+BASES = ("paper", "lab", "rays_keep")
 
 #: (row name, base, the one change, what it is).
 ROWS = [
@@ -83,6 +98,27 @@ ROWS = [
     ("lab+rho_state=0.5", "lab", ["learner.rho=0.5,0.2,0.5"],
      "the paper's printed vigilances (state 0.5, action 0.2, reward 0.5) on the lab base, whose state vigilance is "
      "0.2: narrower state boxes, so a learned 0 spreads over fewer states"),
+    ("rays_keep", "rays_keep", [],
+     "the best set: lab + turns + facing the target, a vigilance of its own per sonar ray and for the bearing, "
+     "readouts from the move's nodes with a fallback that keeps the move's ray, sample-mean Q (base)"),
+    ("rays_keep-keep", "rays_keep", ["learner.readout_fallback_keep=none"],
+     "the fallback may read a node that fails the ray the move takes (this is `rays_mean`)"),
+    ("rays_keep-fallback", "rays_keep", ["learner.readout_part_fallback=false", "learner.readout_fallback_keep=none"],
+     "no fallback: a move with no node passing the parts reads the uncommitted node (two switches: keep needs it)"),
+    ("rays_keep-parts", "rays_keep", NO_PARTS,
+     "no part tests, only the whole-state vigilance (the parts, the move's own nodes, the fallback and keep go "
+     "together)"),
+    ("rays_keep-vehicle_part", "rays_keep", ["learner.part_vigilance=mine_sonar[*]:0.6,target_bearing:1.0",
+                                             "learner.readout_fallback_keep=mine_sonar[@]"],
+     "no vigilance of its own for the vehicle sonar rays (nor kept in the fallback)"),
+    ("rays_keep-bearing_part", "rays_keep", ["learner.part_vigilance=mine_sonar[*]:0.6,vehicle_sonar[*]:0.6"],
+     "no vigilance of its own for the target bearing"),
+    ("rays_keep-sample_mean", "rays_keep", LAB_VALUES,
+     "the lab's `Q = r` learned by eq. (5) (a node's Q can only fall) instead of each node's sample mean"),
+    ("rays_keep-initial_q", "rays_keep", ["learner.initial_q=0.5"], "the lab's initial Q 0.5 instead of 0"),
+    ("rays_keep-turns", "rays_keep", ["env.move_order=simultaneous"], "the vehicles move at once (the env default)"),
+    ("rays_keep-facing", "rays_keep", ["env.initial_heading=random"],
+     "a random initial heading (the env default) instead of facing the target"),
 ]
 
 #: the order the rows are run in (most telling first); the table keeps the order of ROWS.
@@ -91,7 +127,9 @@ RUN_ORDER = ["lab+heading=target", "lab+sequential", "lab+octant", "lab+lab_env"
              "paper+match_tracking", "paper+heading=target", "paper+rho_reward=0.9+replace",
              "lab+td_rho_reward=0.9+replace", "lab+overwrite=state_action", "lab+turns", "lab+rho_reward=0.9",
              "lab+replace", "lab+rho_reward=0.9+target_range",
-             "lab+tie_break=upper", "lab+rho_state=0.5"]
+             "lab+tie_break=upper", "lab+rho_state=0.5", "rays_keep-keep", "rays_keep-fallback", "rays_keep-parts",
+             "rays_keep-sample_mean", "rays_keep-turns", "rays_keep-facing", "rays_keep-vehicle_part",
+             "rays_keep-bearing_part", "rays_keep-initial_q"]
 
 #: rows whose run lives elsewhere (a longer run of the same config, started by its own
 #: command): never started here, read where it got to.
@@ -106,7 +144,7 @@ class Args:
     seed: int = 0
     agents: int = 4
     jobs: int = 1
-    only: tuple[str, ...] = ("paper", "lab")
+    only: tuple[str, ...] = BASES
     runs: str = str(ROOT / "runs")
     results: str = str(ROOT / "docs" / "results" / "minefield")
     window: int = 100
@@ -129,7 +167,7 @@ def overrides(args: Args, name: str, base: str, change: list[str]) -> list[str]:
     trials = max(args.trials, args.base_trials) if longer else args.trials
     return ["config=minefield_immediate", f"agents={args.agents}", f"trials={trials}", f"seeds={args.seeds}",
             f"seed={args.seed}", f"window={args.window}", "threads=1", "progress=false",
-            f"out={run_dir(args, name, base)}", f"learner.params={base}", *change, *args.extra]
+            f"out={run_dir(args, name, base)}", *minefield_params(base, "immediate"), *change, *args.extra]
 
 
 def reached(args: Args, row) -> bool:
@@ -201,7 +239,8 @@ def write_table(args: Args, rows, summaries, results: Path) -> None:
              f"{args.trials}", "",
              f"One switch at a time from a base row; the {args.window}-trial window ending at trial {args.trials}, "
              "mean ± std over seeds. Δ is the change in success from the row's base. "
-             "Command: `python examples/minefield_ablations.py`.",
+             + ("From the `rays_keep` base each row takes one switch away. " if "rays_keep" in args.only else "")
+             + f"Command: `{command(args)}`.",
              "", "| row | change | success | Δ | normalized steps | mine | collision | time-out | nodes/agent | note |",
              "|---|---|---|---:|---|---:|---:|---:|---|---|"]
     for (name, base, change, what), s in zip(rows, summaries):
@@ -216,6 +255,20 @@ def write_table(args: Args, rows, summaries, results: Path) -> None:
                         f"{s['later'][1]:.3f} at trial {s['later'][0]} |" if "later" in s else "|"))
     (results / "ablations.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+
+
+def command(args: Args) -> str:
+    """The command line that writes this table (the options that differ from the defaults)."""
+    d, parts = Args(), ["python examples/minefield_ablations.py"]
+    if args.only != d.only:
+        parts.append(f"--only {','.join(args.only)}")
+    for name in ("trials", "seeds", "seed", "agents"):
+        if getattr(args, name) != getattr(d, name):
+            parts.append(f"--{name} {getattr(args, name)}")
+    if Path(args.results).resolve() != Path(d.results).resolve():
+        results = Path(args.results).resolve()
+        parts.append(f"--results {results.relative_to(ROOT) if results.is_relative_to(ROOT) else results}")
+    return " ".join(parts + args.extra)
 
 
 def write_figure(args: Args, rows, results: Path) -> None:
@@ -244,7 +297,7 @@ def parse() -> Args:
     d = Args()
     for name in ("trials", "seeds", "seed", "agents", "jobs"):
         parser.add_argument(f"--{name}", type=int, default=getattr(d, name))
-    parser.add_argument("--only", default=",".join(d.only), help="bases to run: paper, lab or both")
+    parser.add_argument("--only", default=",".join(d.only), help=f"bases to run, comma-separated: {', '.join(BASES)}")
     parser.add_argument("--runs", default=d.runs)
     parser.add_argument("--results", default=d.results)
     parser.add_argument("--tiny", action="store_true", help="a smoke run in a temporary folder")
@@ -254,9 +307,9 @@ def parse() -> Args:
     parser.add_argument("overrides", nargs="*", metavar="key=value", help="extra trainer overrides for every run")
     a = parser.parse_args()
     only = tuple(a.only.split(","))
-    bad = sorted(set(only) - {"paper", "lab"})
+    bad = sorted(set(only) - set(BASES))
     if bad:
-        parser.error(f"--only={a.only!r}: unknown base(s) {bad}; valid are 'paper' and 'lab'")
+        parser.error(f"--only={a.only!r}: unknown base(s) {bad}; valid are {list(BASES)}")
     rows = tuple(r for r in a.rows.split(",") if r)
     bad = sorted(set(rows) - {r[0] for r in ROWS})
     if bad:

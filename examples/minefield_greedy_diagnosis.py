@@ -11,7 +11,10 @@ counts, per vehicle-step:
   was a safe allowed move available? was the choice a tie?
 * every time-out: how far from the target did the vehicle end (Chebyshev distance), and,
   next to it, was the target behind the vehicle's final heading? and had it been circling
-  the target (its last 8 moves all ended next to the target, with the target behind)?
+  the target (its last 8 moves all ended next to the target, with the target behind)? and,
+  farther than 2 cells, was it looping (its last 12 moves visited at most 4 cells), was
+  another vehicle still active, did it see one, did it pass up a safe move closer, or had
+  it none (mines or the edge in the way)?
 * every collision of a vehicle that moved (under ``env.move_order=turns``, the vehicle it hit
   is counted apart): did the vehicle's sonar show another vehicle at all (any of the 5
   vehicle rays), on the ray it chose, or none (then its state could not tell it where the
@@ -60,6 +63,11 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
     ended = torch.zeros(env.batch_size[0], dtype=torch.long)
     # [B, K]: each vehicle's moves in a row that ended next to the target, the target behind
     circling = torch.zeros(env.batch_size[0], env.num_agents, dtype=torch.long)
+    # [B, K, 12]: each vehicle's last 12 cells (as one index), and [B, K, 8, 3] what its last 8 steps saw:
+    # another vehicle on its sonar, a safe move closer passed up, no safe move closer at all
+    size = env.size
+    cells = torch.full((env.batch_size[0], env.num_agents, 12), -1, dtype=torch.long)
+    recent = torch.zeros(env.batch_size[0], env.num_agents, 8, 3, dtype=torch.bool)
     with torch.no_grad():
         while bool((ended < trials).any()):
             obs, mask, active = td["agents", "observation"], td["agents", "action_mask"], td["agents", "mask"]
@@ -147,6 +155,23 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
                 int((late & (circling >= 8)).sum())
             c["time-outs: ended at distance 2"] += int((late & (dist == 2)).sum())
             c["time-outs: ended farther"] += int((late & (dist > 2)).sum())
+            cell = env._pos[..., 0] * size + env._pos[..., 1]
+            cells = torch.where(active[..., None], torch.cat([cells[..., 1:], cell[..., None]], -1), cells)
+            seen_now = torch.stack([(seen > 0).any(-1), safe_closer.any(-1) & ~went, ~safe_closer.any(-1)], -1)
+            recent = torch.where(active[..., None, None], torch.cat([recent[:, :, 1:], seen_now[:, :, None]], 2),
+                                 recent)
+            far_late = late & (dist > 2)
+            visited = 1 + (cells.sort(-1).values.diff(dim=-1) != 0).sum(-1)
+            c["time-outs: ended farther, looping (its last 12 moves visited at most 4 cells)"] += \
+                int((far_late & (visited <= 4)).sum())
+            others = running.sum(-1, keepdim=True) - running.long() > 0
+            c["time-outs: ended farther, another vehicle still active"] += int((far_late & others).sum())
+            c["time-outs: ended farther, another vehicle on its sonar in one of its last 8 steps"] += \
+                int((far_late & recent[..., 0].any(-1)).sum())
+            c["time-outs: ended farther, it passed up a safe move closer in 4 or more of its last 8 steps"] += \
+                int((far_late & (recent[..., 1].sum(-1) >= 4)).sum())
+            c["time-outs: ended farther, it had no safe move closer in 4 or more of its last 8 steps"] += \
+                int((far_late & (recent[..., 2].sum(-1) >= 4)).sum())
             c["moves that went closer to the target"] += int((went & counted).sum())
             offered = safe_closer.any(-1) & counted
             c["steps with a move closer and no mine on its sonar ray"] += int(offered.sum())
@@ -194,6 +219,8 @@ def diagnose(run: str | Path, trials: int = 300, seed: int = 1) -> Counter:
             ended += done.long()
             if bool(done.any()):
                 circling = circling.masked_fill(done[:, None], 0)
+                cells = cells.masked_fill(done[:, None, None], -1)
+                recent = recent.masked_fill(done[:, None, None, None], False)
                 td = env.reset(td.clone().set("_reset", td["done"]))
     c["trials"] = int(trials * env.batch_size[0])
     return c
@@ -212,6 +239,7 @@ def table(run: str | Path, c: Counter) -> str:
             if key.startswith(f"{closer}: not outranked") else \
             c[key.split(":")[0]] if key.startswith("steps with a move closer") and ":" in key else \
             c["collisions"] if key.startswith("collisions:") else \
+            c["time-outs: ended farther"] if key.startswith("time-outs: ended farther,") else \
             c["time-outs"] if key.startswith("time-outs:") else c["vehicle-steps"]
         share = f"{value / base:.1%}" if key not in ("vehicle-steps", "mine hits", "collisions", "time-outs",
                                                       "successes") \

@@ -99,6 +99,8 @@ def test_minefield_diagnosis_counts_partition(tmp_path):
                 assert 0 <= value <= c[parent], key
         if key.startswith(f"{closer}: outranked"):
             assert value <= beaten, key
+        if key.startswith("time-outs: ended farther,"):  # the far time-outs, split by what their last moves saw
+            assert value <= c["time-outs: ended farther"], key
     assert c["mine hits"] + c["collisions"] + c["time-outs"] + c["successes"] <= c["trials"] * 2
     # a value channel that stores Q (value_learning=replace) keeps point templates: no interval is wider than 0
     run = tmp_path / "replace"
@@ -123,3 +125,30 @@ def test_minefield_diagnosis_counts_partition(tmp_path):
     assert c["steps where some allowed move's Q is read through the part fallback"] > 0  # new states are common
     hits = "mine hits: the move's Q read through the part fallback (no node of it passed the parts)"
     assert c[hits] + c["mine hits: the move's Q read from the uncommitted node"] <= c["mine hits"]
+
+
+def test_minefield_ablation_rows_each_change_their_base(monkeypatch):
+    """Every ablation row builds a valid config that differs from its base's, and each base row is the
+    Figs. 3-5 run of the same set (so the ablations reuse it)."""
+    import importlib.util
+
+    from torchrl_falcon.trainers.sweep import config_of
+
+    def load(name):
+        spec = importlib.util.spec_from_file_location(name, EXAMPLES[0].parent / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        monkeypatch.setitem(sys.modules, name, module)  # dataclasses look their module up while the class is built
+        spec.loader.exec_module(module)
+        return module
+
+    abl, figs = load("minefield_ablations"), load("minefield_figs3_5")
+    args = abl.Args(trials=1500, base_trials=3000)
+    assert {base for _, base, _, _ in abl.ROWS} == set(abl.BASES)
+    for name, base, change, _ in abl.ROWS:
+        cfg, base_cfg = (config_of(abl.overrides(args, *row[:3])) for row in ((name, base, change), (base, base, [])))
+        for c in (cfg, base_cfg):
+            c.trainer.trials, c.trainer.out = 0, ""
+        assert (cfg == base_cfg) == (name == base), name
+    cell = figs.overrides(figs.Args(trials=3000, seeds=10, runs=args.runs + "/minefield_figs3_5"), "rays_keep",
+                          "immediate", 4)
+    assert config_of(abl.overrides(args, "rays_keep", "rays_keep", [])) == config_of(cell)
