@@ -353,12 +353,12 @@ def test_reading_only_the_active_agents_changes_no_active_agent(env_name, schedu
                  "readout_part_fallback": dict(readout_part_fallback=True, readout_action_vigilance=True,
                                                part_vigilance=((("mine_sonar" if env_name == "minefield"
                                                                  else "sonar"), 0.9),)),
-                 # the move's own ray (minefield) or a part kept for every move (pursuit)
+                 # the move's own ray (minefield); the move's sonar cell and a part kept for every move (pursuit)
                  "readout_fallback_keep": dict(readout_part_fallback=True, readout_action_vigilance=True,
                                                part_vigilance=(("mine_sonar[*]", 0.9), ("vehicle_sonar", 0.9))
-                                               if env_name == "minefield" else (("sonar", 0.9), ("prey_bearing", 1.0)),
+                                               if env_name == "minefield" else (("sonar[*]", 0.9), ("prey_bearing", 1.0)),
                                                readout_fallback_keep=("mine_sonar[@]",) if env_name == "minefield"
-                                               else ("prey_bearing",))}[schedule]
+                                               else ("sonar[@?]", "prey_bearing"))}[schedule]
         policy = TDFalconPolicy.for_env(env, "lab", seed=1, complement_dims=complement, initial_capacity=2, **extra)
         policy.subset_fraction, policy.subset_min_skipped = fraction, 0
         td, movers, ended = env.reset(), [], 0
@@ -416,6 +416,39 @@ def test_part_vigilance_names_env_parts():
         TDFalconPolicy.for_env(env, "lab", readout_prefer=(("radar", 1.0),))
     with pytest.raises(ValueError, match="readout_prefer"):
         TDFalconPolicy.for_env(env, "lab", readout_prefer=(("target_bearing", 2.0),))
+
+
+def test_complemented_parts_pair_each_sonar_bit_with_its_complement():
+    """In a pursuit observation the sonar holds 8 bits, then their 8 complements
+    (``env.complemented_parts``): ``"sonar[j]"`` is bit ``j`` with its complement, and
+    ``"sonar[@?]"`` keeps the sonar cell of each move in the fallback, none for the stay."""
+    from torchrl_falcon.envs import PursuitEnv
+    from torchrl_falcon.envs.prey import STAY
+
+    env = PursuitEnv(num_predators=2, size=8, batch_size=[2], seed=0)  # prey distance (2 dims), then the sonar
+    assert env.complemented_parts == ("sonar",)
+    policy = TDFalconPolicy.for_env(env, "pursuit", complement_dims=(), part_vigilance=(("sonar[*]", 1.0),
+                                                                                         ("sonar[3]", 0.5)))
+    assert policy.net.part_vigilance == tuple(((2 + j, 10 + j), 1.0) for j in range(8)) + (((5, 13), 0.5),)
+    whole = TDFalconPolicy.for_env(env, "pursuit", complement_dims=(), part_vigilance=(("sonar", 1.0),))
+    assert whole.net.part_vigilance == ((tuple(range(2, 18)), 1.0),)  # the whole part is unchanged
+    with pytest.raises(ValueError, match="one of its 8 inputs, with its complement"):
+        TDFalconPolicy.for_env(env, "pursuit", complement_dims=(), part_vigilance=(("sonar[8]", 1.0),))
+    parts = (("sonar[*]", 1.0), ("prey_bearing", 1.0))
+    keep = TDFalconPolicy.for_env(env, "pursuit", complement_dims=(), part_vigilance=parts,
+                                  readout_part_fallback=True, readout_fallback_keep=("sonar[@?]", "prey_bearing"))
+    assert keep.net.readout_fallback_keep == tuple((j, 8) for j in range(8)) + ((8,),)  # the stay keeps the bearing
+    assert len(keep.net.readout_fallback_keep) == STAY + 1
+    assert keep(env.reset())["agents", "action"].shape == (2, 2)
+    with pytest.raises(ValueError, match="'sonar\\[8\\]'"):  # [@] wants a part for every action, the stay too
+        TDFalconPolicy.for_env(env, "pursuit", complement_dims=(), part_vigilance=parts, readout_part_fallback=True,
+                               readout_fallback_keep=("sonar[@]",))
+    with pytest.raises(ValueError, match="no action has a part of"):  # a misspelt optional part is not dropped
+        TDFalconPolicy.for_env(env, "pursuit", complement_dims=(), part_vigilance=parts, readout_part_fallback=True,
+                               readout_fallback_keep=("sonr[@?]",))
+    with pytest.raises(ValueError, match="complemented_parts"):
+        TDFalconPolicy.for_env(env, "pursuit", complement_dims=(), complemented_parts=("radar",),
+                               part_vigilance=parts)
 
 
 def test_lookahead_values_replace_q_when_acting_only():

@@ -265,6 +265,9 @@ class PursuitEnv(BatchedGridEnv):
         self.prey_distance, self.distance_bins = prey_distance, distance_bins
         self.mask_occupied = mask_occupied
         self.part_dims = part_dims(state, self.other_bearings, prey_distance, distance_bins)
+        #: parts that hold n inputs, then their n complements (a learner's "sonar[j]" is then
+        #: the bit of direction j with its complement; TDFalconPolicy.for_env reads this)
+        self.complemented_parts = ("sonar",)
         self.observation_dim = sum(self.part_dims.values())
         self._rng, self._prey_rng, self._action_rng = (torch.Generator(device=self.device) for _ in range(3))
         K, dev = num_predators, self.device

@@ -33,9 +33,14 @@ def bounded_q_target(q: torch.Tensor, reward: torch.Tensor, q_next: torch.Tensor
 
 
 def _expand_parts(part_vigilance, observation_parts: Mapping[str, int] | None,
-                  observation_dim: int, field: str = "part_vigilance") -> list[tuple[str, range, float]]:
+                  observation_dim: int, field: str = "part_vigilance",
+                  complemented_parts: Sequence[str] = ()) -> list[tuple[str, Sequence[int], float]]:
     """Each part ``part_vigilance`` (the config field ``field``) names, as ``(label, dims, ρ)``:
-    ``"name"``, ``"name[i]"``, and ``"name[0]"``, ``"name[1]"``, ... for ``"name[*]"``."""
+    ``"name"``, ``"name[i]"``, and ``"name[0]"``, ``"name[1]"``, ... for ``"name[*]"``.
+
+    A part in ``complemented_parts`` holds ``n`` inputs, then their ``n`` complements (the
+    pursuit sonar): its ``"name[i]"`` is input ``i`` with its complement, dims ``i`` and
+    ``i + n``, and ``"name[*]"`` is ``n`` such parts."""
     if not part_vigilance:
         return []
     if observation_parts is None:
@@ -47,37 +52,55 @@ def _expand_parts(part_vigilance, observation_parts: Mapping[str, int] | None,
     if at != observation_dim:
         raise ValueError(f"observation_parts={dict(observation_parts)} sum to {at} dims; the observation has "
                          f"{observation_dim}")
+    unknown = [name for name in complemented_parts if name not in starts]
+    if unknown:
+        raise ValueError(f"complemented_parts={tuple(complemented_parts)} names {unknown}, not parts of the "
+                         f"observation {list(starts)}")
     out = []
     for spec, rho in part_vigilance:
         name, _, index = spec.partition("[")
         dims = starts.get(name)
         if dims is None:
             raise ValueError(f"{field} names the part {name!r}; the observation's parts are {list(starts)}")
+        n = len(dims) // 2 if name in complemented_parts else len(dims)
+
+        def one(i: int, dims: range = dims, n: int = n, name: str = name) -> tuple[int, ...]:
+            return (dims[i], dims[i + n]) if name in complemented_parts else (dims[i],)
+
         if not index:
             out.append((spec, dims, rho))
-        elif index == "*]":  # one part per dim
-            out += [(f"{name}[{i}]", dims[i:i + 1], rho) for i in range(len(dims))]
-        elif index[:-1].isdigit() and index.endswith("]") and int(index[:-1]) < len(dims):
-            out.append((spec, dims[int(index[:-1]):int(index[:-1]) + 1], rho))
+        elif index == "*]":  # one part per dim (or per input and its complement)
+            out += [(f"{name}[{i}]", one(i), rho) for i in range(n)]
+        elif index[:-1].isdigit() and index.endswith("]") and int(index[:-1]) < n:
+            out.append((spec, one(int(index[:-1])), rho))
         else:
-            raise ValueError(f"{field} names {spec!r}; write a part as 'name', 'name[i]' (one of its "
-                             f"{len(dims)} dims) or 'name[*]' (each of its dims apart)")
+            what = f"one of its {n} inputs, with its complement" if name in complemented_parts else \
+                f"one of its {n} dims"
+            raise ValueError(f"{field} names {spec!r}; write a part as 'name', 'name[i]' ({what}) or 'name[*]' "
+                             f"(each of them apart)")
     return out
 
 
 def _fallback_keep(keep, labels: list[str], num_actions: int) -> tuple[tuple[int, ...], ...]:
     """``readout_fallback_keep`` names as, per action, indices into the expanded ``part_vigilance``
     (whose part ``labels`` :func:`_expand_parts` gives)."""
-    out = []
+    out, found = [], {spec: False for spec in keep}
     for a in range(num_actions if keep else 0):
         idx = []
         for spec in keep:
-            label = spec.replace("[@]", f"[{a}]")
-            if label not in labels:
+            optional = spec.endswith("[@?]")  # kept for the actions that have the part, e.g. not a stay move
+            label = spec.replace("[@?]", f"[{a}]").replace("[@]", f"[{a}]")
+            if label in labels:
+                idx.append(labels.index(label))
+                found[spec] = True
+            elif not optional:
                 raise ValueError(f"readout_fallback_keep names {spec!r}, which for action {a} is the part "
                                  f"{label!r}; part_vigilance tests the parts {labels}")
-            idx.append(labels.index(label))
         out.append(tuple(idx))
+    missing = [spec for spec, hit in found.items() if not hit]
+    if missing:
+        raise ValueError(f"readout_fallback_keep names {missing}, which no action has a part of; part_vigilance "
+                         f"tests the parts {labels}")
     return tuple(out)
 
 
@@ -142,6 +165,9 @@ class TDFalconPolicy(TensorDictModuleBase):
             unnamed; then ``part_vigilance`` must be empty). ``part_vigilance`` names a part
             whole (``"sonar"``), one of its dims (``"sonar[2]"``) or each of them apart
             (``"sonar[*]"``, one test per dim).
+        complemented_parts: the parts of ``observation_parts`` that hold ``n`` inputs and then
+            their ``n`` complements (the env's ``complemented_parts``, which :meth:`for_env`
+            reads): their ``"name[i]"`` is input ``i`` with its complement.
         initial_capacity: node rows allocated per network at first (grows by doubling).
         compile: fuse FusionART's fuzzy-AND with ``torch.compile`` (see :class:`FusionART`).
         seed: seed of the policy's own random generator (None: drawn at random).
@@ -186,6 +212,7 @@ class TDFalconPolicy(TensorDictModuleBase):
         group: str = "agents",
         complement_dims: Literal["minefield"] | Sequence[int] = "minefield",
         observation_parts: Mapping[str, int] | None = None,
+        complemented_parts: Sequence[str] = (),
         initial_capacity: int = 64,
         compile: bool = False,
         seed: int | None = None,
@@ -202,7 +229,7 @@ class TDFalconPolicy(TensorDictModuleBase):
             complement_dims = minefield_complement_dims(observation_dim)
         self.config, self.group, self.num_actions, self.num_networks = cfg, group, num_actions, num_networks
         self.encoder = ComplementCoder(observation_dim, complement_dims)
-        expanded, preferred = (_expand_parts(spec, observation_parts, observation_dim, field)
+        expanded, preferred = (_expand_parts(spec, observation_parts, observation_dim, field, complemented_parts)
                                for field, spec in (("part_vigilance", cfg.part_vigilance),
                                                    ("readout_prefer", cfg.readout_prefer)))
         parts, prefer = (tuple((self.encoder.encoded_dims(dims), rho) for _, dims, rho in e)
@@ -238,6 +265,7 @@ class TDFalconPolicy(TensorDictModuleBase):
         act_spec = env.full_action_spec[group, "action"]
         num_networks = obs_spec.shape[:-1].numel()
         kwargs.setdefault("observation_parts", getattr(env, "part_dims", None))
+        kwargs.setdefault("complemented_parts", tuple(getattr(env, "complemented_parts", ())))
         return cls(obs_spec.shape[-1], int(act_spec.n), num_networks, config, group=group, **kwargs)
 
     # ------------------------------------------------------------------ checkpoints

@@ -85,7 +85,9 @@ class TDFalconConfig:
             for action ``a`` (e.g. ``("mine_sonar[@]", "vehicle_sonar[@]")``: in
             :class:`~torchrl_falcon.envs.MinefieldEnv` move ``a`` goes along sonar ray ``a``,
             so a move borrows no value across the ray it takes), and a plain part name is tested for every
-            action. ``()``: the fallback tests no part.
+            action. ``"name[@?]"`` is ``name[a]`` for the actions that have such a part and
+            nothing for the others (a pursuit stay move has no sonar cell of its own).
+            ``()``: the fallback tests no part.
         max_nodes, on_full: optional hard cap on nodes per agent and what happens at it.
 
     Examples:
@@ -164,7 +166,8 @@ class TDFalconConfig:
         if not isinstance(keep, (tuple, list)) or any(not isinstance(k, str) or not k for k in keep) \
                 or len(set(keep)) != len(keep):
             raise ValueError(f"readout_fallback_keep={keep!r} must be a sequence of distinct part names "
-                             f"('name', 'name[i]' or 'name[@]', the part of each action)")
+                             f"('name', 'name[i]', 'name[@]' (the part of each action) or 'name[@?]' (of "
+                             f"the actions that have one))")
         object.__setattr__(self, "readout_fallback_keep", tuple(keep))
         if keep and not self.readout_part_fallback:
             raise ValueError(f"readout_fallback_keep={tuple(keep)!r} needs readout_part_fallback=True")
