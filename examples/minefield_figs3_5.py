@@ -24,8 +24,9 @@ ablations. ``rays_mean`` adds to ``lab_turns_facing`` a vigilance of its own for
 ray and the bearing, readouts from the move's own nodes (or its ordinary winner where none
 passes those parts), initial Q 0 and sample-mean Q values (``sweep.MINEFIELD_VARIANTS``);
 ``rays_keep`` is ``rays_mean`` whose fallback still tests the sonar ray each move takes, and
-``rays_range`` adds the target range to its state, with a part of its own.
-These seven are run only when asked for (``--params``).
+``rays_range`` adds the target range to its state, with a part of its own;
+``rays_near`` caps that range at 2, so it tells only whether a vehicle is next to the target.
+These eight are run only when asked for (``--params``).
 
 Usage::
 
@@ -49,7 +50,7 @@ from torchrl_falcon.trainers.sweep import minefield_params, run_many
 ROOT = Path(__file__).resolve().parents[1]
 
 #: the parameter sets --params takes (learner sets, and sweep.MINEFIELD_VARIANTS names).
-PARAMS = ("lab", "paper", "vigilant", "lab_turns", "vigilant_turns", "lab_turns_facing", "rays_mean", "rays_keep", "rays_range")
+PARAMS = ("lab", "paper", "vigilant", "lab_turns", "vigilant_turns", "lab_turns_facing", "rays_mean", "rays_keep", "rays_range", "rays_near")
 #: what the paper reports after 3000 trials (Section V-D, Figs. 3-5), where it gives a number.
 PAPER = {("immediate", 4): "98% success, 1.95 normalized steps", ("delayed", 4): "2.34 normalized steps",
          ("immediate", 8): "95% success (Fig. 9)", ("immediate", 1): "> 90% success (Fig. 8)"}

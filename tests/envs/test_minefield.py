@@ -41,7 +41,8 @@ def test_check_env_specs(B, K, reward_scheme, preset):
 
 
 @pytest.mark.parametrize("options", [dict(move_order="sequential"), dict(move_order="turns"), dict(swap_collision=True),
-                                     dict(target_range=True), dict(initial_heading="target"),
+                                     dict(target_range=True), dict(target_range=True, target_range_cap=2),
+                                     dict(initial_heading="target"),
                                      dict(bearing_rule="octant"), dict(vehicle_sonar="vehicles_or_boundary"),
                                      dict(lookahead=True), dict(lookahead=True, move_order="turns")])
 def test_check_env_specs_options(options):
@@ -58,6 +59,17 @@ def test_presets_and_observation_layout():
     assert torch.equal(parts["observation"], cat) and cat.shape == (1, 2, 18)
     env = MinefieldEnv(target_range=True)
     assert env.reset()["agents", "observation"].shape == (1, 1, 19)
+
+
+@pytest.mark.parametrize("cap, expected", [(None, [1 / 2, 1 / 3, 1 / 6]), (2, [1 / 2, 1 / 3, 1 / 3]),
+                                           (3, [1 / 2, 1 / 3, 1 / 4])])
+def test_target_range_cap_reads_every_distance_past_the_cap_as_the_cap(cap, expected):
+    env = MinefieldEnv(num_agents=3, size=8, num_mines=0, target_range=True, target_range_cap=cap)
+    # Chebyshev distances 1, 2 and 5 from the target at (0, 0)
+    td = layout(env, [], target=[0, 0], positions=[[1, 1], [2, 0], [5, 3]], headings=[0, 0, 0])
+    got = td["agents", "target_range"][0, :, 0]
+    assert torch.allclose(got, torch.tensor(expected))
+    assert torch.equal(td["agents", "observation"][0, :, -1], got)
 
 
 def test_random_layout_distinct_and_counted():
@@ -363,6 +375,9 @@ def test_bad_action_raises(action, match):
     (dict(min_start_distance=16), "min_start_distance"),
     (dict(num_agents=2.0), "num_agents"),
     (dict(target_range="yes"), "target_range"),
+    (dict(target_range=True, target_range_cap=1), "target_range_cap"),
+    (dict(target_range=True, target_range_cap=2.0), "target_range_cap"),
+    (dict(target_range_cap=2), "target_range_cap=2 needs target_range=True"),
 ])
 def test_bad_options_raise(kwargs, name):
     with pytest.raises(ValueError, match=name):

@@ -278,3 +278,6 @@ def test_named_minefield_variants_run_and_carry_their_switches(tmp_path, reward)
     ranged = config_of([f"config=minefield_{reward}", *minefield_params("rays_range", reward)])
     assert ranged.env_options.target_range is True and ranged.learner_options.part_vigilance.endswith(",target_range:0.9")
     assert dataclasses.replace(ranged.learner_options, part_vigilance=keep.part_vigilance) == keep
+    near = config_of([f"config=minefield_{reward}", *minefield_params("rays_near", reward)])
+    assert near.env_options.target_range_cap == 2 and near.learner_options == ranged.learner_options
+    assert dataclasses.replace(near.env_options, target_range_cap=None) == ranged.env_options

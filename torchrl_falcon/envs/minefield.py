@@ -67,7 +67,9 @@ class MinefieldEnv(BatchedGridEnv):
     * ``target_bearing`` (8): one-hot of the target's compass bearing relative to the
       heading, index 0 straight ahead, then clockwise in 45° steps (2 = right,
       6 = left);
-    * ``target_range`` (1, only with ``target_range=True``): ``1 / (1 + r)``.
+    * ``target_range`` (1, only with ``target_range=True``): ``1 / (1 + r)``, or
+      ``1 / (1 + min(r, target_range_cap))`` with a cap: ``target_range_cap=2`` tells
+      only whether the vehicle is next to the target (0.5) or not (1/3).
 
     So ``D = 18`` (19 with the range). Distances are Chebyshev (8-way moves).
 
@@ -109,7 +111,8 @@ class MinefieldEnv(BatchedGridEnv):
     * ``swap_collision`` [False]: also fail two vehicles that swap cells in one step.
     * ``bearing_rule`` [``"round"``]: the angle rounded to the nearest 45°, or the lab
       code's ``"octant"`` rule (see :func:`~torchrl_falcon.envs._grid.compass_bearing`).
-    * ``vehicle_sonar`` [``"vehicles"``], ``target_range`` [False] as above.
+    * ``vehicle_sonar`` [``"vehicles"``], ``target_range`` [False], ``target_range_cap`` [None] as
+      above.
     * ``min_start_distance`` [1]: the smallest Chebyshev distance from a vehicle's
       start to the target; layouts are redrawn until it holds.
     * ``lookahead`` [False]: a **domain-knowledge aid** the paper does not describe, the
@@ -161,6 +164,7 @@ class MinefieldEnv(BatchedGridEnv):
         bearing_rule: Literal["round", "octant"] = "round",
         vehicle_sonar: Literal["vehicles", "vehicles_or_boundary"] = "vehicles",
         target_range: bool = False,
+        target_range_cap: int | None = None,
         min_start_distance: int = 1,
         lookahead: bool = False,
         batch_size: int | tuple[int] | list[int] | torch.Size = (1,),
@@ -199,6 +203,11 @@ class MinefieldEnv(BatchedGridEnv):
                             ("lookahead", lookahead)):
             if not isinstance(value, bool):
                 raise ValueError(f"{name}={value!r} must be a bool")
+        if target_range_cap is not None:
+            if isinstance(target_range_cap, bool) or not isinstance(target_range_cap, int) or target_range_cap < 2:
+                raise ValueError(f"target_range_cap={target_range_cap!r} must be None or an int >= 2")
+            if not target_range:
+                raise ValueError(f"target_range_cap={target_range_cap} needs target_range=True")
         batch_size = torch.Size([batch_size] if isinstance(batch_size, int) else batch_size)
         if len(batch_size) != 1 or batch_size[0] < 1:
             raise ValueError(f"batch_size={list(batch_size)} must be [B] with B >= 1")
@@ -207,6 +216,7 @@ class MinefieldEnv(BatchedGridEnv):
         self.reward_scheme, self.initial_heading, self.move_order = reward_scheme, initial_heading, move_order
         self.swap_collision, self.bearing_rule, self.vehicle_sonar = swap_collision, bearing_rule, vehicle_sonar
         self.target_range, self.min_start_distance = target_range, min_start_distance
+        self.target_range_cap = target_range_cap
         self.lookahead = lookahead
         self.agent_names = [f"vehicle_{i}" for i in range(num_agents)]
         self.group_map = {"agents": self.agent_names}
@@ -490,7 +500,10 @@ class MinefieldEnv(BatchedGridEnv):
         bearing = (compass_bearing(offset, self.bearing_rule) - heading) % 8
         parts["target_bearing"] = torch.nn.functional.one_hot(bearing, 8).float()
         if self.target_range:
-            parts["target_range"] = 1.0 / (1.0 + chebyshev(pos, target[:, None]).float()[..., None])
+            r = chebyshev(pos, target[:, None])
+            if self.target_range_cap is not None:
+                r = r.clamp(max=self.target_range_cap)
+            parts["target_range"] = 1.0 / (1.0 + r.float()[..., None])
         dest = pos[:, :, None] + self._dirs[rays]
         inside = ((dest >= 0) & (dest < S)).all(-1)  # [n, K, 5]: the moves that stay on the field
         action_mask = inside | ~inside.any(-1, keepdim=True)

@@ -50,6 +50,7 @@ class MinefieldConfig:
     bearing_rule: str = "round"
     vehicle_sonar: str = "vehicles"
     target_range: bool = False
+    target_range_cap: int | None = None
     min_start_distance: int = 1
     lookahead: bool = False
 

@@ -131,6 +131,8 @@ def cells_on_disk(cells: Sequence, runs: Sequence[str | Path]) -> tuple[list, li
 #: the mine and vehicle sonar ray that each move takes (``learner.readout_fallback_keep``);
 #: ``rays_range`` adds the target range to the state (``env.target_range=true``), with a part
 #: of its own (ρ 0.9), so that a vehicle next to the target is in a state of its own.
+#: ``rays_near`` caps that range at 2 (``env.target_range_cap=2``): it tells only whether a
+#: vehicle is next to the target, so the states farther away are not split by distance.
 MINEFIELD_VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
     "lab_turns": ("lab", ("env.move_order=turns",)),
     "vigilant_turns": ("vigilant", ("env.move_order=turns",)),
@@ -146,12 +148,14 @@ MINEFIELD_VARIANTS["rays_keep"] = ("lab", MINEFIELD_VARIANTS["rays_mean"][1]
 MINEFIELD_VARIANTS["rays_range"] = ("lab", tuple(
     o + ",target_range:0.9" if o.startswith("learner.part_vigilance=") else o for o in MINEFIELD_VARIANTS["rays_keep"][1])
     + ("env.target_range=true",))
+MINEFIELD_VARIANTS["rays_near"] = ("lab", MINEFIELD_VARIANTS["rays_range"][1] + ("env.target_range_cap=2",))
 #: extra overrides of a variant under immediate reward (the lab code's ``Q = r`` as a sample
 #: mean: the TD target with γ = 0).
 MINEFIELD_IMMEDIATE: dict[str, tuple[str, ...]] = {
     "rays_mean": ("learner.reward_as_target=false", "learner.td_discount=0.0"),
     "rays_keep": ("learner.reward_as_target=false", "learner.td_discount=0.0"),
     "rays_range": ("learner.reward_as_target=false", "learner.td_discount=0.0"),
+    "rays_near": ("learner.reward_as_target=false", "learner.td_discount=0.0"),
 }
 
 
