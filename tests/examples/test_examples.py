@@ -1,6 +1,7 @@
 """Every example runs top to bottom at a tiny size, in a subprocess."""
 from __future__ import annotations
 
+import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -8,6 +9,15 @@ from pathlib import Path
 import pytest
 
 EXAMPLES = sorted((Path(__file__).resolve().parents[2] / "examples").glob("*.py"))
+
+
+def load_example(name, monkeypatch):
+    """Import ``examples/{name}.py`` as a module (examples are scripts, not a package)."""
+    spec = importlib.util.spec_from_file_location(name, EXAMPLES[0].parent / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, name, module)  # dataclasses look their module up while the class is built
+    spec.loader.exec_module(module)
+    return module
 
 
 def test_examples_exist():
@@ -35,10 +45,8 @@ def test_offline_fit_tiny_writes_results(tmp_path):
 
 
 @pytest.mark.parametrize("state,num_predators,size,capture", [("cat", 8, 8, None), ("non_cooperative", 3, 6, 2)])
-def test_pursuit_counterfactual_rewards_match_the_env(state, num_predators, size, capture):
+def test_pursuit_counterfactual_rewards_match_the_env(state, num_predators, size, capture, monkeypatch):
     """The diagnosis's "what each move would earn now" equals the reward the env pays the mover under turns."""
-    import importlib.util
-
     import torch
 
     from torchrl_falcon.envs import PursuitEnv
@@ -46,10 +54,7 @@ def test_pursuit_counterfactual_rewards_match_the_env(state, num_predators, size
 
     from torchrl_falcon.envs.pursuit import COLLISION, SUCCESS, TIMEOUT
 
-    path = EXAMPLES[0].parent / "pursuit_greedy_diagnosis.py"
-    spec = importlib.util.spec_from_file_location("pursuit_greedy_diagnosis", path)
-    diag = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(diag)
+    diag = load_example("pursuit_greedy_diagnosis", monkeypatch)
     env = PursuitEnv(num_predators=num_predators, size=size, state=state, prey_policy="stationary",
                      move_order="turns", capture_neighbours=capture, batch_size=[32], seed=3)
     gen = torch.Generator().manual_seed(0)
@@ -75,16 +80,11 @@ def test_pursuit_counterfactual_rewards_match_the_env(state, num_predators, size
         assert SUCCESS in outcomes  # and the 1 of a capture
 
 
-def test_minefield_diagnosis_counts_partition(tmp_path):
+def test_minefield_diagnosis_counts_partition(tmp_path, monkeypatch):
     """The minefield diagnosis's sub-counts partition their parent counts and never exceed them."""
-    import importlib.util
-
     from torchrl_falcon.trainers.sweep import run_one
 
-    path = EXAMPLES[0].parent / "minefield_greedy_diagnosis.py"
-    spec = importlib.util.spec_from_file_location("minefield_greedy_diagnosis", path)
-    diag = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(diag)
+    diag = load_example("minefield_greedy_diagnosis", monkeypatch)
     run = tmp_path / "run"
     run_one(["learner.params=lab", "agents=2", "trials=20", "seeds=2", "window=10", "progress=false",
              "logging.figures=false", f"out={run}"], verbose=False)
@@ -130,18 +130,9 @@ def test_minefield_diagnosis_counts_partition(tmp_path):
 def test_minefield_ablation_rows_each_change_their_base(monkeypatch):
     """Every ablation row builds a valid config that differs from its base's, and each base row is the
     Figs. 3-5 run of the same set (so the ablations reuse it)."""
-    import importlib.util
-
     from torchrl_falcon.trainers.sweep import config_of
 
-    def load(name):
-        spec = importlib.util.spec_from_file_location(name, EXAMPLES[0].parent / f"{name}.py")
-        module = importlib.util.module_from_spec(spec)
-        monkeypatch.setitem(sys.modules, name, module)  # dataclasses look their module up while the class is built
-        spec.loader.exec_module(module)
-        return module
-
-    abl, figs = load("minefield_ablations"), load("minefield_figs3_5")
+    abl, figs = load_example("minefield_ablations", monkeypatch), load_example("minefield_figs3_5", monkeypatch)
     args = abl.Args(trials=1500, base_trials=3000)
     assert {base for _, base, _, _ in abl.ROWS} == set(abl.BASES)
     for name, base, change, _ in abl.ROWS:

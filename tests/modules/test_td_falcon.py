@@ -449,6 +449,10 @@ def test_complemented_parts_pair_each_sonar_bit_with_its_complement():
     with pytest.raises(ValueError, match="complemented_parts"):
         TDFalconPolicy.for_env(env, "pursuit", complement_dims=(), complemented_parts=("radar",),
                                part_vigilance=parts)
+    with pytest.raises(ValueError, match="complemented_parts"):  # checked when no part is tested, too
+        TDFalconPolicy.for_env(env, "pursuit", complement_dims=(), complemented_parts=("radar",))
+    with pytest.raises(ValueError, match="complemented_parts=.*observation's parts are unknown"):
+        TDFalconPolicy(env.observation_dim, STAY + 1, 2, complement_dims=(), complemented_parts=("sonar",))
 
 
 def test_lookahead_values_replace_q_when_acting_only():

@@ -41,11 +41,12 @@ def _expand_parts(part_vigilance, observation_parts: Mapping[str, int] | None,
     A part in ``complemented_parts`` holds ``n`` inputs, then their ``n`` complements (the
     pursuit sonar): its ``"name[i]"`` is input ``i`` with its complement, dims ``i`` and
     ``i + n``, and ``"name[*]"`` is ``n`` such parts."""
-    if not part_vigilance:
-        return []
     if observation_parts is None:
-        raise ValueError(f"{field}={part_vigilance!r} names observation parts, but the observation's parts "
-                         f"are unknown; pass observation_parts (TDFalconPolicy.for_env reads env.part_dims)")
+        for what, value in ((field, part_vigilance), ("complemented_parts", complemented_parts)):
+            if value:
+                raise ValueError(f"{what}={value!r} names observation parts, but the observation's parts "
+                                 f"are unknown; pass observation_parts (TDFalconPolicy.for_env reads env.part_dims)")
+        return []
     starts, at = {}, 0
     for name, dim in observation_parts.items():
         starts[name], at = range(at, at + int(dim)), at + int(dim)
@@ -57,25 +58,24 @@ def _expand_parts(part_vigilance, observation_parts: Mapping[str, int] | None,
         raise ValueError(f"complemented_parts={tuple(complemented_parts)} names {unknown}, not parts of the "
                          f"observation {list(starts)}")
     out = []
+    if not part_vigilance:
+        return out
     for spec, rho in part_vigilance:
         name, _, index = spec.partition("[")
         dims = starts.get(name)
         if dims is None:
             raise ValueError(f"{field} names the part {name!r}; the observation's parts are {list(starts)}")
-        n = len(dims) // 2 if name in complemented_parts else len(dims)
-
-        def one(i: int, dims: range = dims, n: int = n, name: str = name) -> tuple[int, ...]:
-            return (dims[i], dims[i + n]) if name in complemented_parts else (dims[i],)
-
+        paired = name in complemented_parts
+        n = len(dims) // 2 if paired else len(dims)
+        one = [(dims[i], dims[i + n]) if paired else (dims[i],) for i in range(n)]  # the dims of name[i]
         if not index:
             out.append((spec, dims, rho))
         elif index == "*]":  # one part per dim (or per input and its complement)
-            out += [(f"{name}[{i}]", one(i), rho) for i in range(n)]
+            out += [(f"{name}[{i}]", one[i], rho) for i in range(n)]
         elif index[:-1].isdigit() and index.endswith("]") and int(index[:-1]) < n:
-            out.append((spec, one(int(index[:-1])), rho))
+            out.append((spec, one[int(index[:-1])], rho))
         else:
-            what = f"one of its {n} inputs, with its complement" if name in complemented_parts else \
-                f"one of its {n} dims"
+            what = f"one of its {n} inputs, with its complement" if paired else f"one of its {n} dims"
             raise ValueError(f"{field} names {spec!r}; write a part as 'name', 'name[i]' ({what}) or 'name[*]' "
                              f"(each of them apart)")
     return out
