@@ -57,9 +57,9 @@ def _expand_parts(part_vigilance, observation_parts: Mapping[str, int] | None,
     if unknown:
         raise ValueError(f"complemented_parts={tuple(complemented_parts)} names {unknown}, not parts of the "
                          f"observation {list(starts)}")
-    out = []
     if not part_vigilance:
-        return out
+        return []
+    out = []
     for spec, rho in part_vigilance:
         name, _, index = spec.partition("[")
         dims = starts.get(name)

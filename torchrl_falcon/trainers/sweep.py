@@ -151,12 +151,8 @@ MINEFIELD_VARIANTS["rays_range"] = ("lab", tuple(
 MINEFIELD_VARIANTS["rays_near"] = ("lab", MINEFIELD_VARIANTS["rays_range"][1] + ("env.target_range_cap=2",))
 #: extra overrides of a variant under immediate reward (the lab code's ``Q = r`` as a sample
 #: mean: the TD target with γ = 0).
-MINEFIELD_IMMEDIATE: dict[str, tuple[str, ...]] = {
-    "rays_mean": ("learner.reward_as_target=false", "learner.td_discount=0.0"),
-    "rays_keep": ("learner.reward_as_target=false", "learner.td_discount=0.0"),
-    "rays_range": ("learner.reward_as_target=false", "learner.td_discount=0.0"),
-    "rays_near": ("learner.reward_as_target=false", "learner.td_discount=0.0"),
-}
+MINEFIELD_IMMEDIATE: dict[str, tuple[str, ...]] = dict.fromkeys(
+    ("rays_mean", "rays_keep", "rays_range", "rays_near"), ("learner.reward_as_target=false", "learner.td_discount=0.0"))
 
 
 def minefield_params(params: str, reward: str) -> list[str]:
