@@ -115,15 +115,18 @@ def test_part_vigilance_resets_a_node_that_differs_on_the_part():
     assert net.learn([cc(0.0, 0.5), a0, q]).item() == 1
 
 
-@pytest.mark.parametrize("equal_sizes", [False, True])
-def test_part_matches_equal_a_separate_min_and_sum_per_part(equal_sizes):
+@pytest.mark.parametrize("layout", ["mixed", "equal_sizes", "runs"])
+def test_part_matches_equal_a_separate_min_and_sum_per_part(layout):
     """The parts' matches, computed from one gather of their dims, equal eq. (4) on each part
-    alone, bit for bit: parts of 1 to 10 dims, a dim in two parts, one or several queries, all
-    networks or a subset."""
+    alone, bit for bit: parts of 1 to 10 dims, a dim in two parts, runs of pairs between
+    larger parts, one or several queries, all networks or a subset."""
     torch.manual_seed(0)
     D, G = 30, 7
-    if equal_sizes:  # as name[*] gives: one complement-coded pair per part
+    if layout == "equal_sizes":  # as name[*] gives: one complement-coded pair per part
         parts = tuple(((i, i + 10), 0.6) for i in range(5)) + (((2, 25), 0.5),)
+    elif layout == "runs":  # as the minefield's rays: pairs, then an 8-dim part, a pair, a 3-dim part
+        parts = tuple(((i, i + 5), 0.6) for i in range(4)) + ((tuple(range(12, 20)), 0.9), ((20, 21), 0.9),
+                                                              ((22, 23, 24), 0.5))
     else:
         parts = ((tuple(range(10)), 0.5), ((3, 17), 0.6), (tuple(range(12, 29, 2)), 0.7), ((5,), 0.9))
     net = FusionART((D, 5, 2), 0.1, 1.0, (0.5, 0.5, 0.0), 0.2, num_networks=G, part_vigilance=parts)

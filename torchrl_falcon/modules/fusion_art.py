@@ -33,6 +33,21 @@ def _pick(t: torch.Tensor, nets: torch.Tensor | None, rows: int | None = None) -
     return t[:, :rows] if nets is None else t[nets, :rows]
 
 
+def _runs(slices: list[tuple[int, int]]) -> list[tuple[int, int, int]]:
+    """``(start, size, count)`` for each run of consecutive, adjacent ``(a, b)`` slices of one size.
+
+    >>> _runs([(0, 2), (2, 4), (4, 12), (12, 14)])
+    [(0, 2, 2), (4, 8, 1), (12, 2, 1)]
+    """
+    runs = []
+    for a, b in slices:
+        if runs and runs[-1][1] == b - a and runs[-1][0] + runs[-1][1] * runs[-1][2] == a:
+            runs[-1][2] += 1
+        else:
+            runs.append([a, b - a, 1])
+    return [tuple(r) for r in runs]
+
+
 def _stable_topk(T: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
     """The first ``k`` of ``T.sort(dim=-1, descending=True, stable=True)`` for ``T`` ``[G, N]``.
 
@@ -334,11 +349,6 @@ class FusionART(nn.Module):
         if self.readout_fallback_keep and not readout_part_fallback:
             raise ValueError("readout_fallback_keep needs readout_part_fallback=True: it names the parts the "
                              "fallback still tests")
-        # [P, A]: whether the fallback for action a tests part p of part_vigilance
-        self._keep_tested = torch.zeros(len(self.part_vigilance), len(self.readout_fallback_keep), dtype=torch.bool,
-                                        device=device)
-        for a, idx in enumerate(self.readout_fallback_keep):
-            self._keep_tested[list(idx), a] = True
         # every part's dims laid end to end (a dim shared by two parts appears in both), and each part's slice:
         # the part_vigilance parts, then the readout_prefer ones
         every = self.part_vigilance + self.readout_prefer
@@ -639,17 +649,13 @@ class FusionART(nn.Module):
         wp = _pick(self._part_weights(), nets, rows)  # [G, rows, U]
         xp = xv.index_select(-1, union)  # [G, M, U]
         mins = torch.minimum(xp[:, :, None, :], wp[:, None])  # [G, M, rows, U]
-        size = slices[0][1] - slices[0][0]
-        if all(b - a == size for a, b in slices):  # parts of one size (as name[*] gives): one sum for all
-            ov = mins.view(*mins.shape[:-1], len(slices), size).sum(-1)  # [G, M, rows, P]
-            norm = xp.view(*xp.shape[:-1], len(slices), size).sum(-1)[:, :, None]  # [G, M, 1, P]
-            m = torch.where(norm > 0, ov / norm.clamp_min(1e-30), 1.0)
-            return list(m.unbind(-1))
         out = []
-        for a, b in slices:
-            ov = mins[..., a:b].sum(-1)  # [G, M, rows]
-            norm = xp[..., a:b].sum(-1, keepdim=True)
-            out.append(torch.where(norm > 0, ov / norm.clamp_min(1e-30), 1.0))
+        for a, size, k in _runs(slices):  # k consecutive parts of one size (as name[*] gives): one sum for all
+            block = mins[..., a:a + k * size].unflatten(-1, (k, size))  # [G, M, rows, k, size]
+            # a bit and its complement: one add, the value of a sum over 2 and 3x faster on CPU
+            ov = block[..., 0] + block[..., 1] if size == 2 else block.sum(-1)  # [G, M, rows, k]
+            norm = xp[..., a:a + k * size].unflatten(-1, (k, size)).sum(-1)[:, :, None]  # [G, M, 1, k]
+            out.extend(torch.where(norm > 0, ov / norm.clamp_min(1e-30), 1.0).unbind(-1))
         return out
 
     @staticmethod
@@ -668,8 +674,16 @@ class FusionART(nn.Module):
         if len(keep) != num_actions:
             raise ValueError(f"readout_fallback_keep has {len(keep)} entries; the action channel has {num_actions} "
                              f"dims (one entry per action)")
-        fails = torch.stack([m < rho for m, (_, rho) in zip(matches, self.part_vigilance)], -1)  # [G, (M,) rows, P]
-        return ~(fails[..., :, None] & self._keep_tested).any(-2)  # [G, (M,) rows, A]
+        fails = {}  # part -> [G, (M,) rows] bool, for the parts some action keeps
+        kept = []
+        for idx in keep:  # one OR per kept part: no [G, (M,) rows, P, A] tensor
+            f = None
+            for p in idx:
+                if p not in fails:
+                    fails[p] = matches[p] < self.part_vigilance[p][1]
+                f = fails[p] if f is None else f | fails[p]
+            kept.append(torch.ones_like(matches[0], dtype=torch.bool) if f is None else ~f)
+        return torch.stack(kept, -1)  # [G, (M,) rows, A]
 
     def _valid_rows(self, rows: int, ndim: int, include_uncommitted: bool = True,
                     nets: torch.Tensor | None = None) -> torch.Tensor:
