@@ -105,8 +105,9 @@ def test_stable_topk_is_the_head_of_a_stable_sort():
 @settings(max_examples=40, deadline=None)
 @given(params)
 def test_overlap_cache_and_search_prefix_change_nothing(p):
-    """The state-overlap cache and the ranked prefix of the match-tracking search are pure
-    speed-ups: a network without them (no cache, full sort) computes bit-identical values."""
+    """The state-overlap, part-match and readout caches and the ranked prefix of the
+    match-tracking search are pure speed-ups: a network without them (no cache, full sort)
+    computes bit-identical values."""
     fast, slow = make(p), make(p)
     fast.search_prefix = 2  # most searches fall back to the full sort: both paths run
     slow.overlap_cache_size, slow.search_prefix = 0, 10**9
@@ -116,15 +117,22 @@ def test_overlap_cache_and_search_prefix_change_nothing(p):
         if previous is not None and t % 3 == 0:  # present an earlier state again, in some networks
             keep = torch.rand(p["G"], 1, generator=gen) < 0.5
             x[0] = torch.where(keep, previous, x[0])
-        for net in (fast, slow):  # act on the state, read Q of (s, s') at once, then learn it
-            net.q_values([x[0], None, None])
+        acted = [net.q_values([x[0], None, None]) for net in (fast, slow)]  # act on the state
+        assert torch.equal(*acted) and torch.equal(fast.q_values([x[0], None, None]), acted[1])  # the same read again
+        if t % 5 == 4:  # a setting the readout reads changes between two reads of the same state
+            for net in (fast, slow):
+                net.readout_action_vigilance = not net.readout_action_vigilance
+            assert torch.equal(fast.q_values([x[0], None, None]), slow.q_values([x[0], None, None]))
         q_fast = fast.q_values([torch.stack((x[0], 1 - x[0]), 1), None, None])
         q_slow = slow.q_values([torch.stack((x[0], 1 - x[0]), 1), None, None])
-        assert torch.equal(q_fast, q_slow)
+        assert torch.equal(q_fast, q_slow)  # then read Q of (s, s') at once, then learn s
+        fast.q_values([x[0], None, None])  # kept for x[0]: it must not answer after the learn
         assert torch.equal(fast.learn(x, mask), slow.learn(x, mask))
+        assert torch.equal(fast.action_winners([x[0], None, None]), slow.action_winners([x[0], None, None]))
         if t % 7 == 6:  # a write outside learn must invalidate the cache
             for net in (fast, slow):
                 net.weights_0[:, 0] = net.weights_0[:, 0] * 0.5
+            assert torch.equal(fast.action_winners([x[0], None, None]), slow.action_winners([x[0], None, None]))
         previous = x[0]
         for wf, ws in zip(fast.weights, slow.weights):
             assert torch.equal(wf, ws)

@@ -232,6 +232,26 @@ def test_reward_as_target_learns_the_reward_itself():
     assert not vigilant.reward_as_target and vigilant.rho == (0.2, 0.2, 0.9) and vigilant.match_tracking
 
 
+def test_reward_as_target_reads_no_next_state_and_learns_as_the_full_target():
+    """Under Q-learning with Q_new = r the update reads only Q(s, ·): it learns what the full
+    TD path (SARSA, which still reads Q(s', ·)) learns from the same transitions, node for
+    node, and its TD error is |r - Q(s, a)|."""
+    obs = [rand_obs(seed=s) for s in range(6)]
+    policies = {rule: TDFalconPolicy(18, A, 1, "paper", reward_as_target=True, initial_q=0.5, td_rule=rule, seed=0)
+                for rule in ("q_learning", "sarsa")}
+    for rule, policy in policies.items():
+        if rule == "q_learning":  # Q(s', ·) is never needed: fail if it is computed
+            policy._td_target = lambda *a, **k: pytest.fail("read Q(s', ·) under reward_as_target")
+        for t in range(5):
+            q = policy.q_values(obs[t][0]).clone()
+            m = policy.update(transition(obs[t], [[t % A]], 0.2 * t, obs[t + 1]))
+            if rule == "q_learning":
+                torch.testing.assert_close(m["td_error"], (0.2 * t - q[0, t % A]).abs())
+    a, b = policies.values()
+    assert torch.equal(a.net.num_committed, b.net.num_committed)
+    assert all(torch.equal(x, y) for x, y in zip(a.net.weights, b.net.weights))
+
+
 def test_value_learning_replace_raises_q():
     """Eq. (5) with β = 1 keeps min(Q, Q_new); value_learning="replace" stores Q_new."""
     for rule, expected in (("fuzzy_and", [0.3, 0.4]), ("replace", [0.6, 0.4])):

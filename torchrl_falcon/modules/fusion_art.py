@@ -383,6 +383,7 @@ class FusionART(nn.Module):
         self._overlap_cache: list[_OverlapEntry] = []
         self._part_w_cache = None  # (key of the state weights, their part dims)
         self._part_cache: list[tuple] = []  # (w, version, rows, nets, x [S, D], matches [[S, rows], ...])
+        self._winners_cache = None  # (settings and weight versions, nets, x, (J, rows)) of the last readout
         #: candidates ranked before a full sort under match tracking (see _tracked_search).
         self.search_prefix = 32
         #: recent state queries whose overlaps are kept (0 turns the cache off).
@@ -741,6 +742,31 @@ class FusionART(nn.Module):
             networks = self._check_networks(networks)
             inputs, _ = self._check(inputs, allow_none=True, networks=networks)
         nets = networks
+        x = inputs[self.state_channel]
+        key = self._winners_key(action_channel, value_channel, num_actions)
+        hit = self._winners_cache
+        if (hit is not None and x is not None and hit[0] == key and all(v is None for i, v in enumerate(inputs)
+                                                                       if i != self.state_channel)
+                and (hit[1] is None) == (nets is None) and (nets is None or torch.equal(hit[1], nets))
+                and hit[2].shape == x.shape and torch.equal(hit[2], x)):
+            return hit[3][0].clone(), hit[3][1], nets
+        J, rows = self._action_winners_fresh(inputs, action_channel, num_actions, nets)
+        if x is not None and self.overlap_cache_size > 0:
+            self._winners_cache = (key, None if nets is None else nets.clone(), x.clone(), (J.clone(), rows))
+        return J, rows, nets
+
+    def _winners_key(self, action_channel: int, value_channel: int, num_actions: int | None) -> tuple:
+        """What a readout's winners depend on besides the query and the networks read: the
+        weights (each tensor and its in-place version), the committed counts and every setting
+        the readout reads. A readout with the same key, query and networks has the same winners."""
+        return (action_channel, value_channel, num_actions, tuple((id(w), w._version) for w in self.weights),
+                id(self.num_committed), self.num_committed._version, self.alpha, self.gamma, self.rho,
+                self.part_vigilance, self.readout_prefer, self.readout_part_fallback, self.readout_fallback_keep,
+                self.readout_action_vigilance, self.readout_vigilance, self.max_nodes, self.on_full)
+
+    def _action_winners_fresh(self, inputs: list, action_channel: int, num_actions: int | None,
+                              nets: torch.Tensor | None) -> tuple[torch.Tensor, int]:
+        """``(J, rows)`` of :meth:`_action_winners`, computed."""
         rows = self._rows(nets=nets)
         base, _ = self._terms(inputs, rows, need_match=False, skip=action_channel, nets=nets)
         wa = _pick(self.weights[action_channel], nets, rows)  # [G, N, A]
@@ -783,7 +809,7 @@ class FusionART(nn.Module):
             fails = overlap.gather(-1, J) / norm_x < self.rho[self.state_channel] - 1e-6
             n = _pick(self.num_committed, nets).view(-1, *([1] * (J.ndim - 1)))
             J = torch.where(fails, n.expand_as(J), J)
-        return J, rows, nets
+        return J, rows
 
     def lacks_action(self, winners: torch.Tensor, action_channel: int = 1,
                      networks: torch.Tensor | None = None) -> torch.Tensor:

@@ -386,7 +386,8 @@ class TDFalconPolicy(TensorDictModuleBase):
 
         Returns:
             TensorDict of metrics: ``nodes`` ``[B, K]`` committed nodes per agent,
-            ``td_error`` mean ``|TD_err|`` of eq. (7) (also under ``reward_as_target``) and
+            ``td_error`` mean ``|TD_err|`` of eq. (7) (under ``reward_as_target`` with Q-learning,
+            ``|r - Q(s, a)|``: the error of the target learned, which needs no ``Q(s', ·)``) and
             ``new_node_fraction`` over the learned
             transitions, ``learned`` their count, ``epsilon`` mean ε.
         """
@@ -437,6 +438,38 @@ class TDFalconPolicy(TensorDictModuleBase):
             obs, nobs, action, reward, no_boot = obs[nets], nobs[nets], action[nets], reward[nets], no_boot[nets]
             nmask = None if nmask is None else nmask[nets]
         visits = cfg.td_learning_schedule == "visits"
+        if cfg.reward_as_target and cfg.td_rule == "q_learning":
+            # Q_new = r: Q(s', ·) and the rate play no part, and Q(s, ·) only gives TD_err (SARSA
+            # still draws its next action, as that moves the generator)
+            q = self.q_values(obs, networks=nets)  # [G, A]
+            q_new = reward.clamp(0.0, 1.0)
+            td_err = q_new - q.gather(1, action[:, None])[:, 0]
+        else:
+            q_new, td_err = self._td_target(obs, nobs, action, reward, no_boot, nmask, nets, step, following)
+            if cfg.reward_as_target:
+                q_new = reward.clamp(0.0, 1.0)
+        before = self.net.num_committed.clone()
+        inputs = [self.encoder(obs), F.one_hot(action, self.num_actions).to(q_new.dtype),
+                  torch.stack((q_new, 1.0 - q_new), -1)]
+        if nets is None:
+            won = self.net.learn(inputs, mask=active)
+        else:
+            won = self.net.learn(inputs, networks=nets)
+        if visits:
+            rows = torch.arange(G, device=won.device) if nets is None else nets
+            ok = won >= 0
+            self._node_learns().index_put_((rows[ok], won[ok]), torch.ones_like(won[ok]), accumulate=True)
+        root_done = step.get(("next", "done"), None)
+        if root_done is not None:
+            self.decay_epsilon(self._expand_fields(root_done))
+        n_act = int(active.sum())
+        abs_td = td_err.abs()[active] if nets is None else td_err.abs()
+        return (float(abs_td.sum()), n_act, int((self.net.num_committed - before).sum()))
+
+    def _td_target(self, obs, nobs, action, reward, no_boot, nmask, nets, step, following):
+        """``(Q_new, TD_err)``, eqs. (7)-(9), of one step of the networks ``nets`` (None: all)."""
+        g, cfg = self.group, self.config
+        visits = cfg.td_learning_schedule == "visits"
         # [G, 2, A], one pass over the weights (and the nodes that answered, for the visits schedule)
         out = self.q_values(torch.stack((obs, nobs), 1), networks=nets, winners=visits)
         q, answered = out if visits else (out, None)
@@ -457,26 +490,7 @@ class TDFalconPolicy(TensorDictModuleBase):
             learns = self._node_learns() if nets is None else self._node_learns()[nets]
             n = learns.gather(1, answered.clamp(max=learns.shape[1] - 1))[:, 0]
             rate = (1.0 / (n + 1).to(q.dtype)).clamp(min=cfg.td_learning_rate)
-        q_new, td_err = bounded_q_target(q_sa, reward, q_next, no_boot, rate, cfg.td_discount)
-        if cfg.reward_as_target:
-            q_new = reward.clamp(0.0, 1.0)
-        before = self.net.num_committed.clone()
-        inputs = [self.encoder(obs), F.one_hot(action, self.num_actions).to(q.dtype),
-                  torch.stack((q_new, 1.0 - q_new), -1)]
-        if nets is None:
-            won = self.net.learn(inputs, mask=active)
-        else:
-            won = self.net.learn(inputs, networks=nets)
-        if visits:
-            rows = torch.arange(G, device=won.device) if nets is None else nets
-            ok = won >= 0
-            self._node_learns().index_put_((rows[ok], won[ok]), torch.ones_like(won[ok]), accumulate=True)
-        root_done = step.get(("next", "done"), None)
-        if root_done is not None:
-            self.decay_epsilon(self._expand_fields(root_done))
-        n_act = int(active.sum())
-        abs_td = td_err.abs()[active] if nets is None else td_err.abs()
-        return (float(abs_td.sum()), n_act, int((self.net.num_committed - before).sum()))
+        return bounded_q_target(q_sa, reward, q_next, no_boot, rate, cfg.td_discount)
 
     def _expand_fields(self, root: torch.Tensor) -> torch.Tensor:
         """A per-field flag ``[B, 1]`` as a per-network ``[G]`` flag (network ``b·K + k``)."""
