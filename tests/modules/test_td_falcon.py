@@ -252,6 +252,34 @@ def test_reward_as_target_reads_no_next_state_and_learns_as_the_full_target():
     assert all(torch.equal(x, y) for x, y in zip(a.net.weights, b.net.weights))
 
 
+@pytest.mark.parametrize("schedule", ["fixed", "visits"])
+def test_zero_discount_reads_no_next_state_and_learns_as_the_full_target(schedule):
+    """Under Q-learning with γ = 0 the update reads Q(s, ·) alone (one [G, A] query, no
+    Q(s', ·)): it learns what the full path (SARSA with γ = 0, which reads Q(s', ·) beside
+    Q(s, ·)) learns from the same transitions, node for node, and under either schedule."""
+    obs = [rand_obs(seed=s) for s in range(8)]
+    policies = {rule: TDFalconPolicy(18, A, 1, "paper", td_discount=0.0, initial_q=0.5, td_rule=rule, seed=0,
+                                     td_learning_schedule=schedule, rho=(0.6, 0.2, 0.0))
+                for rule in ("q_learning", "sarsa")}
+    queries = []
+    fast = policies["q_learning"]
+    read = fast.q_values
+    fast.q_values = lambda o, **k: (queries.append(o.ndim), read(o, **k))[1]
+    for rule, policy in policies.items():
+        for t in range(7):
+            q = read(obs[t][0]).clone()
+            m = policy.update(transition(obs[t], [[t % A]], 0.1 * t, obs[t + 1]))
+            if rule == "q_learning":
+                torch.testing.assert_close(m["td_error"], (0.1 * t - q[0, t % A]).abs())
+    assert queries == [2] * 7  # one Q(s, ·) read per step, never the stacked [G, 2, A]
+    a, b = policies.values()
+    assert int(a.net.num_committed) > 1
+    assert torch.equal(a.net.num_committed, b.net.num_committed)
+    assert all(torch.equal(x, y) for x, y in zip(a.net.weights, b.net.weights))
+    if schedule == "visits":
+        assert torch.equal(a._node_learns(), b._node_learns()) and int(a._node_learns().sum()) == 7
+
+
 def test_value_learning_replace_raises_q():
     """Eq. (5) with β = 1 keeps min(Q, Q_new); value_learning="replace" stores Q_new."""
     for rule, expected in (("fuzzy_and", [0.3, 0.4]), ("replace", [0.6, 0.4])):

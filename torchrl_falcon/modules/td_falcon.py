@@ -387,7 +387,8 @@ class TDFalconPolicy(TensorDictModuleBase):
         Returns:
             TensorDict of metrics: ``nodes`` ``[B, K]`` committed nodes per agent,
             ``td_error`` mean ``|TD_err|`` of eq. (7) (under ``reward_as_target`` with Q-learning,
-            ``|r - Q(s, a)|``: the error of the target learned, which needs no ``Q(s', ·)``) and
+            ``|r - Q(s, a)|``: the error of the target learned, which needs no ``Q(s', ·)``; with
+            ``td_discount=0`` under Q-learning ``Q(s', ·)`` is not read either) and
             ``new_node_fraction`` over the learned
             transitions, ``learned`` their count, ``epsilon`` mean ε.
         """
@@ -444,6 +445,10 @@ class TDFalconPolicy(TensorDictModuleBase):
             q = self.q_values(obs, networks=nets)  # [G, A]
             q_new = reward.clamp(0.0, 1.0)
             td_err = q_new - q.gather(1, action[:, None])[:, 0]
+        elif cfg.td_discount == 0 and cfg.td_rule == "q_learning":
+            # γ = 0: γ·max Q(s', ·) is 0, so Q(s', ·) is not read; Q(s, ·) is the acting step's
+            # query, whose winners FusionART kept (the same values as the [G, 2, A] read)
+            q_new, td_err = self._td_target(obs, None, action, reward, no_boot, nmask, nets, step, following)
         else:
             q_new, td_err = self._td_target(obs, nobs, action, reward, no_boot, nmask, nets, step, following)
             if cfg.reward_as_target:
@@ -470,11 +475,16 @@ class TDFalconPolicy(TensorDictModuleBase):
         """``(Q_new, TD_err)``, eqs. (7)-(9), of one step of the networks ``nets`` (None: all)."""
         g, cfg = self.group, self.config
         visits = cfg.td_learning_schedule == "visits"
-        # [G, 2, A], one pass over the weights (and the nodes that answered, for the visits schedule)
-        out = self.q_values(torch.stack((obs, nobs), 1), networks=nets, winners=visits)
+        # [G, 2, A], one pass over the weights (and the nodes that answered, for the visits schedule);
+        # nobs None (γ = 0 under Q-learning): [G, 1, A], Q(s', ·) unread and taken as 0
+        out = self.q_values(obs if nobs is None else torch.stack((obs, nobs), 1), networks=nets, winners=visits)
         q, answered = out if visits else (out, None)
+        if nobs is None:  # [G, A] as [G, 1, A]
+            q, answered = q[:, None], None if answered is None else answered[:, None]
         q_sa = q[:, 0].gather(1, action[:, None])[:, 0]
-        if cfg.td_rule == "q_learning":
+        if nobs is None:
+            q_next = torch.zeros_like(q_sa)
+        elif cfg.td_rule == "q_learning":
             q_next = q[:, 1] if nmask is None else q[:, 1].masked_fill(~(nmask | ~nmask.any(-1, True)), -1.0)
             q_next = q_next.amax(-1)
         else:
