@@ -55,11 +55,12 @@ PAPER_COLLAPSES = pytest.mark.xfail(
            "(seed 0, 1,000 trials): greedy 0.034 vs random 0.060, and 0.035 with match tracking", strict=False)
 
 
-@pytest.mark.slow
+# the paper sets' curves are marked slow (CI runs -m "not slow"): they are expected to fail
+# (3.5 min each here), so they record the collapse rather than guard against a regression
 @pytest.mark.parametrize("config, overrides", [
     ("lab", {}),
-    pytest.param("paper", {}, marks=PAPER_COLLAPSES),
-    pytest.param("paper", {"match_tracking": True}, marks=PAPER_COLLAPSES),
+    pytest.param("paper", {}, marks=[PAPER_COLLAPSES, pytest.mark.slow]),
+    pytest.param("paper", {"match_tracking": True}, marks=[PAPER_COLLAPSES, pytest.mark.slow]),
 ])
 def test_learning_curves_long(config, overrides):
     """1,000 trials per field, then 100 greedy trials; prints the numbers.

@@ -250,7 +250,6 @@ def _success(tmp_path, learner, trials, field, *extra):
     return Trainer(cfg).train()["success"]
 
 
-@pytest.mark.slow
 def test_rprop_learns_on_a_tiny_field(tmp_path):
     """The default RPROP learner on a 6x6 field with 2 mines: ~0.85 after 400 trials, random ~0.23."""
     field = ["env.size=6", "env.num_mines=2", "env.max_steps=12"]
@@ -259,7 +258,6 @@ def test_rprop_learns_on_a_tiny_field(tmp_path):
     assert learned > random + 0.3, (learned, random)
 
 
-@pytest.mark.slow
 def test_bp_learns_on_a_tiny_field(tmp_path):
     """BP (SGD lr 0.25, momentum 0.5, online) with the DQN head and a linear output, on a 5x5
     field without mines: ~0.45 after 400 trials, random ~0.28. With the paper's (state, action)
