@@ -239,14 +239,17 @@ def test_reward_as_target_reads_no_next_state_and_learns_as_the_full_target():
     obs = [rand_obs(seed=s) for s in range(6)]
     policies = {rule: TDFalconPolicy(18, A, 1, "paper", reward_as_target=True, initial_q=0.5, td_rule=rule, seed=0)
                 for rule in ("q_learning", "sarsa")}
+    queries = []
+    reads = {rule: policy.q_values for rule, policy in policies.items()}
+    fast = policies["q_learning"]
+    fast.q_values = lambda o, **k: (queries.append(o.ndim), reads["q_learning"](o, **k))[1]
     for rule, policy in policies.items():
-        if rule == "q_learning":  # Q(s', ·) is never needed: fail if it is computed
-            policy._td_target = lambda *a, **k: pytest.fail("read Q(s', ·) under reward_as_target")
         for t in range(5):
-            q = policy.q_values(obs[t][0]).clone()
+            q = reads[rule](obs[t][0]).clone()
             m = policy.update(transition(obs[t], [[t % A]], 0.2 * t, obs[t + 1]))
-            if rule == "q_learning":
-                torch.testing.assert_close(m["td_error"], (0.2 * t - q[0, t % A]).abs())
+            # TD_err is measured against the target the node learns, r, under either rule
+            torch.testing.assert_close(m["td_error"], (0.2 * t - q[0, t % A]).abs())
+    assert queries == [2] * 5  # one Q(s, ·) read per step, never the stacked [G, 2, A]
     a, b = policies.values()
     assert torch.equal(a.net.num_committed, b.net.num_committed)
     assert all(torch.equal(x, y) for x, y in zip(a.net.weights, b.net.weights))

@@ -201,6 +201,11 @@ class TDFalconPolicy(TensorDictModuleBase):
     #: network, with 8 at every size tried; 2048 rows is 69 nodes with 4 agents, 30 with 8).
     #: The end-to-end effect is measured by ``benchmarks/bench_turns.py``.
     subset_min_skipped = 2048
+    #: under Q-learning with ``reward_as_target`` or ``td_discount=0``, skip the read of
+    #: ``Q(s', ·)``, which plays no part in the update there (the learned values and the
+    #: logged metrics are the same bit for bit); False reads it anyway. The end-to-end effect
+    #: is measured by ``benchmarks/bench_learn_step.py``.
+    skip_unused_next = True
 
     def __init__(
         self,
@@ -439,20 +444,16 @@ class TDFalconPolicy(TensorDictModuleBase):
             obs, nobs, action, reward, no_boot = obs[nets], nobs[nets], action[nets], reward[nets], no_boot[nets]
             nmask = None if nmask is None else nmask[nets]
         visits = cfg.td_learning_schedule == "visits"
-        if cfg.reward_as_target and cfg.td_rule == "q_learning":
-            # Q_new = r: Q(s', ·) and the rate play no part, and Q(s, ·) only gives TD_err (SARSA
-            # still draws its next action, as that moves the generator)
-            q = self.q_values(obs, networks=nets)  # [G, A]
+        # Q-learning reads Q(s', ·) only for γ·max Q(s', ·): under reward_as_target (Q_new = r) and
+        # with γ = 0 it plays no part, and Q(s, ·) is the acting step's query, whose winners FusionART
+        # kept. SARSA always reads it, as drawing its next action moves the generator.
+        read_next = not (self.skip_unused_next and cfg.td_rule == "q_learning"
+                         and (cfg.reward_as_target or cfg.td_discount == 0))
+        q_new, td_err, q_sa = self._td_target(obs, nobs, action, reward, no_boot, nmask, nets, step, following,
+                                              read_next)
+        if cfg.reward_as_target:  # the target is the reward, and TD_err is measured against it
             q_new = reward.clamp(0.0, 1.0)
-            td_err = q_new - q.gather(1, action[:, None])[:, 0]
-        elif cfg.td_discount == 0 and cfg.td_rule == "q_learning":
-            # γ = 0: γ·max Q(s', ·) is 0, so Q(s', ·) is not read; Q(s, ·) is the acting step's
-            # query, whose winners FusionART kept (the same values as the [G, 2, A] read)
-            q_new, td_err = self._td_target(obs, None, action, reward, no_boot, nmask, nets, step, following)
-        else:
-            q_new, td_err = self._td_target(obs, nobs, action, reward, no_boot, nmask, nets, step, following)
-            if cfg.reward_as_target:
-                q_new = reward.clamp(0.0, 1.0)
+            td_err = q_new - q_sa
         before = self.net.num_committed.clone()
         inputs = [self.encoder(obs), F.one_hot(action, self.num_actions).to(q_new.dtype),
                   torch.stack((q_new, 1.0 - q_new), -1)]
@@ -471,18 +472,21 @@ class TDFalconPolicy(TensorDictModuleBase):
         abs_td = td_err.abs()[active] if nets is None else td_err.abs()
         return (float(abs_td.sum()), n_act, int((self.net.num_committed - before).sum()))
 
-    def _td_target(self, obs, nobs, action, reward, no_boot, nmask, nets, step, following):
-        """``(Q_new, TD_err)``, eqs. (7)-(9), of one step of the networks ``nets`` (None: all)."""
+    def _td_target(self, obs, nobs, action, reward, no_boot, nmask, nets, step, following, read_next=True):
+        """``(Q_new, TD_err, Q(s, a))``, eqs. (7)-(9), of one step of the networks ``nets`` (None: all).
+        ``read_next=False`` (Q-learning only) takes ``max Q(s', ·)`` as 0 without reading it."""
         g, cfg = self.group, self.config
+        if not read_next and cfg.td_rule != "q_learning":
+            raise ValueError(f"read_next=False skips the next action SARSA draws; td_rule={cfg.td_rule!r}")
         visits = cfg.td_learning_schedule == "visits"
         # [G, 2, A], one pass over the weights (and the nodes that answered, for the visits schedule);
-        # nobs None (γ = 0 under Q-learning): [G, 1, A], Q(s', ·) unread and taken as 0
-        out = self.q_values(obs if nobs is None else torch.stack((obs, nobs), 1), networks=nets, winners=visits)
+        # without read_next: [G, A] (as [G, 1, A]), Q(s', ·) unread and taken as 0
+        out = self.q_values(torch.stack((obs, nobs), 1) if read_next else obs, networks=nets, winners=visits)
         q, answered = out if visits else (out, None)
-        if nobs is None:  # [G, A] as [G, 1, A]
+        if not read_next:  # [G, A] as [G, 1, A]
             q, answered = q[:, None], None if answered is None else answered[:, None]
         q_sa = q[:, 0].gather(1, action[:, None])[:, 0]
-        if nobs is None:
+        if not read_next:
             q_next = torch.zeros_like(q_sa)
         elif cfg.td_rule == "q_learning":
             q_next = q[:, 1] if nmask is None else q[:, 1].masked_fill(~(nmask | ~nmask.any(-1, True)), -1.0)
@@ -500,7 +504,7 @@ class TDFalconPolicy(TensorDictModuleBase):
             learns = self._node_learns() if nets is None else self._node_learns()[nets]
             n = learns.gather(1, answered.clamp(max=learns.shape[1] - 1))[:, 0]
             rate = (1.0 / (n + 1).to(q.dtype)).clamp(min=cfg.td_learning_rate)
-        return bounded_q_target(q_sa, reward, q_next, no_boot, rate, cfg.td_discount)
+        return (*bounded_q_target(q_sa, reward, q_next, no_boot, rate, cfg.td_discount), q_sa)
 
     def _expand_fields(self, root: torch.Tensor) -> torch.Tensor:
         """A per-field flag ``[B, 1]`` as a per-network ``[G]`` flag (network ``b·K + k``)."""

@@ -43,7 +43,8 @@ class TDFalconConfig:
             a final reward at a time-out (Section V-B), so the trial is over.
         reward_as_target: learn ``Q_new = r`` instead of the TD target. This is what the
             lab code does under the *immediate*-reward scheme (there the TD formula is only
-            used for delayed rewards); leave it False for delayed rewards.
+            used for delayed rewards); leave it False for delayed rewards. The logged
+            ``td_error`` is then ``r - Q(s, a)``, measured against that target.
         value_learning: how a resonating node learns the reward (Q) channel: ``"fuzzy_and"``
             is eq. (5) as printed, under which a node's Q can only fall (with ``β = 1`` the
             template becomes ``min(w, Q_new)``); ``"replace"`` stores ``Q_new`` (the
