@@ -15,15 +15,13 @@ Run: ``python benchmarks/bench_learn_step.py [--quick] [--out docs/results/bench
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import tempfile
-import time
 
 import torch
 
 from _machine import cpu_name  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
-from bench_turns import fresh  # noqa: E402
+from bench_turns import fresh, timed  # noqa: E402
 
 from torchrl_falcon.modules import TDFalconPolicy
 from torchrl_falcon.trainers.sweep import minefield_params
@@ -35,19 +33,6 @@ CASES = [
     ("minefield 16×16, 4 AV, lab set, immediate (`reward_as_target`)", "minefield_immediate",
      minefield_params("lab", "immediate") + ["agents=4"], 150, 10),
 ]
-TIMING = ("wall_time", "agent_steps_per_s")
-
-
-def timed(trainer, skip: bool) -> tuple[float, dict, list]:
-    """Train ``trainer`` with ``skip_unused_next = skip``: ``(wall s, summary, metrics rows
-    without the timing columns)``."""
-    TDFalconPolicy.skip_unused_next = skip
-    start = time.perf_counter()
-    summary = trainer.train()
-    wall = time.perf_counter() - start
-    with open(trainer.out / "metrics.csv") as f:
-        rows = [{k: v for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
-    return wall, summary, rows
 
 
 def main() -> None:
@@ -66,7 +51,7 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             for i, (label, config, overrides, trials, quick) in enumerate(CASES):
                 n = quick if args.quick else trials
-                res = {tag: timed(fresh(config, overrides, n, os.path.join(tmp, f"{i}_{tag}")), skip)
+                res = {tag: timed(fresh(config, overrides, n, os.path.join(tmp, f"{i}_{tag}")), skip, "skip_unused_next")
                        for skip, tag in order}
                 (w_read, s_read, _), (w_skip, s_skip, _) = (min((res[f"{side}_a"], res[f"{side}_b"]),
                                                                 key=lambda r: r[0]) for side in ("read", "skip"))

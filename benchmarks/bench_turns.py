@@ -51,10 +51,10 @@ CASES = [
 TIMING = ("wall_time", "agent_steps_per_s")
 
 
-def timed(trainer: Trainer, fraction: float) -> tuple[float, dict, list]:
-    """Train ``trainer`` with ``subset_fraction = fraction``: ``(wall s, summary, metrics rows
-    without the timing columns)``."""
-    TDFalconPolicy.subset_fraction = fraction
+def timed(trainer: Trainer, value, attr: str = "subset_fraction") -> tuple[float, dict, list]:
+    """Train ``trainer`` with ``TDFalconPolicy.<attr> = value``: ``(wall s, summary, metrics
+    rows without the timing columns)``."""
+    setattr(TDFalconPolicy, attr, value)
     start = time.perf_counter()
     summary = trainer.train()
     wall = time.perf_counter() - start
