@@ -21,9 +21,8 @@ import tempfile
 import torch
 
 from _machine import cpu_name  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
-from bench_turns import fresh, timed  # noqa: E402
+from bench_turns import fresh, paired  # noqa: E402
 
-from torchrl_falcon.modules import TDFalconPolicy
 from torchrl_falcon.trainers.sweep import minefield_params
 
 #: (label, named config, overrides, trials, quick trials)
@@ -41,27 +40,19 @@ def main() -> None:
     parser.add_argument("--out", default=None, help="also write the table as markdown here")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    default = TDFalconPolicy.skip_unused_next
     lines = [f"Machine: {cpu_name()}; {os.cpu_count()} cores; CPU, 1 thread per run; torch {torch.__version__}",
              "", "| experiment (10 seeds) | trials | nodes/agent at the end | read Q(s', ·): s | skip it: s "
              "| speed-up | agent-steps/s (read / skip) | metrics identical (4 runs) |",
              "|---|---:|---:|---:|---:|---:|---|---|"]
-    order = [(False, "read_a"), (True, "skip_a"), (True, "skip_b"), (False, "read_b")]
-    try:
-        with tempfile.TemporaryDirectory() as tmp:
-            for i, (label, config, overrides, trials, quick) in enumerate(CASES):
-                n = quick if args.quick else trials
-                res = {tag: timed(fresh(config, overrides, n, os.path.join(tmp, f"{i}_{tag}")), skip, "skip_unused_next")
-                       for skip, tag in order}
-                (w_read, s_read, _), (w_skip, s_skip, _) = (min((res[f"{side}_a"], res[f"{side}_b"]),
-                                                                key=lambda r: r[0]) for side in ("read", "skip"))
-                same = all(r[2] == res["read_a"][2] for r in res.values())
-                lines.append(f"| {label} | {n} | {s_skip['nodes']:.0f} | {w_read:.1f} | {w_skip:.1f} "
-                             f"| {w_read / w_skip:.2f}x | {s_read['agent_steps_per_s']:,.0f} / "
-                             f"{s_skip['agent_steps_per_s']:,.0f} | {'yes' if same else 'NO'} |")
-                print(lines[-1], flush=True)
-    finally:
-        TDFalconPolicy.skip_unused_next = default
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, (label, config, overrides, trials, quick) in enumerate(CASES):
+            n = quick if args.quick else trials
+            w_read, s_read, w_skip, s_skip, same = paired(
+                lambda tag: fresh(config, overrides, n, os.path.join(tmp, f"{i}_{tag}")), "skip_unused_next", False, True)
+            lines.append(f"| {label} | {n} | {s_skip['nodes']:.0f} | {w_read:.1f} | {w_skip:.1f} "
+                         f"| {w_read / w_skip:.2f}x | {s_read['agent_steps_per_s']:,.0f} / "
+                         f"{s_skip['agent_steps_per_s']:,.0f} | {'yes' if same else 'NO'} |")
+            print(lines[-1], flush=True)
     lines += ["", "Wall time is the whole `Trainer.train()` (env, collector, learner, logging), the faster of two "
               "runs per side, each run alone in this process; other processes may share the machine."]
     text = "\n".join(lines)

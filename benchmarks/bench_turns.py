@@ -63,6 +63,22 @@ def timed(trainer: Trainer, value, attr: str = "subset_fraction") -> tuple[float
     return wall, summary, rows
 
 
+def paired(make, attr: str, before, after) -> tuple[float, dict, float, dict, bool]:
+    """Train ``make(tag)`` (a fresh trainer per run, ``tag`` naming the run) four times, with
+    ``TDFalconPolicy.<attr>`` set to ``before`` / ``after`` / ``after`` / ``before``, so that a change
+    of load hits both sides alike, then restore the attribute: ``(wall s, summary)`` of the faster
+    run of each side, and whether all four logged the same metrics except the timings."""
+    default = getattr(TDFalconPolicy, attr)
+    order = [(before, "before_a"), (after, "after_a"), (after, "after_b"), (before, "before_b")]
+    try:
+        res = {tag: timed(make(tag), value, attr) for value, tag in order}
+    finally:
+        setattr(TDFalconPolicy, attr, default)
+    (w_b, s_b, _), (w_a, s_a, _) = (min((res[f"{side}_a"], res[f"{side}_b"]), key=lambda r: r[0])
+                                    for side in ("before", "after"))
+    return w_b, s_b, w_a, s_a, all(r[2] == res["before_a"][2] for r in res.values())
+
+
 def fresh(config: str, overrides: list[str], trials: int, out: str) -> Trainer:
     return Trainer(apply_overrides(load_config(config), overrides + [
         f"trials={trials}", f"window={min(100, trials)}", "seeds=10", "seed=0", "threads=1", "progress=false",
@@ -99,7 +115,6 @@ def main() -> None:
              "", "| experiment (10 seeds) | trials | nodes/agent at the end | every network: s | movers only: s "
              "| speed-up | agent-steps/s (every / movers) | metrics identical (4 runs) |",
              "|---|---:|---:|---:|---:|---:|---|---|"]
-    order = [(0.0, "all_a"), (default, "sub_a"), (default, "sub_b"), (0.0, "all_b")]
     cases = [] if args.skip_fresh else [
         (label, n, False, functools.partial(fresh, config, overrides, n))
         for label, config, overrides, trials, quick in CASES for n in [quick if args.quick else trials]]
@@ -107,15 +122,12 @@ def main() -> None:
               for r in args.extend]
     with tempfile.TemporaryDirectory() as tmp:
         for i, (label, n, extension, make) in enumerate(cases):
-            res = {tag: timed(make(os.path.join(tmp, f"{i}_{tag}")), frac) for frac, tag in order}
-            (w_all, s_all, m_all), (w_sub, s_sub, m_sub) = (min((res[f"{side}_a"], res[f"{side}_b"]),
-                                                                key=lambda r: r[0]) for side in ("all", "sub"))
-            same = all(r[2] == res["all_a"][2] for r in res.values())
+            w_all, s_all, w_sub, s_sub, same = paired(lambda tag: make(os.path.join(tmp, f"{i}_{tag}")),
+                                                      "subset_fraction", 0.0, default)
             lines.append(f"| {label} | {n} | {s_sub['nodes']:.0f} | {w_all:.1f} | {w_sub:.1f} | {w_all / w_sub:.2f}x "
                          f"| {rate(s_all, extension)} / {rate(s_sub, extension)} "
                          f"| {'yes' if same else 'NO'} |")
             print(lines[-1], flush=True)
-    TDFalconPolicy.subset_fraction = default
     lines += ["", "Wall time is the whole `Trainer.train()` (env, collector, learner, logging), the faster of two "
               "runs per side, each run alone in this process; other processes may share the machine. An extended run's "
               "agent-steps/s is not shown: its summary counts the whole run."]

@@ -476,8 +476,6 @@ class TDFalconPolicy(TensorDictModuleBase):
         """``(Q_new, TD_err, Q(s, a))``, eqs. (7)-(9), of one step of the networks ``nets`` (None: all).
         ``read_next=False`` (Q-learning only) takes ``max Q(s', ·)`` as 0 without reading it."""
         g, cfg = self.group, self.config
-        if not read_next and cfg.td_rule != "q_learning":
-            raise ValueError(f"read_next=False skips the next action SARSA draws; td_rule={cfg.td_rule!r}")
         visits = cfg.td_learning_schedule == "visits"
         # [G, 2, A], one pass over the weights (and the nodes that answered, for the visits schedule);
         # without read_next: [G, A] (as [G, 1, A]), Q(s', ·) unread and taken as 0
