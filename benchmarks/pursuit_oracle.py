@@ -40,6 +40,14 @@ Two measurements, both independent of any learner:
    aims at a cell the prey may move to keeps its own cell claimed, so that being blocked
    there (it stays) is harmless.
 
+   Under ``move_order=turns`` (one predator moves per env step, in index order, and the
+   prey after the round) ``greedy`` and ``slots`` plan one joint move per round, the
+   predators choosing in index order, which the env then plays move by move exactly; the
+   prey is aimed at where it stands. ``random`` and ``local`` act at every turn on the field
+   as the movers before left it. The planner does not model turns. (Replanning ``slots`` at
+   every turn, the mover choosing first, captured 0.7% of 1,000 fields against the escape
+   prey, against 9.3% planned per round.)
+
 Usage::
 
     python benchmarks/pursuit_oracle.py --census
@@ -188,14 +196,15 @@ def assign_slots(pos: torch.Tensor, slots: torch.Tensor) -> torch.Tensor:
     return out
 
 
-def safe_moves(env: PursuitEnv, pos, target, forbidden, risky) -> torch.Tensor:
+def safe_moves(env: PursuitEnv, pos, target, forbidden, risky, order=None) -> torch.Tensor:
     """Each predator's best move toward ``target`` ``[B, K, 2]``, sequentially collision-free.
 
     ``forbidden`` ``[B, S*S]``: cells a move surely cannot enter (the env would block it);
     ``risky``: cells the prey may move to, where the move is blocked if it does. Predators
     nearest their target choose first; none aims at a cell already claimed or at the cell
     of a predator that has not chosen yet, and one that aims at a risky cell also keeps its
-    own cell claimed, so that being blocked there is harmless.
+    own cell claimed, so that being blocked there is harmless. ``order`` ``[B, K]`` (default:
+    nearest first) is the order in which they choose.
     """
     B, K, S = pos.shape[0], pos.shape[1], env.size
     dest = pos[:, :, None] + env._board.moves  # [B, K, 9, 2]
@@ -203,7 +212,8 @@ def safe_moves(env: PursuitEnv, pos, target, forbidden, risky) -> torch.Tensor:
     flat = (dest[..., 0].clamp(0, S - 1) * S + dest[..., 1].clamp(0, S - 1))
     score = _move_scores(dest, target[:, :, None])
     score = torch.where(inside & ~forbidden.gather(1, flat.flatten(1)).view(B, K, 9), score, float("inf"))
-    order = (pos - target).abs().amax(-1).argsort(dim=-1, stable=True)
+    if order is None:
+        order = (pos - target).abs().amax(-1).argsort(dim=-1, stable=True)
     claimed = torch.zeros(B, S * S, dtype=torch.bool)
     pending = torch.zeros(B, S * S, dtype=torch.int32)
     pending.scatter_add_(1, pos[..., 0] * S + pos[..., 1], torch.ones(B, K, dtype=torch.int32))
@@ -261,13 +271,19 @@ def team_action(name: str, env: PursuitEnv, rng: torch.Generator, samples: int =
         score[..., STAY] = torch.where(torch.isinf(score[..., STAY]), 1e9, score[..., STAY])
         noise = 1e-3 * torch.rand(score.shape, generator=rng)
         return (score + noise).argmin(-1)
+    # under turns the joint move is planned in the env's move order (index order), so that no
+    # predator aims at the cell of one that moves after it
+    order = torch.arange(pos.shape[1]).expand(B, -1) if env.move_order == "turns" else None
     if name == "greedy":
-        return safe_moves(env, pos, target_prey[:, None].expand_as(pos), forbidden, risky)
+        return safe_moves(env, pos, target_prey[:, None].expand_as(pos), forbidden, risky, order)
     slots = assign_slots(pos, target_prey[:, None] + NBRS)
-    action = safe_moves(env, pos, slots, forbidden, risky)
+    action = safe_moves(env, pos, slots, forbidden, risky, order)
     if name == "slots":
         return action
     if name == "planner":
+        if env.move_order == "turns":
+            raise ValueError("team='planner' does not model move_order='turns' (its simulated rules move the "
+                             "predators jointly); use random, local, greedy or slots")
         return plan(env, pos, prey, slots, action, rng, samples, HORIZON[0])
     raise ValueError(f"team={name!r} is not valid; expected random, local, greedy, slots or planner")
 
@@ -425,8 +441,10 @@ def run_team(team: str, fields: int = 1000, seed: int = 0, samples: int = 256, *
         raise ValueError(f"start={start!r} is not valid; expected env or fig11")
     t0 = time.perf_counter()
     steps = torch.zeros(fields, dtype=torch.long)
-    for _ in range(env.max_steps):
-        action = team_action(team, env, rng, samples)
+    turns = env.num_predators if env.move_order == "turns" else 1  # env steps per round
+    for i in range(env.max_steps * turns):
+        if i % turns == 0 or team in ("random", "local"):  # per-predator teams sense at every turn
+            action = team_action(team, env, rng, samples)
         td["agents", "action"] = action
         td = env.step(td)["next"]
         steps = env._t.clone()
@@ -479,6 +497,8 @@ GRID = [
     ("slots,planner", "move_order=predators_first start=fig11"),
     ("random,local,slots", "move_order=predators_first prey_policy=random"),
     ("random,local,slots", "move_order=predators_first prey_policy=stationary"),
+    ("random,local,greedy,slots", "move_order=turns"),
+    ("random,local,greedy,slots", "move_order=turns prey_policy=stationary"),
     ("slots", "prey_metric=manhattan"), ("slots", "move_order=predators_first prey_metric=manhattan"),
     ("slots", "prey_metric=euclidean"), ("slots", "move_order=predators_first prey_metric=euclidean"),
     ("slots", "prey_move_prob=0.9"), ("slots", "move_order=predators_first prey_move_prob=0.9"),
