@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 EXAMPLES = sorted((Path(__file__).resolve().parents[2] / "examples").glob("*.py"))
 
@@ -143,3 +144,16 @@ def test_minefield_ablation_rows_each_change_their_base(monkeypatch):
     cell = figs.overrides(figs.Args(trials=3000, seeds=10, runs=args.runs + "/minefield_figs3_5"), "rays_keep",
                           "immediate", 4)
     assert config_of(abl.overrides(args, "rays_keep", "rays_keep", [])) == config_of(cell)
+
+
+def test_ring_reward_pays_the_walk_to_the_gap_only_with_the_exact_cat(monkeypatch):
+    """``pursuit_ring_reward.py``: in the 96 end games the rounded CAT leaves the walk toward
+    the free ring cell paid exactly as staying, and the exact CAT pays it more in 56, never less."""
+    ring = load_example("pursuit_ring_reward", monkeypatch)
+    games = ring.end_games()
+    assert len(games) == 96
+    assert all(len(set(held)) == 7 and gap not in held and p not in held for held, p, gap in games)
+    rounded, mean = ring.score("rounded", games), ring.score("mean", games)
+    assert rounded["gain"].abs().max() < 1e-9
+    assert int((mean["gain"] > 1e-9).sum()) == 56 and bool((mean["gain"] > -1e-9).all())
+    assert torch.allclose(rounded["stay"], torch.full((96,), 1 / 3))  # d^i 2, rounded CAT on the prey
