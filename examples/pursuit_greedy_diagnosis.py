@@ -74,7 +74,7 @@ def counterfactual_rewards(env, pos: torch.Tensor, prey: torch.Tensor, allowed: 
     flat = moved.reshape(B * K * 9, K, 2).clamp(0, env.size - 1)
     rep = prey.repeat_interleave(K * 9, 0)
     # the env's own reward and capture rule, on every one-move layout (the mover's entry)
-    shaped = board.shaped_reward(flat, rep, env.state != "non_cooperative").view(B, K, 9, K)
+    shaped = board.shaped_reward(flat, rep, env._hybrid).view(B, K, 9, K)
     reward = shaped.diagonal(dim1=1, dim2=3).permute(0, 2, 1)  # [B, K(mover), 9]
     occ = board.occupancy(pos)  # [B, cells]
     crash = occ.gather(1, board.flat(dest).flatten(1)).view(B, K, 9) > 0

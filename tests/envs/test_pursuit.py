@@ -368,6 +368,18 @@ def test_noncooperative_distance_and_rewards():
         assert torch.allclose(rewards[state], torch.tensor([1 / (2 * 2), 1 / (3 * 2)]))
 
 
+@pytest.mark.parametrize("reward, expected", [("individual", [1 / 2, 1 / 3]), ("hybrid", [1 / 4, 1 / 6])])
+def test_reward_switch_gives_any_state_either_formula(reward, expected):
+    """``reward=`` overrides Table II's pairing of state and reward, for every state (the layout
+    of the test above: after the step d = 1, 2 and the rounded CAT is 1 from the prey)."""
+    for state in STATES:
+        env = PursuitEnv(num_predators=2, size=7, state=state, prey_policy="stationary", reward=reward)
+        td = step(env, layout(env, [[1, 1], [5, 4]], [3, 3]), [SE, STAY])
+        assert torch.allclose(td["agents", "reward"][0, :, 0], torch.tensor(expected)), state
+    with pytest.raises(ValueError, match="reward='team'"):
+        PursuitEnv(num_predators=2, size=7, reward="team")
+
+
 def test_no_reward_after_the_trial_ended():
     env = PursuitEnv(num_predators=2, size=7, prey_policy="stationary")
     td = step(env, layout(env, [[0, 0], [0, 2]], [3, 3]), [E, W])

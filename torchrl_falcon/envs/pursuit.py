@@ -29,6 +29,7 @@ _OPTIONS = {
     "bearing_rule": BEARING_RULES,
     "cat_position": ("rounded", "mean"),
     "vacated_prey_cell": ("blocked", "free"),
+    "reward": (None, "individual", "hybrid"),
 }
 
 
@@ -126,7 +127,9 @@ class PursuitEnv(BatchedGridEnv):
     hybrid ``1/((1+d^i)(1+d^c))`` (all-bearing, CAT) while the trial runs; 1 to all on
     success; 0 to all on every failure, the time-out included; 0 after the trial ended.
     (The paper says the hybrid formula is 1 at a capture; with adjacent = 1 it is 1/2
-    there, so the success reward is set to 1 by rule.)
+    there, so the success reward is set to 1 by rule.) ``reward="individual"`` or
+    ``"hybrid"`` gives any state the other formula (a deviation from Table II, to tell the
+    team payoff apart from the state).
 
     **Keys.** Under ``"agents"`` ``[B, K, …]``: ``observation`` and its parts,
     ``action_mask`` (9), ``mask`` (trial running), ``success``, ``outcome`` (index into
@@ -159,6 +162,9 @@ class PursuitEnv(BatchedGridEnv):
             ``"cat"`` state (default False, Table II).
         distance_bins: None (default, Table II) or an int ``n`` in ``[2, size−1]``: append
             the one-hot distance part (a deviation, like ``prey_distance``).
+        reward: None (default: Table II, ``"individual"`` for the non-cooperative state and
+            ``"hybrid"`` for the others), ``"individual"`` (``1/(1+d^i)``) or ``"hybrid"``
+            (``1/((1+d^i)(1+d^c))``).
         mask_occupied: also mask the moves into a cell another predator holds (default
             False: the paper's predators may collide; True is a domain-knowledge aid for
             diagnosis, never a headline setting).
@@ -194,6 +200,7 @@ class PursuitEnv(BatchedGridEnv):
         capture_neighbours: int | None = None,
         prey_distance: bool = False,
         distance_bins: int | None = None,
+        reward: Literal["individual", "hybrid"] | None = None,
         mask_occupied: bool = False,
         batch_size: int | tuple[int] | list[int] | torch.Size = (1,),
         device: str | torch.device | None = "cpu",
@@ -213,7 +220,8 @@ class PursuitEnv(BatchedGridEnv):
             raise ValueError(f"max_steps={max_steps} must be >= 1")
         for name, value in (("state", state), ("move_order", move_order), ("prey_start", prey_start),
                             ("predator_start", predator_start), ("bearing_rule", bearing_rule),
-                            ("cat_position", cat_position), ("vacated_prey_cell", vacated_prey_cell)):
+                            ("cat_position", cat_position), ("vacated_prey_cell", vacated_prey_cell),
+                            ("reward", reward)):
             if value not in _OPTIONS[name]:
                 raise ValueError(f"{name}={value!r} is not valid; expected one of {_OPTIONS[name]}")
         if state == "all_bearing" and num_predators < 2:
@@ -264,6 +272,9 @@ class PursuitEnv(BatchedGridEnv):
         self.group_map = {"agents": self.agent_names}
         self.prey_distance, self.distance_bins = prey_distance, distance_bins
         self.mask_occupied = mask_occupied
+        self.reward = reward
+        #: whether the running reward is the hybrid one (Table II unless ``reward`` says otherwise)
+        self._hybrid = state != "non_cooperative" if reward is None else reward == "hybrid"
         self.part_dims = part_dims(state, self.other_bearings, prey_distance, distance_bins)
         #: parts that hold n inputs, then their n complements (a learner's "sonar[j]" is then
         #: the bit of direction j with its complement; TDFalconPolicy.for_env reads this)
@@ -439,7 +450,7 @@ class PursuitEnv(BatchedGridEnv):
         outcome = torch.where(crash, COLLISION, torch.where(
             escaped, ESCAPE, torch.where(captured, SUCCESS, torch.where(self._t >= self.max_steps, TIMEOUT, ACTIVE))))
         self._outcome = torch.where(alive, outcome, self._outcome)
-        shaped = board.shaped_reward(self._pos, self._prey, self.state != "non_cooperative")
+        shaped = board.shaped_reward(self._pos, self._prey, self._hybrid)
         running = (alive & (self._outcome == ACTIVE))[:, None] & mover
         won = (alive & (self._outcome == SUCCESS))[:, None] & mover
         reward = torch.where(won, 1.0, torch.where(running, shaped, 0.0))

@@ -78,6 +78,7 @@ class PursuitConfig:
     capture_neighbours: int | None = None
     prey_distance: bool = False
     distance_bins: int | None = None
+    reward: str | None = None
     mask_occupied: bool = False
 
 
