@@ -35,7 +35,8 @@ from torchrl_falcon.envs import PursuitEnv
 from torchrl_falcon.envs.prey import MOVES, STAY
 
 ROOT = Path(__file__).resolve().parents[1]
-PREY = (8, 8)
+SIZE = 16
+PREY = (SIZE // 2, SIZE // 2)
 CAT_POSITIONS = ("rounded", "mean")
 
 
@@ -63,27 +64,27 @@ def end_games() -> list[tuple[list, tuple, tuple]]:
     for gap in ring:
         held = [c for c in ring if c != gap]
         for p in outer:
-            if path_length(p, gap, set(held) | {PREY}, 16) >= 2:
+            if path_length(p, gap, set(held) | {PREY}, SIZE) >= 2:
                 games.append((held, p, gap))
     return games
 
 
 def score(cat_position: str, games: list) -> dict:
     """For each end game: the gain of the best move toward the gap over staying, and its path length."""
-    env = PursuitEnv(num_predators=8, size=16, prey_policy="stationary", cat_position=cat_position)
+    env = PursuitEnv(num_predators=8, size=SIZE, prey_policy="stationary", cat_position=cat_position)
     board = env._board
     prey = torch.tensor([PREY])
     gains, lengths, stays = [], [], []
     for held, p, gap in games:
         blocked = set(held) | {PREY}
-        here = path_length(p, gap, blocked, 16)
+        here = path_length(p, gap, blocked, SIZE)
         cells, toward = [], []
         for m in MOVES.tolist():
             q = (p[0] + m[0], p[1] + m[1])
-            if q in blocked or not (0 <= q[0] < 16 and 0 <= q[1] < 16):
+            if q in blocked or not (0 <= q[0] < SIZE and 0 <= q[1] < SIZE):
                 continue
             cells.append(q)
-            toward.append(m != [0, 0] and path_length(q, gap, blocked, 16) < here)
+            toward.append(m != [0, 0] and path_length(q, gap, blocked, SIZE) < here)
         pos = torch.tensor([[*held, q] for q in cells])  # [moves, 8, 2]: one row per legal move
         reward = board.shaped_reward(pos, prey.expand(len(cells), 2), cooperative=True)[:, -1]
         stay = reward[cells.index(p)]
