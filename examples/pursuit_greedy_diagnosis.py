@@ -26,6 +26,11 @@ greedy trials per field (no exploration, no learning) and measures, besides the 
   and the median Q(stay) read on the ring against away from it (the CAT
   state has no distance, so a predator next to the prey and one far from it with the same
   sonar and bearings read the same nodes);
+* **the end game**: a predator 2 cells from the prey with every cell that would bring it
+  closer held by a predator can reach a free ring cell only by walking around the ring.
+  For each team, what such predators did (stay, move along at distance 2, move away), and
+  whether the move shortened their shortest path to a free ring cell, around the
+  predators (:func:`end_game_moves`);
 * **which node answers**: TD-FALCON reads ``Q(s, a)`` from the node of highest choice value
   for ``(s, a)``, without a vigilance test. For the stay and for the best move closer, the
   share answered by a node whose state template fails the state vigilance for ``s``
@@ -82,6 +87,42 @@ def counterfactual_rewards(env, pos: torch.Tensor, prey: torch.Tensor, allowed: 
     won = board.captured(board.occupancy(flat), rep, env.capture_neighbours).view(B, K, 9)
     reward = torch.where(won, 1.0, reward)
     return torch.where(crash, 0.0, reward).masked_fill(~allowed, -1.0)
+
+
+def end_game_moves(env, pos0: torch.Tensor, prey0: torch.Tensor, pos1: torch.Tensor,
+                   movers: torch.Tensor) -> dict[str, torch.Tensor]:
+    """``[B, K]`` masks for the end game: a mover 2 cells from the prey with every cell that
+    would bring it closer held by a predator (``blocked``), and what it then did: stayed in
+    place (``put``), moved along at distance 2 (``side``) or away (``back``), and whether that
+    shortened (``gap_nearer``) or lengthened (``gap_farther``) its shortest path to a free
+    neighbour cell of the prey, around the prey and the other predators' cells.
+    ``pos0``/``prey0`` are the positions before the step, ``pos1`` the predators' after it."""
+    from torchrl_falcon.envs._grid import chebyshev, path_length
+
+    board, size = env._board, env.size
+    d0, d1 = chebyshev(pos0, prey0[:, None]), chebyshev(pos1, prey0[:, None])
+    dest = pos0[:, :, None] + board.moves  # [B, K, 9, 2]
+    inside = ((dest >= 0) & (dest < size)).all(-1)
+    occ = board.occupancy(pos0)
+    taken = (occ.gather(1, board.flat(dest.clamp(0, size - 1)).flatten(1)).view(dest.shape[:3]) > 0) & inside
+    closer = inside & (chebyshev(dest, prey0[:, None, None]) < d0[..., None])
+    blocked = movers & (d0 == 2) & ~(closer & ~taken).any(-1)
+    put = (pos1 == pos0).all(-1)
+    nearer, farther = torch.zeros_like(blocked), torch.zeros_like(blocked)
+    for b, k in blocked.nonzero().tolist():
+        prey = tuple(prey0[b].tolist())
+        ring = {(prey[0] + dr, prey[1] + dc) for dr, dc in board.moves[:STAY].tolist()}
+
+        def to_gap(pos):  # the mover's shortest path to a free ring cell, the others where they are
+            others = {tuple(c) for j, c in enumerate(pos[b].tolist()) if j != k}
+            return path_length(tuple(pos[b, k].tolist()), ring - others, others | {prey}, size)
+
+        g0, g1 = to_gap(pos0), to_gap(pos1)
+        if g0 is not None:
+            nearer[b, k] = g1 is not None and g1 < g0
+            farther[b, k] = g1 is None or g1 > g0
+    return dict(blocked=blocked, put=blocked & put, side=blocked & ~put & (d1 == 2), back=blocked & (d1 > 2),
+                gap_nearer=nearer, gap_farther=farther)
 
 
 def state_means(records: list) -> Counter:
@@ -232,6 +273,8 @@ def diagnose(run: str | Path, trials: int = 10, team: str | None = None) -> dict
                     moves["tie"] += int((movers & (lo == hi)).sum())
                     moves["movers"] += int(movers.sum())
                 td = env.step(td)
+                for name, sel in end_game_moves(env, pos0, prey0, env._pos, movers).items():
+                    moves[f"eg_{name}"] += int(sel.sum())
                 d1 = chebyshev(env._pos, prey0[:, None])
                 put = (env._pos == pos0).all(-1)
                 reward = td["next", "agents", "reward"][..., 0]
@@ -396,6 +439,17 @@ def report(d: dict, teams: dict[str, dict], command: str) -> str:
                      f"{mv['left'] / max(mv['ring'], 1):.1%} | {mv['r_closer'] / max(mv['n_closer'], 1):.3f} / "
                      f"{mv['r_put'] / max(mv['n_put'], 1):.3f} | {mv['c_closer'] / max(mv['n_closer'], 1):.1%} / "
                      f"{mv['c_put'] / max(mv['n_put'], 1):.1%} |")
+    lines += ["", "The end game: moves of a predator 2 cells from the prey with every cell that would bring it "
+              "closer held by a predator, so that only a walk around the ring reaches a free ring cell (the "
+              "gap). Nearer and farther: the move shortened or lengthened the predator's shortest path to a gap, "
+              "around the prey and the other predators:", "",
+              "| team | such moves | stayed in place | moved along (distance 2) | moved away | path to the gap "
+              "shortened | lengthened |", "|---|---:|---:|---:|---:|---:|---:|"]
+    for name, x in (("greedy learner", d), *teams.items()):
+        mv = x["moves"]
+        n = max(mv["eg_blocked"], 1)
+        lines.append(f"| {name} | {mv['eg_blocked']} | " + " | ".join(
+            f"{mv[f'eg_{k}'] / n:.1%}" for k in ("put", "side", "back", "gap_nearer", "gap_farther")) + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -26,12 +26,12 @@ from __future__ import annotations
 
 import argparse
 import os
-from collections import deque
 from pathlib import Path
 
 import torch
 
 from torchrl_falcon.envs import PursuitEnv
+from torchrl_falcon.envs._grid import path_length as grid_path_length
 from torchrl_falcon.envs.prey import MOVES, STAY
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,18 +41,11 @@ CAT_POSITIONS = ("rounded", "mean")
 
 
 def path_length(start: tuple, goal: tuple, blocked: set, size: int) -> int:
-    """Moves from ``start`` to ``goal`` on the field, around the ``blocked`` cells (breadth first)."""
-    seen, queue = {start: 0}, deque([start])
-    while queue:
-        cell = queue.popleft()
-        if cell == goal:
-            return seen[cell]
-        for dx, dy in MOVES[:STAY].tolist():
-            nxt = (cell[0] + dx, cell[1] + dy)
-            if nxt not in seen and nxt not in blocked and 0 <= nxt[0] < size and 0 <= nxt[1] < size:
-                seen[nxt] = seen[cell] + 1
-                queue.append(nxt)
-    raise ValueError(f"no path from {start} to {goal}")
+    """Moves from ``start`` to ``goal`` on the field, around the ``blocked`` cells."""
+    n = grid_path_length(start, {goal}, blocked, size)
+    if n is None:
+        raise ValueError(f"no path from {start} to {goal}")
+    return n
 
 
 def end_games() -> list[tuple[list, tuple, tuple]]:

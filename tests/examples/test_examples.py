@@ -81,6 +81,36 @@ def test_pursuit_counterfactual_rewards_match_the_env(state, num_predators, size
         assert SUCCESS in outcomes  # and the 1 of a capture
 
 
+def test_pursuit_end_game_moves_classify_a_blocked_predator(monkeypatch):
+    """A predator 2 out behind held ring cells is "blocked"; its walk along the ring towards
+    the free cell, its stay and its retreat are told apart, and one with the gap next to it is not blocked."""
+    import torch
+
+    from torchrl_falcon.envs import PursuitEnv
+
+    diag = load_example("pursuit_greedy_diagnosis", monkeypatch)
+    env = PursuitEnv(num_predators=8, size=8, state="cat", prey_policy="stationary", move_order="turns",
+                     batch_size=[1], seed=0)
+    prey = torch.tensor([[4, 4]])
+    ring = [(3, 3), (3, 4), (3, 5), (4, 3), (4, 5), (5, 3), (5, 4)]  # (5, 5) is the gap
+    movers = torch.zeros(1, 8, dtype=torch.bool)
+    movers[0, 7] = True
+
+    def classify(start, end):
+        pos0 = torch.tensor([ring + [start]])
+        pos1 = torch.tensor([ring + [end]])
+        out = diag.end_game_moves(env, pos0, prey, pos1, movers)
+        return {k for k, v in out.items() if v[0, 7]}, {k for k, v in out.items() if v[0, :7].any()}
+
+    # the path to the gap around the held ring: (2, 5) (3, 6) (4, 6) (5, 5)
+    assert classify((2, 5), (3, 6)) == ({"blocked", "side", "gap_nearer"}, set())  # 3 moves -> 2
+    assert classify((2, 5), (2, 5)) == ({"blocked", "put"}, set())
+    assert classify((2, 5), (1, 5)) == ({"blocked", "back", "gap_farther"}, set())  # 3 -> 4
+    assert classify((2, 4), (2, 5)) == ({"blocked", "side", "gap_nearer"}, set())  # 4 -> 3
+    assert classify((2, 4), (2, 3)) == ({"blocked", "side", "gap_farther"}, set())  # along, the long way round
+    assert classify((6, 6), (5, 5)) == (set(), set())  # the gap is a closer cell: not blocked
+
+
 def test_minefield_diagnosis_counts_partition(tmp_path, monkeypatch):
     """The minefield diagnosis's sub-counts partition their parent counts and never exceed them."""
     from torchrl_falcon.trainers.sweep import run_one

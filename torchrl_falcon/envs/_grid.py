@@ -12,7 +12,8 @@ Conventions used by every env of this package:
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections import deque
+from collections.abc import Collection, Sequence
 from typing import Literal
 
 import numpy as np
@@ -31,6 +32,30 @@ _SIGN_TO_DIR = torch.tensor([7, 0, 1, 6, 0, 2, 5, 4, 3], dtype=torch.long)
 
 BearingRule = Literal["round", "octant"]
 BEARING_RULES = ("round", "octant")
+
+
+def path_length(start: tuple[int, int], goals: Collection[tuple[int, int]], blocked: Collection[tuple[int, int]],
+                size: int) -> int | None:
+    """8-way moves from ``start`` to the nearest of ``goals`` on a ``size``×``size`` field,
+    around the ``blocked`` cells (breadth first); None when no goal can be reached.
+
+    Example:
+        >>> path_length((0, 0), {(0, 2)}, {(0, 1), (1, 1)}, 3)  # around the wall: (1, 0), (2, 1), (1, 2), (0, 2)
+        4
+        >>> path_length((0, 0), {(2, 2)}, {(0, 1), (1, 0), (1, 1)}, 3) is None
+        True
+    """
+    seen, queue = {start: 0}, deque([start])
+    while queue:
+        cell = queue.popleft()
+        if cell in goals:
+            return seen[cell]
+        for dr, dc in DIRECTIONS.tolist():
+            nxt = (cell[0] + dr, cell[1] + dc)
+            if nxt not in seen and nxt not in blocked and 0 <= nxt[0] < size and 0 <= nxt[1] < size:
+                seen[nxt] = seen[cell] + 1
+                queue.append(nxt)
+    return None
 
 
 def chebyshev(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
