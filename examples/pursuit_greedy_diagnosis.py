@@ -103,9 +103,8 @@ def end_game_moves(env, pos0: torch.Tensor, prey0: torch.Tensor, pos1: torch.Ten
     d0, d1 = chebyshev(pos0, prey0[:, None]), chebyshev(pos1, prey0[:, None])
     dest = pos0[:, :, None] + board.moves  # [B, K, 9, 2]
     inside = ((dest >= 0) & (dest < size)).all(-1)
-    occ = board.occupancy(pos0)
-    taken = (occ.gather(1, board.flat(dest.clamp(0, size - 1)).flatten(1)).view(dest.shape[:3]) > 0) & inside
-    closer = inside & (chebyshev(dest, prey0[:, None, None]) < d0[..., None])
+    taken = board.occupancy(pos0).gather(1, board.around(pos0).flatten(1)).view(dest.shape[:3]) > 0  # off-field: empty
+    closer = inside & (chebyshev(dest, prey0[:, None, None]) < d0[..., None])  # on the field only
     blocked = movers & (d0 == 2) & ~(closer & ~taken).any(-1)
     put = (pos1 == pos0).all(-1)
     nearer, farther = torch.zeros_like(blocked), torch.zeros_like(blocked)
