@@ -187,3 +187,27 @@ def test_ring_reward_pays_the_walk_to_the_gap_only_with_the_exact_cat(monkeypatc
     assert rounded["gain"].abs().max() < 1e-9
     assert int((mean["gain"] > 1e-9).sum()) == 56 and bool((mean["gain"] > -1e-9).all())
     assert torch.allclose(rounded["stay"], torch.full((96,), 1 / 3))  # d^i 2, rounded CAT on the prey
+
+
+def test_ring_end_game_observations_and_values(monkeypatch):
+    """``pursuit_ring_reward.py``: the non-cooperative predator's observation in the end game
+    depends on its own cell only (16 kinds), the all-bearing one tells every gap apart; the
+    bounded-Q fixed point pays the walk at path 2 exactly ``γ (2/3 - γ)`` more than staying
+    under the individual reward, and saturates at 1 once ``r / (1 - γ) > 1``."""
+    ring = load_example("pursuit_ring_reward", monkeypatch)
+    games = ring.end_games()
+    short = ring.shortening(games)
+    assert short.any(1).all() and not short[:, ring.STAY].any()
+    for state, cat_position, kinds, best in (("non_cooperative", "rounded", 16, 52), ("all_bearing", "rounded", 96, 96)):
+        g = ring.groups(ring.observations(games, state, cat_position))
+        assert int(g.max()) + 1 == kinds, state
+        assert sum(int(short[g == k].sum(0).max()) for k in range(kinds)) == best, state
+    lengths = torch.tensor([ring.path_length(p, gap, set(held) | {ring.PREY}, ring.SIZE) for held, p, gap in games])
+    for gamma in (0.01, 0.3):
+        Q = ring.end_game_values(games, gamma, "individual", "rounded")
+        gain = Q.masked_fill(~short, float("-inf")).max(1).values - Q[:, ring.STAY]
+        exact = torch.full((24,), gamma * (2 / 3 - gamma), dtype=torch.float64)
+        assert torch.allclose(gain[lengths == 2], exact, atol=1e-12), gamma
+        assert bool((gain[lengths > 2] > 0).all()) and bool((gain[lengths == 3] < gain[lengths == 2].min()).all())
+    Q = ring.end_game_values(games, 0.7, "individual", "rounded")  # 1/3 / (1 - 0.7) > 1: every value saturates
+    assert torch.equal(Q[:, ring.STAY], torch.ones(96, dtype=torch.float64))
