@@ -208,7 +208,7 @@ def diagnose(run: str | Path, trials: int = 10, team: str | None = None) -> dict
     best_ring: list[int] = []
     moves = Counter()
     q_log: dict[str, list] = {"stay": [], "near": [], "stay_ring": [], "stay_away": [], "crash_q": [],
-                              "crash_stay": []}
+                              "crash_stay": [], "eg_stay": [], "eg_along": []}
     per_state: list = []  # (observation, distance band, counterfactual rewards, closer moves, Q(stay) above)
     with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
         for _ in range(trials):
@@ -272,8 +272,15 @@ def diagnose(run: str | Path, trials: int = 10, team: str | None = None) -> dict
                     moves["tie"] += int((movers & (lo == hi)).sum())
                     moves["movers"] += int(movers.sum())
                 td = env.step(td)
-                for name, sel in end_game_moves(env, pos0, prey0, env._pos, movers).items():
+                end_game = end_game_moves(env, pos0, prey0, env._pos, movers)
+                for name, sel in end_game.items():
                     moves[f"eg_{name}"] += int(sel.sum())
+                if not random_team:  # the learned Q of staying and of the best move along, when blocked
+                    free = env._board.occupancy(pos0).gather(1, env._board.around(pos0).flatten(1)).view(dest.shape[:3]) == 0
+                    along = allowed & free & (chebyshev(dest, prey0[:, None, None]) == 2)
+                    sel = end_game["blocked"] & along.any(-1)
+                    q_log["eg_stay"].append(q_stay[sel])
+                    q_log["eg_along"].append(q.masked_fill(~along, -1.0).amax(-1)[sel])
                 d1 = chebyshev(env._pos, prey0[:, None])
                 put = (env._pos == pos0).all(-1)
                 reward = td["next", "agents", "reward"][..., 0]
@@ -320,7 +327,8 @@ def diagnose(run: str | Path, trials: int = 10, team: str | None = None) -> dict
                 rho_state=rho_state, end_adjacent=end_adjacent, end_distance=end_distance, best_ring=best_ring, moves=moves,
                 q_stay=median(q_log["stay"]), q_near=median(q_log["near"]),
                 q_stay_ring=median(q_log["stay_ring"]), q_stay_away=median(q_log["stay_away"]),
-                q_crash=median(q_log["crash_q"]), q_crash_stay=median(q_log["crash_stay"]))
+                q_crash=median(q_log["crash_q"]), q_crash_stay=median(q_log["crash_stay"]),
+                eg_q=None if random_team else (torch.cat(q_log["eg_stay"]), torch.cat(q_log["eg_along"])))
 
 
 def _mean_std(total: float, squares: float, n: int) -> str:
@@ -449,7 +457,24 @@ def report(d: dict, teams: dict[str, dict], command: str) -> str:
         n = max(mv["eg_blocked"], 1)
         lines.append(f"| {name} | {mv['eg_blocked']} | " + " | ".join(
             f"{mv[f'eg_{k}'] / n:.1%}" for k in ("put", "side", "back", "gap_nearer", "gap_farther")) + " |")
+    lines += end_game_q_lines(*d["eg_q"]) if d.get("eg_q") is not None else []
     return "\n".join(lines) + "\n"
+
+
+def end_game_q_lines(stay: torch.Tensor, along: torch.Tensor) -> list[str]:
+    """The learner's ``Q(stay)`` against its best ``Q`` of a move along (to a free cell 2
+    from the prey) in the blocked moves of the end-game table: the margin a longer horizon
+    would have to beat (``python examples/pursuit_ring_reward.py`` gives the fixed point's)."""
+    if not stay.numel():
+        return ["", "No blocked move of the learner had a free move along."]
+    diff = (stay - along).double()
+    return ["", "The learner's values in those moves that had a free move along (Q(stay) against the best Q "
+            "of a move along, both as read for the move):", "",
+            "| moves | Q(stay) mean | best Q along mean | stay minus along: mean | median | std | "
+            "stay ranked above |", "|---:|---:|---:|---:|---:|---:|---:|",
+            f"| {stay.numel()} | {stay.mean().item():.3f} | {along.mean().item():.3f} | {diff.mean().item():+.4f} | "
+            f"{diff.median().item():+.4f} | {diff.std().item() if diff.numel() > 1 else float('nan'):.4f} | "
+            f"{(diff > 0).double().mean().item():.1%} |"]
 
 
 def main() -> None:
