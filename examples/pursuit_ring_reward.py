@@ -95,16 +95,17 @@ def score(cat_position: str, games: list) -> dict:
     board = env._board
     prey = torch.tensor([PREY])
     gains, lengths, stays = [], [], []
-    for held, p, gap in games:
+    short = shortening(games)
+    for i, (held, p, gap) in enumerate(games):
         blocked = set(held) | {PREY}
         here = path_length(p, gap, blocked, SIZE)
         cells, toward = [], []
-        for m in MOVES.tolist():
+        for a, m in enumerate(MOVES.tolist()):
             q = (p[0] + m[0], p[1] + m[1])
             if q in blocked or not (0 <= q[0] < SIZE and 0 <= q[1] < SIZE):
                 continue
             cells.append(q)
-            toward.append(m != [0, 0] and path_length(q, gap, blocked, SIZE) < here)
+            toward.append(bool(short[i, a]))
         pos = torch.tensor([[*held, q] for q in cells])  # [moves, 8, 2]: one row per legal move
         reward = board.shaped_reward(pos, prey.expand(len(cells), 2), cooperative=True)[:, -1]
         stay = reward[cells.index(p)]
