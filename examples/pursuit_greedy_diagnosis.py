@@ -468,13 +468,16 @@ def end_game_q_lines(stay: torch.Tensor, along: torch.Tensor) -> list[str]:
     if not stay.numel():
         return ["", "No blocked move of the learner had a free move along."]
     diff = (stay - along).double()
+    near = diff.abs() < 0.01
     return ["", "The learner's values in those moves that had a free move along (Q(stay) against the best Q "
             "of a move along, both as read for the move):", "",
             "| moves | Q(stay) mean | best Q along mean | stay minus along: mean | median | std | "
-            "stay ranked above |", "|---:|---:|---:|---:|---:|---:|---:|",
+            "stay ranked above | equal | within ±0.01 | of those, stay above |",
+            "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
             f"| {stay.numel()} | {stay.mean().item():.3f} | {along.mean().item():.3f} | {diff.mean().item():+.4f} | "
             f"{diff.median().item():+.4f} | {diff.std().item() if diff.numel() > 1 else float('nan'):.4f} | "
-            f"{(diff > 0).double().mean().item():.1%} |"]
+            f"{(diff > 0).double().mean().item():.1%} | {(diff == 0).double().mean().item():.1%} | "
+            f"{near.double().mean().item():.1%} | {(diff[near] > 0).double().mean().item():.1%} |"]
 
 
 def main() -> None:
