@@ -174,6 +174,10 @@ def end_game_values(games: list, gamma: float, reward: str, cat_position: str) -
     """``Q(s, a)`` ``[len(games), 9]`` (float64) of the 8th predator's cell in each end game, with the
     other 7 held in place: the fixed point of ``Q = min(1, r + γ max Q(s', ·))`` (the module
     docstring gives the rules)."""
+    if reward not in ("individual", "hybrid"):
+        raise ValueError(f"reward={reward!r} is not valid; expected 'individual' or 'hybrid'")
+    if not 0.0 <= gamma < 1.0:
+        raise ValueError(f"gamma={gamma!r} must lie in [0, 1)")
     board = PursuitEnv(num_predators=8, size=SIZE, prey_policy="stationary", cat_position=cat_position)._board
     per_gap = {}
     for held, _, gap in games:
@@ -190,6 +194,8 @@ def end_game_values(games: list, gamma: float, reward: str, cat_position: str) -
             if torch.equal(V_new, V):
                 break
             V = V_new
+        else:
+            raise RuntimeError(f"value iteration at gamma={gamma} did not reach its fixed point in 10,000 sweeps")
         per_gap[gap] = Q
     return torch.stack([per_gap[gap][p[0] * SIZE + p[1]] for _, p, gap in games])
 

@@ -211,3 +211,7 @@ def test_ring_end_game_observations_and_values(monkeypatch):
         assert bool((gain[lengths > 2] > 0).all()) and bool((gain[lengths == 3] < gain[lengths == 2].min()).all())
     Q = ring.end_game_values(games, 0.7, "individual", "rounded")  # 1/3 / (1 - 0.7) > 1: every value saturates
     assert torch.equal(Q[:, ring.STAY], torch.ones(96, dtype=torch.float64))
+    with pytest.raises(ValueError, match="reward='shared'"):
+        ring.end_game_values(games, 0.3, "shared", "rounded")
+    with pytest.raises(ValueError, match="gamma=1.0"):
+        ring.end_game_values(games, 1.0, "individual", "rounded")
