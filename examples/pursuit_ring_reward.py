@@ -89,13 +89,13 @@ def end_games() -> list[tuple[list, tuple, tuple]]:
     return games
 
 
-def score(cat_position: str, games: list) -> dict:
-    """For each end game: the gain of the best move toward the gap over staying, and its path length."""
+def score(cat_position: str, games: list, short: torch.Tensor) -> dict:
+    """For each end game: the gain of the best move toward the gap (``short``, from
+    :func:`shortening`) over staying, and its path length."""
     env = PursuitEnv(num_predators=8, size=SIZE, prey_policy="stationary", cat_position=cat_position)
     board = env._board
     prey = torch.tensor([PREY])
     gains, lengths, stays = [], [], []
-    short = shortening(games)
     for i, (held, p, gap) in enumerate(games):
         blocked = set(held) | {PREY}
         here = path_length(p, gap, blocked, SIZE)
@@ -200,8 +200,7 @@ def end_game_values(games: list, gamma: float, reward: str, cat_position: str) -
     return torch.stack([per_gap[gap][p[0] * SIZE + p[1]] for _, p, gap in games])
 
 
-def observation_table(games: list) -> list[str]:
-    short = shortening(games)
+def observation_table(games: list, short: torch.Tensor) -> list[str]:
     lines = ["What the 8th predator's observation tells about the gap. A policy that reads only the "
              "observation gives one move to all positions that share it:",
              "",
@@ -215,8 +214,7 @@ def observation_table(games: list) -> list[str]:
     return lines
 
 
-def horizon_table(games: list) -> list[str]:
-    short = shortening(games)
+def horizon_table(games: list, short: torch.Tensor) -> list[str]:
     lengths = torch.tensor([path_length(p, gap, set(held) | {PREY}, SIZE) for held, p, gap in games])
     Ls = sorted(set(lengths.tolist()))
     lines = ["What a longer horizon pays. The best move toward the gap minus staying, in Q at the fixed "
@@ -267,9 +265,10 @@ def main() -> None:
     if args.tiny:
         args.out = os.path.join(os.environ.get("TMPDIR", "/tmp"), "pursuit_ring_reward_tiny.md")
     games = end_games()
-    results = {c: score(c, games) for c in CAT_POSITIONS}
+    short = shortening(games)  # [96, 9]: the moves toward the gap, shared by the three tables
+    results = {c: score(c, games, short) for c in CAT_POSITIONS}
     lines = ["# The hybrid reward in the end game", "", "`python examples/pursuit_ring_reward.py`", "",
-             *table(results, games), "", *observation_table(games), "", *horizon_table(games)]
+             *table(results, games), "", *observation_table(games, short), "", *horizon_table(games, short)]
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -183,7 +183,8 @@ def test_ring_reward_pays_the_walk_to_the_gap_only_with_the_exact_cat(monkeypatc
     games = ring.end_games()
     assert len(games) == 96
     assert all(len(set(held)) == 7 and gap not in held and p not in held for held, p, gap in games)
-    rounded, mean = ring.score("rounded", games), ring.score("mean", games)
+    short = ring.shortening(games)
+    rounded, mean = ring.score("rounded", games, short), ring.score("mean", games, short)
     assert rounded["gain"].abs().max() < 1e-9
     assert int((mean["gain"] > 1e-9).sum()) == 56 and bool((mean["gain"] > -1e-9).all())
     assert torch.allclose(rounded["stay"], torch.full((96,), 1 / 3))  # d^i 2, rounded CAT on the prey
