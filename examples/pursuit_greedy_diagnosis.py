@@ -208,7 +208,7 @@ def diagnose(run: str | Path, trials: int = 10, team: str | None = None) -> dict
     best_ring: list[int] = []
     moves = Counter()
     q_log: dict[str, list] = {"stay": [], "near": [], "stay_ring": [], "stay_away": [], "crash_q": [],
-                              "crash_stay": [], "eg_stay": [], "eg_along": []}
+                              "crash_stay": [], "eg_stay": [], "eg_along": [], "eg_n_stay": [], "eg_n_along": []}
     per_state: list = []  # (observation, distance band, counterfactual rewards, closer moves, Q(stay) above)
     with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
         for _ in range(trials):
@@ -228,6 +228,12 @@ def diagnose(run: str | Path, trials: int = 10, team: str | None = None) -> dict
                     net = policy.net
                     x = policy.encoder(obs)
                     J = net.action_winners([x, None, None])  # [G, A]
+                    if getattr(policy, "node_learns", None) is not None:  # visits schedule: times each node learned
+                        learns = policy._node_learns()
+                        n_read = learns.gather(1, J.clamp(max=learns.shape[1] - 1)).masked_fill(
+                            J >= net.num_committed[:, None], 0).view(B, K, -1)
+                    else:
+                        n_read = None
                     w = net.weights_0.gather(1, J[..., None].expand(-1, -1, x.shape[-1]))
                     match = (torch.minimum(x[:, None], w).sum(-1) / x.sum(-1, keepdim=True)).view(B, K, -1)
                     foreign = match < net.rho[net.state_channel] - 1e-6
@@ -280,7 +286,11 @@ def diagnose(run: str | Path, trials: int = 10, team: str | None = None) -> dict
                     along = allowed & free & (chebyshev(dest, prey0[:, None, None]) == 2)
                     sel = end_game["blocked"] & along.any(-1)
                     q_log["eg_stay"].append(q_stay[sel])
-                    q_log["eg_along"].append(q.masked_fill(~along, -1.0).amax(-1)[sel])
+                    best_along, at_along = q.masked_fill(~along, -1.0).max(-1)
+                    q_log["eg_along"].append(best_along[sel])
+                    if n_read is not None:  # how often the nodes read for those two values had learned
+                        q_log["eg_n_stay"].append(n_read[..., STAY][sel])
+                        q_log["eg_n_along"].append(n_read.gather(-1, at_along[..., None])[..., 0][sel])
                 d1 = chebyshev(env._pos, prey0[:, None])
                 put = (env._pos == pos0).all(-1)
                 reward = td["next", "agents", "reward"][..., 0]
@@ -328,7 +338,8 @@ def diagnose(run: str | Path, trials: int = 10, team: str | None = None) -> dict
                 q_stay=median(q_log["stay"]), q_near=median(q_log["near"]),
                 q_stay_ring=median(q_log["stay_ring"]), q_stay_away=median(q_log["stay_away"]),
                 q_crash=median(q_log["crash_q"]), q_crash_stay=median(q_log["crash_stay"]),
-                eg_q=None if random_team else (torch.cat(q_log["eg_stay"]), torch.cat(q_log["eg_along"])))
+                eg_q=None if random_team else (torch.cat(q_log["eg_stay"]), torch.cat(q_log["eg_along"])),
+                eg_n=(torch.cat(q_log["eg_n_stay"]), torch.cat(q_log["eg_n_along"])) if q_log["eg_n_stay"] else None)
 
 
 def _mean_std(total: float, squares: float, n: int) -> str:
@@ -457,18 +468,60 @@ def report(d: dict, teams: dict[str, dict], command: str) -> str:
         n = max(mv["eg_blocked"], 1)
         lines.append(f"| {name} | {mv['eg_blocked']} | " + " | ".join(
             f"{mv[f'eg_{k}'] / n:.1%}" for k in ("put", "side", "back", "gap_nearer", "gap_farther")) + " |")
-    lines += end_game_q_lines(*d["eg_q"]) if d.get("eg_q") is not None else []
+    lines += end_game_q_lines(*d["eg_q"], *(d.get("eg_n") or ())) if d.get("eg_q") is not None else []
     return "\n".join(lines) + "\n"
 
 
-def end_game_q_lines(stay: torch.Tensor, along: torch.Tensor) -> list[str]:
+LEARN_BINS = ((0, 0), (1, 4), (5, 19), (20, 99), (100, None))  # rows of the table by learn count
+
+
+def end_game_q_lines(stay: torch.Tensor, along: torch.Tensor, n_stay: torch.Tensor | None = None,
+                     n_along: torch.Tensor | None = None) -> list[str]:
     """The learner's ``Q(stay)`` against its best ``Q`` of a move along (to a free cell 2
     from the prey) in the blocked moves of the end-game table: the margin a longer horizon
-    would have to beat (``python examples/pursuit_ring_reward.py`` gives the fixed point's)."""
+    would have to beat (``python examples/pursuit_ring_reward.py`` gives the fixed point's).
+
+    With ``n_stay`` and ``n_along`` (how many times the node read for each value had learned,
+    under ``td_learning_schedule="visits"``), a second table splits the difference by the
+    smaller of the two counts: if the spread is sampling noise it narrows as the counts grow.
+
+    >>> lines = end_game_q_lines(torch.tensor([0.5, 0.4]), torch.tensor([0.4, 0.4]),
+    ...                          torch.tensor([3, 30]), torch.tensor([50, 40]))
+    >>> [line.split(" | ")[1] for line in lines if line.startswith("| 1-4") or line.startswith("| 20-99")]
+    ['1', '1']
+    """
     if not stay.numel():
         return ["", "No blocked move of the learner had a free move along."]
+    if (n_stay is None) != (n_along is None):
+        raise ValueError("end_game_q_lines: pass both n_stay and n_along, or neither")
+    if n_stay is not None and not (n_stay.shape == n_along.shape == stay.shape):
+        raise ValueError(f"end_game_q_lines: n_stay {tuple(n_stay.shape)} and n_along {tuple(n_along.shape)} "
+                         f"must have the shape of stay {tuple(stay.shape)}")
     diff = (stay - along).double()
     near = diff.abs() < 0.01
+    return _q_table(stay, along, diff, near) + ([] if n_stay is None else _learns_table(diff, n_stay, n_along))
+
+
+def _learns_table(diff: torch.Tensor, n_stay: torch.Tensor, n_along: torch.Tensor) -> list[str]:
+    fewer = torch.minimum(n_stay, n_along)
+    lines = ["", "The same differences by how many times the nodes read for them had learned (the smaller of the "
+             "two counts; 0: an uncommitted node answered). Under the visits schedule a node's α is "
+             "max(floor, 1/(n + 1)), so the floor sets it from n = 1/floor − 1 on:", "",
+             "| fewer learns | pairs | stay minus along: mean | std | stay ranked above |", "|---|---:|---:|---:|---:|"]
+    for lo, hi in LEARN_BINS:
+        sel = (fewer >= lo) & (fewer <= hi if hi is not None else True)
+        x = diff[sel]
+        name = f"{lo}" if lo == hi else (f"{lo}-{hi}" if hi is not None else f"≥ {lo}")
+        std = f"{x.std().item():.4f}" if x.numel() > 1 else "–"
+        mean = f"{x.mean().item():+.4f}" if x.numel() else "–"
+        above = f"{(x > 0).double().mean().item():.1%}" if x.numel() else "–"
+        lines.append(f"| {name} | {x.numel()} | {mean} | {std} | {above} |")
+    lines += ["", f"Median learns of the node read: {n_stay.double().median().item():.0f} for Q(stay), "
+                  f"{n_along.double().median().item():.0f} for the best Q along."]
+    return lines
+
+
+def _q_table(stay, along, diff, near) -> list[str]:
     return ["", "The learner's values in those moves that had a free move along (Q(stay) against the best Q "
             "of a move along, both as read for the move):", "",
             "| moves | Q(stay) mean | best Q along mean | stay minus along: mean | median | std | "

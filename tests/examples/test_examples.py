@@ -216,3 +216,29 @@ def test_ring_end_game_observations_and_values(monkeypatch):
         ring.end_game_values(games, 0.3, "shared", "rounded")
     with pytest.raises(ValueError, match="gamma=1.0"):
         ring.end_game_values(games, 1.0, "individual", "rounded")
+
+
+def test_pursuit_end_game_values_split_by_learn_count(monkeypatch):
+    """The end-game value table's split by learn count puts each pair in the row of its
+    smaller count, the rows add up to every pair, and mismatched counts are refused."""
+    import pytest
+    import torch
+
+    diag = load_example("pursuit_greedy_diagnosis", monkeypatch)
+    stay = torch.tensor([0.5, 0.4, 0.3, 0.9, 0.2, 0.6])
+    along = torch.tensor([0.4, 0.4, 0.5, 0.1, 0.2, 0.7])
+    n_stay = torch.tensor([0, 3, 30, 500, 7, 120])
+    n_along = torch.tensor([9, 50, 40, 200, 25, 100])
+    lines = diag.end_game_q_lines(stay, along, n_stay, n_along)
+    rows = {line.split(" | ")[0][2:]: line.split(" | ")[1:] for line in lines
+            if line.startswith("| ") and line.split(" | ")[0][2:] in ("0", "1-4", "5-19", "20-99", "≥ 100")}
+    assert {k: int(v[0]) for k, v in rows.items()} == {"0": 1, "1-4": 1, "5-19": 1, "20-99": 1, "≥ 100": 2}
+    assert rows["≥ 100"][1] == "+0.3500"  # (0.8 - 0.1) / 2
+    assert rows["20-99"][3].strip(" |") == "0.0%"  # 0.3 < 0.5: stay below
+    # torch.median takes the lower of the two middle values
+    assert "Median learns of the node read: 7 for Q(stay), 40 for the best Q along." in lines
+    assert not any("fewer learns" in line for line in diag.end_game_q_lines(stay, along))
+    with pytest.raises(ValueError, match="n_stay"):
+        diag.end_game_q_lines(stay, along, n_stay)
+    with pytest.raises(ValueError, match="shape"):
+        diag.end_game_q_lines(stay, along, n_stay[:2], n_along[:2])
