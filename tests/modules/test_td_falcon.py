@@ -198,6 +198,7 @@ def test_named_configs():
     (dict(rho=(0.5, 0.5)), "triple"), (dict(epsilon=0.1, epsilon_min=0.2), "epsilon_min"),
     (dict(value_learning="average"), "value_learning='average'"), (dict(tie_break="first"), "tie_break='first'"),
     (dict(td_learning_schedule="1/n"), "td_learning_schedule='1/n'"),
+    (dict(initial_q=1.0), "initial_q=1.0 is a fixed point"),
 ])
 def test_bad_configs(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -544,3 +545,14 @@ def test_readout_fallback_keep_names_the_part_of_each_move():
     with pytest.raises(ValueError, match="distinct part names"):
         TDFalconPolicy.for_env(env, "lab", part_vigilance=parts, readout_part_fallback=True,
                                readout_fallback_keep=("mine_sonar[@]", "mine_sonar[@]"))
+
+
+def test_initial_q_one_is_refused_because_the_bounded_rule_cannot_lower_it():
+    """At Q = 1 the bounded rule's step is 0 whatever the reward, which is why initial_q=1.0
+    is refused; just below 1 a reward of 0 lowers the value, and with reward_as_target
+    (the target is the reward itself) 1.0 is allowed."""
+    q, r, nxt, stop = torch.tensor([1.0, 0.99]), torch.zeros(2), torch.zeros(2), torch.tensor([True, True])
+    q_new, _ = bounded_q_target(q, r, nxt, stop, 1.0, 0.01)
+    assert q_new[0] == 1.0 and q_new[1] < 0.99
+    assert TDFalconConfig(initial_q=1.0, reward_as_target=True).initial_q == 1.0
+    assert TDFalconConfig(initial_q=0.99).initial_q == 0.99

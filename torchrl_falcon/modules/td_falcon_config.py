@@ -28,7 +28,8 @@ class TDFalconConfig:
             where a fixed ``α`` keeps mostly the last few. The count is the answering node's;
             when the resonance search learns into another node, that node's count grows.
         td_discount: ``γ`` of eq. (7).
-        initial_q: Q read when the uncommitted node wins ("initial Q values are set to 0").
+        initial_q: Q read when the uncommitted node wins ("initial Q values are set to 0"). Must
+            be below 1 unless ``reward_as_target``: ``Q = 1`` is a fixed point of the bounded rule.
         epsilon, epsilon_decay, epsilon_min: decayed ε-greedy; ε drops by
             ``epsilon_decay`` at the end of every trial, down to ``epsilon_min``.
         match_tracking, match_tracking_step, overwrite_on_state_match: FusionART switches
@@ -154,6 +155,10 @@ class TDFalconConfig:
                      "readout_vigilance", "readout_action_vigilance", "readout_part_fallback"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name}={getattr(self, name)!r} must be a bool")
+        if self.initial_q == 1.0 and not self.reward_as_target:
+            raise ValueError("initial_q=1.0 is a fixed point of the bounded rule (ΔQ = α·TD_err·(1 − Q) is 0 at "
+                             "Q = 1), so a value first read from the uncommitted node could never fall; use "
+                             "initial_q in [0, 1), or reward_as_target=True")
         for field in ("part_vigilance", "readout_prefer"):
             parts = getattr(self, field)
             if not isinstance(parts, (tuple, list)) or any(
