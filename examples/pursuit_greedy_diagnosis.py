@@ -228,16 +228,15 @@ def diagnose(run: str | Path, trials: int = 10, team: str | None = None) -> dict
                     net = policy.net
                     x = policy.encoder(obs)
                     J = net.action_winners([x, None, None])  # [G, A]
+                    fresh = (J >= net.num_committed[:, None]).view(B, K, -1)
                     if getattr(policy, "node_learns", None) is not None:  # visits schedule: times each node learned
                         learns = policy._node_learns()
-                        n_read = learns.gather(1, J.clamp(max=learns.shape[1] - 1)).masked_fill(
-                            J >= net.num_committed[:, None], 0).view(B, K, -1)
+                        n_read = learns.gather(1, J.clamp(max=learns.shape[1] - 1)).view(B, K, -1).masked_fill(fresh, 0)
                     else:
                         n_read = None
                     w = net.weights_0.gather(1, J[..., None].expand(-1, -1, x.shape[-1]))
                     match = (torch.minimum(x[:, None], w).sum(-1) / x.sum(-1, keepdim=True)).view(B, K, -1)
                     foreign = match < net.rho[net.state_channel] - 1e-6
-                    fresh = (J >= net.num_committed[:, None]).view(B, K, -1)
                     other_action = net.lacks_action(J).view(B, K, -1)  # a node coded for another move
                     dest = pos0[:, :, None] + env._board.moves  # [B, K, A, 2]
                     nearer = allowed & (chebyshev(dest, prey0[:, None, None]) < d0[..., None])
@@ -498,8 +497,7 @@ def end_game_q_lines(stay: torch.Tensor, along: torch.Tensor, n_stay: torch.Tens
         raise ValueError(f"end_game_q_lines: n_stay {tuple(n_stay.shape)} and n_along {tuple(n_along.shape)} "
                          f"must have the shape of stay {tuple(stay.shape)}")
     diff = (stay - along).double()
-    near = diff.abs() < 0.01
-    return _q_table(stay, along, diff, near) + ([] if n_stay is None else _learns_table(diff, n_stay, n_along))
+    return _q_table(stay, along, diff) + ([] if n_stay is None else _learns_table(diff, n_stay, n_along))
 
 
 def _learns_table(diff: torch.Tensor, n_stay: torch.Tensor, n_along: torch.Tensor) -> list[str]:
@@ -521,7 +519,8 @@ def _learns_table(diff: torch.Tensor, n_stay: torch.Tensor, n_along: torch.Tenso
     return lines
 
 
-def _q_table(stay, along, diff, near) -> list[str]:
+def _q_table(stay, along, diff) -> list[str]:
+    near = diff.abs() < 0.01
     return ["", "The learner's values in those moves that had a free move along (Q(stay) against the best Q "
             "of a move along, both as read for the move):", "",
             "| moves | Q(stay) mean | best Q along mean | stay minus along: mean | median | std | "
