@@ -242,3 +242,86 @@ def test_pursuit_end_game_values_split_by_learn_count(monkeypatch):
         diag.end_game_q_lines(stay, along, n_stay)
     with pytest.raises(ValueError, match="shape"):
         diag.end_game_q_lines(stay, along, n_stay[:2], n_along[:2])
+
+
+@pytest.mark.parametrize("bootstrap_truncated", [False, True])
+def test_pursuit_value_targets_match_the_learners_target(bootstrap_truncated, monkeypatch):
+    """``r + γ·max Q(s')`` of the value-target script equals the learner's own TD target
+    (``TD_err + Q(s, a)``) on the same transitions, time-outs included."""
+    from torchrl.envs.utils import step_mdp
+
+    from torchrl_falcon.envs import PursuitEnv
+    from torchrl_falcon.modules import TDFalconPolicy
+
+    vt = load_example("pursuit_value_targets", monkeypatch)
+    env = PursuitEnv(num_predators=3, size=6, state="non_cooperative", prey_policy="stationary",
+                     move_order="turns", capture_neighbours=2, max_steps=2, batch_size=[16], seed=1)
+    policy = TDFalconPolicy.for_env(env, "pursuit", seed=0, complement_dims=(), td_discount=0.5,
+                                    bootstrap_truncated=bootstrap_truncated)
+    td, compared, stops = env.reset(), 0, 0
+    for _ in range(12):  # learn a few steps, so that Q(s', ·) is not all the initial value
+        td = policy(td)
+        td = env.step(td)
+        nxt = td["next", "agents"]
+        reward, boot = vt.one_step_terms(policy, nxt)
+        G = policy.num_networks
+        stop = (nxt["terminated"] if bootstrap_truncated else nxt["done"]).reshape(G)
+        q_new, td_err, q_sa = policy._td_target(
+            td["agents", "observation"].reshape(G, -1), nxt["observation"].reshape(G, -1),
+            td["agents", "action"].reshape(G).long(), nxt["reward"].reshape(G), stop,
+            nxt["action_mask"].reshape(G, -1).bool(), None, td, None)
+        mover = td["agents", "mask"].reshape(G)
+        torch.testing.assert_close((reward + boot).reshape(G)[mover], (td_err + q_sa)[mover])
+        compared += int(mover.sum())
+        stops += int((stop & mover).sum())
+        policy.update(td)
+        td = step_mdp(td)
+        td = env.reset(td.exclude("next")) if bool(td["done"].any()) else td
+    assert compared > 100 and stops > 0
+    assert float(boot.abs().max()) > 0  # the bootstrap term was exercised
+
+
+def test_pursuit_value_targets_node_sums_and_report(monkeypatch):
+    """Node sums average per node, refuse out-of-range nodes, and the report puts each pair
+    in the row of its smaller learn count with the stay-minus-along differences."""
+    vt = load_example("pursuit_value_targets", monkeypatch)
+    sums = vt.NodeTargets(num_networks=2, capacity=4)
+    g, j = torch.tensor([0, 0, 1, 1, 1]), torch.tensor([0, 1, 0, 1, 1])
+    target = torch.tensor([0.34, 0.30, 0.50, 0.20, 0.30])
+    sums.add(g, j, target, target - 0.01, torch.full((5,), 0.01), torch.tensor([2, 2, 2, 2, 1]),
+             torch.tensor([2, 3, 2, 2, 1]))
+    assert sums.count(torch.tensor([1]), torch.tensor([1])).tolist() == [2]
+    torch.testing.assert_close(sums.mean("target", torch.tensor([1]), torch.tensor([1])),
+                               torch.tensor([0.25], dtype=torch.float64))
+    assert sums.mean("from2_out", torch.tensor([0, 1]), torch.tensor([1, 1])).tolist() == [1.0, 0.0]
+    assert sums.mean("target", torch.tensor([0]), torch.tensor([3])).isnan().all()  # never taken
+    with pytest.raises(ValueError, match="node index"):
+        sums.count(torch.tensor([0]), torch.tensor([4]))
+    pairs = dict(g=torch.tensor([0, 1]), j_stay=torch.tensor([0, 0]), j_along=torch.tensor([1, 1]),
+                 q_stay=torch.tensor([0.36, 0.40]), q_along=torch.tensor([0.33, 0.30]),
+                 n_stay=torch.tensor([150, 3]), n_along=torch.tensor([120, 60]))
+    moves = dict(d0=torch.tensor([2, 2, 1]), stay=torch.tensor([True, False, True]), q=torch.tensor([0.3, 0.2, 0.5]),
+                 reward=torch.tensor([0.33, 0.25, 0.5]), boot=torch.tensor([0.01, 0.0, 0.0]))
+    text = vt.report(dict(run=Path("r"), trials=1, B=2, K=1, gamma=0.01, sums=sums, pairs=pairs, moves=moves), "cmd")
+    assert "| 2 | stay | 1 | 0.3000 | 0.3400 | 0.3300 | 0.0100 | -0.0400 |" in text
+    rows = {line.split(" | ")[0][2:]: line.split(" | ")[1:] for line in text.splitlines() if line.startswith("| ")}
+    assert rows["≥ 100"][0] == "1" and rows["1-4"][0] == "1" and "20-99" not in rows
+    assert rows["≥ 100"][1] == "0.3600" and rows["≥ 100"][2] == "0.3400"  # Q(stay), its node's mean target
+    assert rows["≥ 100"][5] == "0.3000" and rows["≥ 100"][7] == "100.0%"  # along target; its one move left d 2
+    assert rows["≥ 100"][8] == "+0.0300" and rows["≥ 100"][9].startswith("+0.0400 (1)")
+
+
+def test_pursuit_value_targets_learn_watch_keeps_the_learned_nodes(monkeypatch):
+    """The watch on ``FusionART.learn`` gives every network's learned node, -1 where it did not
+    learn (masked out, or outside ``networks``), and returns what learn returns."""
+    from torchrl_falcon.modules.fusion_art import FusionART
+
+    vt = load_example("pursuit_value_targets", monkeypatch)
+    net = FusionART((2, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), 0.5, num_networks=3)
+    watch = vt.LearnWatch(net)
+    x = [torch.tensor([[1.0, 0.0]] * 3), torch.tensor([[0.0, 1.0]] * 3), torch.tensor([[0.3, 0.7]] * 3)]
+    won = net.learn(x, mask=torch.tensor([True, False, True]))
+    assert watch.won.tolist() == [0, -1, 0] and won.tolist() == [0, -1, 0]
+    torch.testing.assert_close(vt.node_values(net)[0, 0], torch.tensor(0.3))
+    won = net.learn([v[:1] for v in x], networks=torch.tensor([1]))
+    assert won.tolist() == [0] and watch.won.tolist() == [-1, 0, -1]
