@@ -14,13 +14,20 @@ whose closer cells are all held, with a free move along at distance 2), it compa
 the smaller learn count of the two nodes (``learner.td_learning_schedule=visits``),
 Q(stay) and the best Q along with the mean targets realised through the same nodes in
 this play. A node's Q above its realised targets was learned from other samples than the
-ones greedy play now draws through it.
+ones greedy play now draws through it. A last table splits the moves and the end-game pairs
+by the predator's place in the turn order.
+
+With ``--learn`` the learner learns every move as in training (in memory; the run folder is
+not changed), and a table says where each new value was written: into the node read for
+the move, into another committed node (the resonance search of state, move and new Q may
+pick one), or into a new node.
 
 Writes ``--out`` (default ``docs/results/pursuit/value_targets_<run>.md``) and prints it.
 
 Usage::
 
     python examples/pursuit_value_targets.py runs/pursuit_turns/RUN --trials 10
+    python examples/pursuit_value_targets.py runs/pursuit_turns/RUN --trials 10 --learn
     python examples/pursuit_value_targets.py --tiny
 """
 from __future__ import annotations
@@ -154,7 +161,7 @@ def play(run: str | Path, trials: int = 10, learn: bool = False) -> dict:
     learns = policy._node_learns() if getattr(policy, "node_learns", None) is not None else None
     sums = NodeTargets(G, net.capacity)
     pairs = {k: [] for k in ("g", "j_stay", "j_along", "q_stay", "q_along", "n_stay", "n_along")}
-    moves = {k: [] for k in ("d0", "stay", "q", "reward", "boot")}  # every realised move
+    moves = {k: [] for k in ("g", "d0", "stay", "q", "reward", "boot")}  # every realised move
     g_index = torch.arange(G).view(B, K)
     watch = LearnWatch(net) if learn else None
     writes = {k: [] for k in ("g", "read", "won", "q_read", "q_new", "before", "fresh_won")}
@@ -174,7 +181,7 @@ def play(run: str | Path, trials: int = 10, learn: bool = False) -> dict:
                 reward, boot = one_step_terms(policy, td["next", "agents"])
                 d0, d1 = chebyshev(pos0, prey0[:, None]), chebyshev(env._pos, prey0[:, None])
                 j_taken = J.gather(-1, action[..., None])[..., 0]
-                for name, v in (("d0", d0), ("stay", action == STAY), ("q", q.gather(-1, action[..., None])[..., 0]),
+                for name, v in (("g", g_index), ("d0", d0), ("stay", action == STAY), ("q", q.gather(-1, action[..., None])[..., 0]),
                                 ("reward", reward), ("boot", boot)):
                     moves[name].append(v[movers])
                 sums.grow(net.capacity)
@@ -256,6 +263,33 @@ def writes_lines(writes: dict, pairs: dict, fewer: torch.Tensor | None) -> list[
     return lines
 
 
+def turn_lines(moves: dict, pairs: dict, fewer: torch.Tensor | None, K: int) -> list[str]:
+    """By the predator's place in the turn order: how often its moves were paid 0 (under turns
+    the time-out's 0 goes to the last predator's move), and its share of the end-game pairs."""
+    lines = ["By the predator's place in the turn order (under turns a step pays its mover only, so a time-out's "
+             "reward lands on the last predator's move):", "",
+             "| predator | moves | paid 0 (time-out, collision) | stays at distance 2 | of those paid 0 | "
+             "end-game pairs | of them with both counts ≥ 100 | Q: stay − along there |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    k_move = moves["g"] % K
+    k_pair = pairs["g"] % K if pairs else None
+    for k in range(K):
+        m = k_move == k
+        zero = m & (moves["reward"] == 0)
+        st = m & moves["stay"] & (moves["d0"] == 2)
+        cells = [f"{k}", f"{int(m.sum())}", f"{zero.double().sum() / max(int(m.sum()), 1):.1%}", f"{int(st.sum())}",
+                 f"{(st & (moves['reward'] == 0)).double().sum() / max(int(st.sum()), 1):.1%}"]
+        if k_pair is None:
+            cells += ["0", "0", "–"]
+        else:
+            sel = k_pair == k
+            well = sel & (fewer >= 100) if fewer is not None else sel & False
+            diff = (pairs["q_stay"] - pairs["q_along"])[sel]
+            cells += [f"{int(sel.sum())}", f"{int(well.sum())}", f"{diff.mean():+.4f}" if diff.numel() else "–"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
 def moves_lines(moves: dict) -> list[str]:
     """Every realised move, by the mover's distance to the prey and whether it stayed: the Q
     it was chosen on against its one-step target."""
@@ -293,6 +327,7 @@ def report(d: dict, command: str) -> str:
         lines.append("No blocked move had a free move along.")
         if d.get("writes") is not None:
             lines += [""] + writes_lines(d["writes"], p, None)
+        lines += [""] + turn_lines(d["moves"], p, None, d["K"])
         return "\n".join(lines) + "\n"
     if "n_stay" not in p:
         lines.append("The run does not count node learns (not the visits schedule): one row for all pairs.")
@@ -317,15 +352,17 @@ def report(d: dict, command: str) -> str:
         dq = p["q_stay"][sel] - p["q_along"][sel]
         dt = (st["target"] - al["target"])[both]
         lines.append(
-            f"| {name} | {int(sel.sum())} | {_f(p['q_stay'][sel])} | {_f(st['target'])} "
+            f"| {name} | {int(sel.sum())} | {_f(p['q_stay'][sel])} | {_f(st['target'])} ({int((st['n'] > 0).sum())}) "
             f"| {_f(st['reward'])} / {_f(st['boot'])} | {_f(p['q_along'][sel])} | {_f(al['target'])} "
+            f"({int((al['n'] > 0).sum())}) "
             f"| {_f(al['reward'])} / {_f(al['boot'])} | {_f(al['from2_out'], '.1%')} | {dq.mean().item():+.4f} "
             f"| {(format(dt.mean().item(), '+.4f') + f' ({int(both.sum())})') if dt.numel() else '–'} |")
     lines += ["", "Q columns: means over the pairs. Target columns: the mean over the pairs of each node's mean "
-              "target; the last column only over the pairs whose two nodes were both taken (their number in "
-              "brackets)."]
+              "target, over the pairs whose node was taken in this play (their number in brackets); the last "
+              "column only over the pairs whose two nodes were both taken."]
     if d.get("writes") is not None:
         lines += [""] + writes_lines(d["writes"], p, fewer)
+    lines += [""] + turn_lines(d["moves"], p, fewer, d["K"])
     return "\n".join(lines) + "\n"
 
 

@@ -268,6 +268,26 @@ def test_timeout_truncates_with_zero_reward():
     assert (td["agents", "reward"] == 0).all() and td["agents", "truncated"].all()
 
 
+@pytest.mark.parametrize("move_order", ["simultaneous", "turns"])
+def test_timeout_reward_running_pays_the_time_out_step(move_order):
+    """``timeout_reward="running"`` pays the time-out step's movers the running reward
+    (1/(1+d)); the default pays them 0. Under turns only the last predator moves then."""
+    rewards = {}
+    for timeout_reward in ("zero", "running"):
+        env = PursuitEnv(num_predators=2, size=7, max_steps=2, prey_policy="stationary", move_order=move_order,
+                         timeout_reward=timeout_reward)
+        td = layout(env, [[0, 0], [6, 6]], [3, 3])
+        steps = 2 * (2 if move_order == "turns" else 1)
+        for _ in range(steps):
+            td = step(env, td, [STAY, STAY])
+        assert td["outcome"].item() == TIMEOUT and td["truncated"].item()
+        rewards[timeout_reward] = td["agents", "reward"][0, :, 0].tolist()
+    assert rewards["zero"] == [0.0, 0.0]
+    assert rewards["running"] == ([0.25, 0.25] if move_order == "simultaneous" else [0.0, 0.25])  # d = 3
+    with pytest.raises(ValueError, match="timeout_reward='none'"):
+        PursuitEnv(timeout_reward="none")
+
+
 def test_escape_move_maximizes_total_distance():
     env = PursuitEnv(num_predators=3, size=8)
     step(env, layout(env, [[2, 2], [2, 3], [3, 2]], [3, 3]), [STAY] * 3)

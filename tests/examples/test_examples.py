@@ -300,14 +300,17 @@ def test_pursuit_value_targets_node_sums_and_report(monkeypatch):
     pairs = dict(g=torch.tensor([0, 1]), j_stay=torch.tensor([0, 0]), j_along=torch.tensor([1, 1]),
                  q_stay=torch.tensor([0.36, 0.40]), q_along=torch.tensor([0.33, 0.30]),
                  n_stay=torch.tensor([150, 3]), n_along=torch.tensor([120, 60]))
-    moves = dict(d0=torch.tensor([2, 2, 1]), stay=torch.tensor([True, False, True]), q=torch.tensor([0.3, 0.2, 0.5]),
+    moves = dict(g=torch.tensor([0, 1, 1]), d0=torch.tensor([2, 2, 1]), stay=torch.tensor([True, False, True]), q=torch.tensor([0.3, 0.2, 0.5]),
                  reward=torch.tensor([0.33, 0.25, 0.5]), boot=torch.tensor([0.01, 0.0, 0.0]))
-    text = vt.report(dict(run=Path("r"), trials=1, B=2, K=1, gamma=0.01, sums=sums, pairs=pairs, moves=moves), "cmd")
+    text = vt.report(dict(run=Path("r"), trials=1, B=1, K=2, gamma=0.01, sums=sums, pairs=pairs, moves=moves), "cmd")
     assert "| 2 | stay | 1 | 0.3000 | 0.3400 | 0.3300 | 0.0100 | -0.0400 |" in text
+    # networks 0 and 1 are predators 0 and 1 of one field
+    assert "| 0 | 1 | 0.0% | 1 | 0.0% | 1 | 1 | +0.0300 |" in text
+    assert "| 1 | 2 | 0.0% | 0 | 0.0% | 1 | 0 | +0.1000 |" in text
     rows = {line.split(" | ")[0][2:]: line.split(" | ")[1:] for line in text.splitlines() if line.startswith("| ")}
     assert rows["≥ 100"][0] == "1" and rows["1-4"][0] == "1" and "20-99" not in rows
-    assert rows["≥ 100"][1] == "0.3600" and rows["≥ 100"][2] == "0.3400"  # Q(stay), its node's mean target
-    assert rows["≥ 100"][5] == "0.3000" and rows["≥ 100"][7] == "100.0%"  # along target; its one move left d 2
+    assert rows["≥ 100"][1] == "0.3600" and rows["≥ 100"][2] == "0.3400 (1)"  # Q(stay), its node's mean target
+    assert rows["≥ 100"][5] == "0.3000 (1)" and rows["≥ 100"][7] == "100.0%"  # along target; its one move left d 2
     assert rows["≥ 100"][8] == "+0.0300" and rows["≥ 100"][9].startswith("+0.0400 (1)")
 
 

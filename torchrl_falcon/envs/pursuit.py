@@ -30,6 +30,7 @@ _OPTIONS = {
     "cat_position": ("rounded", "mean"),
     "vacated_prey_cell": ("blocked", "free"),
     "reward": (None, "individual", "hybrid"),
+    "timeout_reward": ("zero", "running"),
 }
 
 
@@ -125,7 +126,10 @@ class PursuitEnv(BatchedGridEnv):
 
     **Reward** per predator, after the move: ``1/(1+d^i)`` (non-cooperative) or the
     hybrid ``1/((1+d^i)(1+d^c))`` (all-bearing, CAT) while the trial runs; 1 to all on
-    success; 0 to all on every failure, the time-out included; 0 after the trial ended.
+    success; 0 to all on every failure, the time-out included (``timeout_reward="zero"``;
+    ``"running"`` pays the running reward at the time-out step instead); 0 after the trial
+    ended. Under ``move_order="turns"`` a step pays its mover only, so the time-out's 0 lands
+    on the last predator's move alone.
     (The paper says the hybrid formula is 1 at a capture; with adjacent = 1 it is 1/2
     there, so the success reward is set to 1 by rule.) ``reward="individual"`` or
     ``"hybrid"`` gives any state the other formula (a deviation from Table II, to tell the
@@ -165,6 +169,9 @@ class PursuitEnv(BatchedGridEnv):
         reward: None (default: Table II, ``"individual"`` for the non-cooperative state and
             ``"hybrid"`` for the others), ``"individual"`` (``1/(1+d^i)``) or ``"hybrid"``
             (``1/((1+d^i)(1+d^c))``).
+        timeout_reward: ``"zero"`` (default: a time-out is a failure, paid 0 like the
+            paper's collision and escape; the paper does not say) or ``"running"`` (the
+            time-out step pays the running reward, as if the trial went on).
         mask_occupied: also mask the moves into a cell another predator holds (default
             False: the paper's predators may collide; True is a domain-knowledge aid for
             diagnosis, never a headline setting).
@@ -201,6 +208,7 @@ class PursuitEnv(BatchedGridEnv):
         prey_distance: bool = False,
         distance_bins: int | None = None,
         reward: Literal["individual", "hybrid"] | None = None,
+        timeout_reward: Literal["zero", "running"] = "zero",
         mask_occupied: bool = False,
         batch_size: int | tuple[int] | list[int] | torch.Size = (1,),
         device: str | torch.device | None = "cpu",
@@ -221,7 +229,7 @@ class PursuitEnv(BatchedGridEnv):
         for name, value in (("state", state), ("move_order", move_order), ("prey_start", prey_start),
                             ("predator_start", predator_start), ("bearing_rule", bearing_rule),
                             ("cat_position", cat_position), ("vacated_prey_cell", vacated_prey_cell),
-                            ("reward", reward)):
+                            ("reward", reward), ("timeout_reward", timeout_reward)):
             if value not in _OPTIONS[name]:
                 raise ValueError(f"{name}={value!r} is not valid; expected one of {_OPTIONS[name]}")
         if state == "all_bearing" and num_predators < 2:
@@ -272,7 +280,7 @@ class PursuitEnv(BatchedGridEnv):
         self.group_map = {"agents": self.agent_names}
         self.prey_distance, self.distance_bins = prey_distance, distance_bins
         self.mask_occupied = mask_occupied
-        self.reward = reward
+        self.reward, self.timeout_reward = reward, timeout_reward
         #: whether the running reward is the hybrid one (Table II unless ``reward`` says otherwise)
         self._hybrid = state != "non_cooperative" if reward is None else reward == "hybrid"
         self.part_dims = part_dims(state, self.other_bearings, prey_distance, distance_bins)
@@ -451,7 +459,10 @@ class PursuitEnv(BatchedGridEnv):
             escaped, ESCAPE, torch.where(captured, SUCCESS, torch.where(self._t >= self.max_steps, TIMEOUT, ACTIVE))))
         self._outcome = torch.where(alive, outcome, self._outcome)
         shaped = board.shaped_reward(self._pos, self._prey, self._hybrid)
-        running = (alive & (self._outcome == ACTIVE))[:, None] & mover
+        paid = self._outcome == ACTIVE
+        if self.timeout_reward == "running":
+            paid |= self._outcome == TIMEOUT
+        running = (alive & paid)[:, None] & mover
         won = (alive & (self._outcome == SUCCESS))[:, None] & mover
         reward = torch.where(won, 1.0, torch.where(running, shaped, 0.0))
         return self._observe(reward=reward)

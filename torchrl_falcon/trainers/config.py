@@ -79,6 +79,7 @@ class PursuitConfig:
     prey_distance: bool = False
     distance_bins: int | None = None
     reward: str | None = None
+    timeout_reward: str = "zero"
     mask_occupied: bool = False
 
 
