@@ -148,6 +148,7 @@ def play(run: str | Path, trials: int = 10, learn: bool = False) -> dict:
     from torchrl.envs.utils import step_mdp
 
     from torchrl_falcon.envs._grid import chebyshev
+    from torchrl_falcon.envs.pursuit import SUCCESS
     from torchrl_falcon.trainers.trial_loop import Trainer
 
     trainer = Trainer.from_run(Path(run))
@@ -163,6 +164,7 @@ def play(run: str | Path, trials: int = 10, learn: bool = False) -> dict:
     pairs = {k: [] for k in ("g", "j_stay", "j_along", "q_stay", "q_along", "n_stay", "n_along")}
     moves = {k: [] for k in ("g", "d0", "stay", "q", "reward", "boot")}  # every realised move
     g_index = torch.arange(G).view(B, K)
+    captures = 0
     watch = LearnWatch(net) if learn else None
     writes = {k: [] for k in ("g", "read", "won", "q_read", "q_new", "before", "fresh_won")}
     with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
@@ -216,13 +218,15 @@ def play(run: str | Path, trials: int = 10, learn: bool = False) -> dict:
                             ("before", torch.where(ww < committed[wg], before[wg, ww.clamp(max=before.shape[1] - 1)],
                                                    torch.nan)), ("fresh_won", ww >= committed[wg])):
                         writes[name].append(v)
-                ended |= td["next", "done"][:, 0]
+                now = td["next", "done"][:, 0] & ~ended
+                captures += int((now & (td["next", "outcome"][:, 0] == SUCCESS)).sum())
+                ended |= now
                 td = step_mdp(td)
     pairs = {k: torch.cat(v) for k, v in pairs.items() if v}
     moves = {k: torch.cat(v) for k, v in moves.items()}
     writes = {k: torch.cat(v) for k, v in writes.items()} if learn else None
     return dict(run=Path(run), trials=trials, B=B, K=K, gamma=gamma, sums=sums, pairs=pairs, moves=moves,
-                writes=writes)
+                writes=writes, captures=captures)
 
 
 def writes_lines(writes: dict, pairs: dict, fewer: torch.Tensor | None) -> list[str]:
@@ -318,6 +322,7 @@ def report(d: dict, command: str) -> str:
     mode = "learning as in training" if d.get("writes") is not None else "no learning"
     lines = [f"# Values against realised targets: `{d['run'].name}` ({d['trials']} greedy trials per field, {mode}, "
              f"{d['B']} fields, {d['K']} predators)", "", f"Command: `{command}`", "",
+             f"Captures: {d.get('captures', 0)} of {d['trials'] * d['B']} trials.", "",
              "The end game's blocked moves with a free move along (as in the greedy diagnosis), by the smaller learn "
              "count of the two nodes read. *target*: the mean one-step target `r + γ·max Q(s′)` realised through the "
              "same node in this play (over the pairs whose node was taken at least once), under the current values. "
