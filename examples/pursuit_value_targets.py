@@ -297,7 +297,8 @@ def turn_lines(moves: dict, pairs: dict, fewer: torch.Tensor | None, K: int) -> 
 def moves_lines(moves: dict) -> list[str]:
     """Every realised move, by the mover's distance to the prey and whether it stayed: the Q
     it was chosen on against its one-step target."""
-    lines = ["Every move of the play, by the mover's distance to the prey before it (the prey where it was) and "
+    lines = ["Every move of the play, with its one-step target `r + γ·max Q(s′)` under the current values, by the "
+             "mover's distance to the prey before it (the prey where it was) and "
              "whether it took the stay action: the Q it was chosen on against the target it realised.", "",
              "| distance | action | moves | Q read | target | reward | γ·max Q′ | Q − target |",
              "|---|---|---:|---:|---:|---:|---:|---:|"]
@@ -322,11 +323,7 @@ def report(d: dict, command: str) -> str:
     mode = "learning as in training" if d.get("writes") is not None else "no learning"
     lines = [f"# Values against realised targets: `{d['run'].name}` ({d['trials']} greedy trials per field, {mode}, "
              f"{d['B']} fields, {d['K']} predators)", "", f"Command: `{command}`", "",
-             f"Captures: {d.get('captures', 0)} of {d['trials'] * d['B']} trials.", "",
-             "The end game's blocked moves with a free move along (as in the greedy diagnosis), by the smaller learn "
-             "count of the two nodes read. *target*: the mean one-step target `r + γ·max Q(s′)` realised through the "
-             "same node in this play (over the pairs whose node was taken at least once), under the current values. "
-             f"γ = {d['gamma']}.", ""]
+             f"Captures: {d.get('captures', 0)} of {d['trials'] * d['B']} trials. γ = {d['gamma']}.", ""]
     lines += moves_lines(d["moves"]) + [""]
     if not p or p["g"].numel() == 0:
         lines.append("No blocked move had a free move along.")
@@ -344,6 +341,9 @@ def report(d: dict, command: str) -> str:
     for side in ("stay", "along"):
         g, j = p["g"], p[f"j_{side}"]
         stats[side] = dict(n=s.count(g, j), **{f: s.mean(f, g, j) for f in ("target", "reward", "boot", "from2_out")})
+    lines += ["The end game's blocked moves with a free move along (as in the greedy diagnosis), by the smaller "
+              "learn count of the two nodes read. *target*: the mean one-step target `r + γ·max Q(s′)` realised "
+              "through the same node in this play, under the current values.", ""]
     lines += ["| fewer learns | pairs | Q(stay) | stay target | stay: reward / γ·max Q′ | Q along | along target | "
               "along: reward / γ·max Q′ | along: from distance 2 ended at ≥ 3 | Q: stay − along | "
               "target: stay − along |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
