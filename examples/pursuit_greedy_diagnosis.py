@@ -124,6 +124,30 @@ def end_game_moves(env, pos0: torch.Tensor, prey0: torch.Tensor, pos1: torch.Ten
                 gap_nearer=nearer, gap_farther=farther)
 
 
+def moves_along(env, pos0: torch.Tensor, prey0: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
+    """``[B, K, A]``: the allowed moves of each predator at ``pos0`` onto a cell no predator
+    holds at Chebyshev distance 2 from ``prey0``, the walk around the ring (never the stay)."""
+    from torchrl_falcon.envs._grid import chebyshev
+
+    board = env._board
+    dest = pos0[:, :, None] + board.moves  # [B, K, A, 2]
+    free = board.occupancy(pos0).gather(1, board.around(pos0).flatten(1)).view(dest.shape[:3]) == 0
+    along = allowed & free & (chebyshev(dest, prey0[:, None, None]) == 2)
+    along[..., STAY] = False
+    return along
+
+
+def read_learns(policy, J: torch.Tensor) -> torch.Tensor | None:
+    """How many times each node read, ``J`` ``[G, A]`` (:meth:`FusionART.action_winners`), has
+    learned under ``learner.td_learning_schedule=visits`` (0 for the uncommitted node), or
+    None without that schedule. Read afresh at each call, so it follows a learning play."""
+    if getattr(policy, "node_learns", None) is None:
+        return None
+    learns = policy._node_learns()
+    fresh = J >= policy.net.num_committed[:, None]
+    return learns.gather(1, J.clamp(max=learns.shape[1] - 1)).masked_fill(fresh, 0)
+
+
 def state_means(records: list) -> Counter:
     """What a policy of the observation alone should do, myopically: for each observed state,
     the mean counterfactual reward of each move over every time the state was met (so over
@@ -229,11 +253,8 @@ def diagnose(run: str | Path, trials: int = 10, team: str | None = None) -> dict
                     x = policy.encoder(obs)
                     J = net.action_winners([x, None, None])  # [G, A]
                     fresh = (J >= net.num_committed[:, None]).view(B, K, -1)
-                    if getattr(policy, "node_learns", None) is not None:  # visits schedule: times each node learned
-                        learns = policy._node_learns()
-                        n_read = learns.gather(1, J.clamp(max=learns.shape[1] - 1)).view(B, K, -1).masked_fill(fresh, 0)
-                    else:
-                        n_read = None
+                    n_read = read_learns(policy, J)  # visits schedule: times each node learned
+                    n_read = None if n_read is None else n_read.view(B, K, -1)
                     w = net.weights_0.gather(1, J[..., None].expand(-1, -1, x.shape[-1]))
                     match = (torch.minimum(x[:, None], w).sum(-1) / x.sum(-1, keepdim=True)).view(B, K, -1)
                     foreign = match < net.rho[net.state_channel] - 1e-6
@@ -281,8 +302,7 @@ def diagnose(run: str | Path, trials: int = 10, team: str | None = None) -> dict
                 for name, sel in end_game.items():
                     moves[f"eg_{name}"] += int(sel.sum())
                 if not random_team:  # the learned Q of staying and of the best move along, when blocked
-                    free = env._board.occupancy(pos0).gather(1, env._board.around(pos0).flatten(1)).view(dest.shape[:3]) == 0
-                    along = allowed & free & (chebyshev(dest, prey0[:, None, None]) == 2)
+                    along = moves_along(env, pos0, prey0, allowed)
                     sel = end_game["blocked"] & along.any(-1)
                     q_log["eg_stay"].append(q_stay[sel])
                     best_along, at_along = q.masked_fill(~along, -1.0).max(-1)
@@ -542,18 +562,27 @@ def main() -> None:
     if a.trials < 1:
         parser.error(f"--trials={a.trials} must be >= 1")
     if a.tiny:
-        from torchrl_falcon.trainers.sweep import run_one
-
-        tmp = Path(tempfile.mkdtemp(prefix="pursuit_diag_"))
-        run_one(["config=pursuit_cat", "env.num_predators=3", "env.size=8", "env.move_order=turns", "trials=4",
-                 "seeds=2", "window=2", "progress=false", "logging.figures=false", f"out={tmp / 'run'}"],
-                verbose=False)
-        a.run, a.out, a.trials = str(tmp / "run"), str(tmp / "diag.md"), 2
+        run = tiny_run(["config=pursuit_cat", "env.num_predators=3", "env.size=8", "env.move_order=turns"], "pursuit_diag_")
+        a.run, a.out, a.trials = str(run), str(run.parent / "diag.md"), 2
     if a.run is None:
         parser.error("give a run folder, or --tiny")
     out = Path(a.out) if a.out else ROOT / "docs" / "results" / "pursuit" / f"greedy_diagnosis_{Path(a.run).name}.md"
-    text = report(diagnose(a.run, a.trials), {team: diagnose(a.run, a.trials, team) for team in TEAMS},
-                  f"python examples/pursuit_greedy_diagnosis.py {a.run} --trials {a.trials}")
+    write_report(report(diagnose(a.run, a.trials), {team: diagnose(a.run, a.trials, team) for team in TEAMS},
+                        f"python examples/pursuit_greedy_diagnosis.py {a.run} --trials {a.trials}"), out)
+
+
+def tiny_run(overrides: list[str], prefix: str) -> Path:
+    """For ``--tiny``: train a 4-trial, 2-seed run with ``overrides`` in a new temp folder; its run folder."""
+    from torchrl_falcon.trainers.sweep import run_one
+
+    run = Path(tempfile.mkdtemp(prefix=prefix)) / "run"
+    run_one([*overrides, "trials=4", "seeds=2", "window=2", "progress=false", "logging.figures=false", f"out={run}"],
+            verbose=False)
+    return run
+
+
+def write_report(text: str, out: Path) -> None:
+    """Write the markdown report ``text`` to ``out`` (making its folder) and print it."""
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
     print(text)

@@ -35,13 +35,13 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from pursuit_greedy_diagnosis import LEARN_BINS, end_game_moves  # noqa: E402
+from pursuit_greedy_diagnosis import (  # noqa: E402
+    LEARN_BINS, end_game_moves, moves_along, read_learns, tiny_run, write_report)
 
 from torchrl_falcon.envs.prey import STAY  # noqa: E402
 
@@ -115,10 +115,16 @@ def one_step_terms(policy, nxt) -> tuple[torch.Tensor, torch.Tensor]:
     return nxt["reward"][..., 0], cfg.td_discount * q1 * (~stop[..., 0].bool()).to(q1.dtype)
 
 
-def node_values(net) -> torch.Tensor:
-    """``[G, capacity]``: the Q every node reads out (FusionART's ``value_readout``)."""
-    wv = net.weights[2]
-    return wv[..., 0] if net.value_readout == "first" else (wv[..., 0] + 1.0 - wv[..., 1]) / 2
+def acted_nodes(policy, obs: torch.Tensor, nets: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(Q, J)`` ``[G, A]`` the policy's forward pass just read for ``obs`` ``[G, D]`` from the
+    networks ``nets`` (None: all): the values it acted on and the node each was read from.
+    The same query as the forward's, so FusionART's winners cache answers it. Networks not
+    read hold NaN and node 0."""
+    out = policy.q_values(obs if nets is None else obs[nets], networks=nets, winners=True)
+    if nets is None:
+        return out
+    q = obs.new_full((obs.shape[0], out[0].shape[-1]), float("nan")).index_copy(0, nets, out[0])
+    return q, torch.zeros_like(q, dtype=torch.long).index_copy(0, nets, out[1])
 
 
 class LearnWatch:
@@ -159,7 +165,6 @@ def play(run: str | Path, trials: int = 10, learn: bool = False) -> dict:
         raise ValueError(f"{run} has env.move_order={env.move_order!r}; this script needs 'turns' (one mover a step)")
     B, K, G = env.batch_size[0], env.num_predators, env.batch_size[0] * env.num_predators
     net, gamma = policy.net, policy.config.td_discount
-    learns = policy._node_learns() if getattr(policy, "node_learns", None) is not None else None
     sums = NodeTargets(G, net.capacity)
     pairs = {k: [] for k in ("g", "j_stay", "j_along", "q_stay", "q_along", "n_stay", "n_along")}
     moves = {k: [] for k in ("g", "d0", "stay", "q", "reward", "boot")}  # every realised move
@@ -175,8 +180,9 @@ def play(run: str | Path, trials: int = 10, learn: bool = False) -> dict:
                 pos0, prey0 = env._pos.clone(), env._prey.clone()
                 movers = td["agents", "mask"].clone() & ~ended[:, None]
                 obs = td["agents", "observation"].reshape(G, -1)
+                nets = policy._active_subset(td["agents", "mask"].reshape(G).bool())  # the networks it reads
                 td = policy(td)
-                q, J = policy.q_values(obs, winners=True)  # [G, A]: the values acted on, the nodes read
+                q, J = acted_nodes(policy, obs, nets)  # [G, A]: the values acted on, the nodes read
                 q, J = q.view(B, K, -1), J.view(B, K, -1)
                 allowed, action = td["agents", "action_mask"], td["agents", "action"].long()
                 td = env.step(td)
@@ -190,28 +196,24 @@ def play(run: str | Path, trials: int = 10, learn: bool = False) -> dict:
                 sums.add(g_index[movers], j_taken[movers], (reward + boot)[movers], reward[movers], boot[movers],
                          d0[movers], d1[movers])
                 blocked = end_game_moves(env, pos0, prey0, env._pos, movers)["blocked"]
-                dest = pos0[:, :, None] + env._board.moves
-                free = env._board.occupancy(pos0).gather(1, env._board.around(pos0).flatten(1)).view(dest.shape[:3]) == 0
-                along = allowed & free & (chebyshev(dest, prey0[:, None, None]) == 2)
-                along[..., STAY] = False
+                along = moves_along(env, pos0, prey0, allowed)
                 sel = blocked & along.any(-1)
                 best, at = q.masked_fill(~along, -1.0).max(-1)
                 j_along = J.gather(-1, at[..., None])[..., 0]
-                fresh = J >= net.num_committed.view(B, K, 1)
                 for name, v in (("g", g_index), ("j_stay", J[..., STAY]), ("j_along", j_along),
                                 ("q_stay", q[..., STAY]), ("q_along", best)):
                     pairs[name].append(v[sel])
-                if learns is not None:
-                    n = learns.gather(1, J.reshape(G, -1).clamp(max=learns.shape[1] - 1)).view(B, K, -1)
-                    n = n.masked_fill(fresh, 0)
+                n = read_learns(policy, J.view(G, -1))  # read before the step: the counts the values were acted on with
+                if n is not None:
+                    n = n.view(B, K, -1)
                     pairs["n_stay"].append(n[..., STAY][sel])
                     pairs["n_along"].append(n.gather(-1, at[..., None])[..., 0][sel])
                 if learn:  # learn the step as training does; keep where each move's value was written
-                    before, committed = node_values(net).clone(), net.num_committed.clone()
+                    before, committed = net.node_values().clone(), net.num_committed.clone()
                     policy.update(td)
                     won = watch.won.view(B, K)
                     ok = movers & (won >= 0)
-                    after = node_values(net)
+                    after = net.node_values()
                     wg, ww = g_index[ok], won[ok]
                     for name, v in (("g", wg), ("read", j_taken[ok]), ("won", ww), ("q_read", q.gather(
                             -1, action[..., None])[..., 0][ok]), ("q_new", after[wg, ww]),
@@ -384,23 +386,16 @@ def main() -> None:
     if a.trials < 1:
         parser.error(f"--trials={a.trials} must be >= 1")
     if a.tiny:
-        from torchrl_falcon.trainers.sweep import run_one
-
-        tmp = Path(tempfile.mkdtemp(prefix="pursuit_targets_"))
-        run_one(["config=pursuit_non_cooperative", "env.num_predators=3", "env.size=8", "env.move_order=turns",
-                 "env.capture_neighbours=3", "learner.td_learning_schedule=visits", "trials=4", "seeds=2",
-                 "window=2", "progress=false", "logging.figures=false", f"out={tmp / 'run'}"], verbose=False)
-        a.run, a.out, a.trials, a.learn = str(tmp / "run"), str(tmp / "targets.md"), 2, True
+        run = tiny_run(["config=pursuit_non_cooperative", "env.num_predators=3", "env.size=8", "env.move_order=turns",
+                        "env.capture_neighbours=3", "learner.td_learning_schedule=visits"], "pursuit_targets_")
+        a.run, a.out, a.trials, a.learn = str(run), str(run.parent / "targets.md"), 2, True
     if a.run is None:
         parser.error("give a run folder, or --tiny")
     suffix = "_learn" if a.learn else ""
     out = Path(a.out) if a.out else \
         ROOT / "docs" / "results" / "pursuit" / f"value_targets_{Path(a.run).name}{suffix}.md"
     command = f"python examples/pursuit_value_targets.py {a.run} --trials {a.trials}" + (" --learn" if a.learn else "")
-    text = report(play(a.run, a.trials, a.learn), command)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text)
-    print(text)
+    write_report(report(play(a.run, a.trials, a.learn), command), out)
 
 
 if __name__ == "__main__":

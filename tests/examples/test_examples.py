@@ -109,6 +109,16 @@ def test_pursuit_end_game_moves_classify_a_blocked_predator(monkeypatch):
     assert classify((2, 4), (2, 5)) == ({"blocked", "side", "gap_nearer"}, set())  # 4 -> 3
     assert classify((2, 4), (2, 3)) == ({"blocked", "side", "gap_farther"}, set())  # along, the long way round
     assert classify((6, 6), (5, 5)) == (set(), set())  # the gap is a closer cell: not blocked
+    # the moves along from (2, 5): onto the free cells at distance 2, never the stay or a held cell
+    pos0 = torch.tensor([ring + [(2, 5)]])
+    along = diag.moves_along(env, pos0, prey, torch.ones(1, 8, 9, dtype=torch.bool))
+    dest = {tuple(c) for c in (pos0[0, 7] + env._board.moves[along[0, 7]]).tolist()}
+    assert dest == {(2, 4), (2, 6), (3, 6)}
+    out = {tuple(c) for c in (pos0[0, 0] + env._board.moves[along[0, 0]]).tolist()}
+    assert out == {(2, 2), (2, 3), (2, 4), (3, 2), (4, 2)}  # from the ring cell (3, 3): its free cells 2 out
+    masked = torch.ones(1, 8, 9, dtype=torch.bool)
+    masked[0, 7] = False
+    assert not diag.moves_along(env, pos0, prey, masked)[0, 7].any()
 
 
 def test_minefield_diagnosis_counts_partition(tmp_path, monkeypatch):
@@ -281,6 +291,51 @@ def test_pursuit_value_targets_match_the_learners_target(bootstrap_truncated, mo
     assert float(boot.abs().max()) > 0  # the bootstrap term was exercised
 
 
+def test_pursuit_value_targets_reads_what_the_forward_read(monkeypatch):
+    """``acted_nodes`` gives the values the forward pass acted on and their nodes, answered by
+    FusionART's winners cache (no second search), with and without reading only the movers'
+    networks; ``read_learns`` gives those nodes' learn counts, 0 for the uncommitted node."""
+    from torchrl.envs.utils import step_mdp
+
+    from torchrl_falcon.envs import PursuitEnv
+    from torchrl_falcon.modules import TDFalconPolicy
+
+    vt = load_example("pursuit_value_targets", monkeypatch)
+    diag = load_example("pursuit_greedy_diagnosis", monkeypatch)
+    env = PursuitEnv(num_predators=3, size=6, state="non_cooperative", prey_policy="stationary",
+                     move_order="turns", capture_neighbours=2, max_steps=4, batch_size=[8], seed=1)
+    policy = TDFalconPolicy.for_env(env, "pursuit", seed=0, complement_dims=(), td_learning_schedule="visits")
+    G, net = policy.num_networks, policy.net
+    fresh_calls = []
+    orig = net._action_winners_fresh
+    monkeypatch.setattr(net, "_action_winners_fresh", lambda *a: fresh_calls.append(1) or orig(*a))
+    td, subsets = env.reset(), 0
+    for step in range(16):
+        policy.subset_min_skipped = 0 if step % 2 else 2048  # odd steps read the movers' networks only
+        obs = td["agents", "observation"].reshape(G, -1)
+        mover = td["agents", "mask"].reshape(G).bool()
+        nets = policy._active_subset(mover)
+        subsets += nets is not None
+        td = policy(td)
+        calls = len(fresh_calls)
+        q, J = vt.acted_nodes(policy, obs, nets)
+        assert len(fresh_calls) == calls  # the cache answered
+        torch.testing.assert_close(q[mover], td["agents", "action_value"].reshape(G, -1)[mover])
+        full = net.action_winners([policy.encoder(obs), None, None])
+        assert torch.equal(J[mover], full[mover])
+        n = diag.read_learns(policy, J)
+        learns = policy._node_learns()
+        committed = J < net.num_committed[:, None]
+        assert torch.equal(n[committed], learns.gather(1, J)[committed]) and not n[~committed].any()
+        td = env.step(td)
+        policy.update(td)
+        td = step_mdp(td)
+        td = env.reset(td.exclude("next")) if bool(td["done"].any()) else td
+    assert subsets > 0 and int(policy._node_learns().max()) > 1
+    no_visits = TDFalconPolicy.for_env(env, "pursuit", seed=0, complement_dims=())
+    assert diag.read_learns(no_visits, J) is None
+
+
 def test_pursuit_value_targets_node_sums_and_report(monkeypatch):
     """Node sums average per node, refuse out-of-range nodes, and the report puts each pair
     in the row of its smaller learn count with the stay-minus-along differences."""
@@ -325,6 +380,6 @@ def test_pursuit_value_targets_learn_watch_keeps_the_learned_nodes(monkeypatch):
     x = [torch.tensor([[1.0, 0.0]] * 3), torch.tensor([[0.0, 1.0]] * 3), torch.tensor([[0.3, 0.7]] * 3)]
     won = net.learn(x, mask=torch.tensor([True, False, True]))
     assert watch.won.tolist() == [0, -1, 0] and won.tolist() == [0, -1, 0]
-    torch.testing.assert_close(vt.node_values(net)[0, 0], torch.tensor(0.3))
+    torch.testing.assert_close(net.node_values()[0, 0], torch.tensor(0.3))
     won = net.learn([v[:1] for v in x], networks=torch.tensor([1]))
     assert won.tolist() == [0] and watch.won.tolist() == [-1, 0, -1]

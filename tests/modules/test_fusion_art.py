@@ -310,7 +310,7 @@ def test_readout_action_vigilance_reads_only_nodes_of_the_action():
 
 def test_value_readout_first_or_center():
     q = lambda v: T([[v, 1 - v]])  # noqa: E731
-    reads = {}
+    reads, nodes = {}, {}
     for readout in ("first", "center"):
         net = FusionART((4, 2, 2), alpha=0.1, beta=1.0, gamma=(0.5, 0.5, 0.0), rho=(0.5, 0.0, 0.5),
                         value_readout=readout)
@@ -318,7 +318,12 @@ def test_value_readout_first_or_center():
         net.learn([cc(0.2, 0.6), a, q(0.2)])
         net.learn([cc(0.2, 0.6), a, q(0.6)])  # the node's interval is now [0.2, 0.6]
         reads[readout] = net.q_values([cc(0.2, 0.6), None, None])[0, 0].item()
+        nodes[readout] = net.node_values()[0, 0].item()  # the same readout, per node
+        assert net.node_values(networks=torch.tensor([0])).shape == (1, net.capacity)
     assert reads == pytest.approx({"first": 0.2, "center": 0.4})
+    assert nodes == pytest.approx(reads)
+    with pytest.raises(ValueError, match="value_channel=3"):
+        net.node_values(value_channel=3)
 
 
 def _search_net(**kw):

@@ -830,6 +830,25 @@ class FusionART(nn.Module):
         committed = idx < _pick(self.num_committed, networks).view(-1, 1, 1)
         return ((held < self.rho[action_channel]) & committed).view_as(winners)
 
+    def node_values(self, value_channel: int = 2, networks: torch.Tensor | None = None) -> torch.Tensor:
+        """``[G, capacity]`` (``[S, capacity]`` with ``networks``): the value every node reads out
+        under ``value_readout``, the one :meth:`q_values` gives when that node answers. Rows at
+        or past ``num_committed`` hold the uncommitted template, not ``uncommitted_value``.
+
+        >>> net = FusionART((2, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), 0.5, value_readout="center")
+        >>> _ = net.learn([torch.tensor([[1.0, 0.0]]), torch.tensor([[1.0, 0.0]]), torch.tensor([[0.3, 0.7]])])
+        >>> round(net.node_values()[0, 0].item(), 4)  # (w0 + 1 - w1) / 2 of node 0
+        0.3
+        """
+        if not 0 <= value_channel < len(self.weights):
+            raise ValueError(f"value_channel={value_channel} is not valid; expected 0..{len(self.weights) - 1}")
+        return self._readout(_pick(self.weights[value_channel], networks))
+
+    def _readout(self, wv: torch.Tensor) -> torch.Tensor:
+        """The value of each value template ``wv`` ``[..., 2]``: its first component, or the
+        centre of the interval ``[w0, 1 - w1]`` under ``value_readout="center"``."""
+        return wv[..., 0] if self.value_readout == "first" else (wv[..., 0] + 1.0 - wv[..., 1]) / 2
+
     def q_values(self, inputs: Inputs, action_channel: int = 1, value_channel: int = 2,
                  num_actions: int | None = None, check: bool = True, upper: bool = False,
                  networks: torch.Tensor | None = None, winners: bool = False) -> torch.Tensor | tuple:
@@ -854,7 +873,7 @@ class FusionART(nn.Module):
         """
         J, rows, nets = self._action_winners(inputs, action_channel, value_channel, num_actions, check, networks)
         wv = _pick(self.weights[value_channel], nets, rows)
-        value = wv[..., 0] if self.value_readout == "first" else (wv[..., 0] + 1.0 - wv[..., 1]) / 2  # [G, N]
+        value = self._readout(wv)  # [G, N]
         flat = J.flatten(1)
         q = value.gather(1, flat).view_as(J)
         if self.uncommitted_value is not None:
