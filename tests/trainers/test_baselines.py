@@ -284,3 +284,50 @@ def test_lookahead_aid_steers_the_acting_policy_not_the_value_network():
     assert (acted["agents", "action"] == 4).all() and (acted["agents", "action_value"][..., 4] == 1.0).all()
     valued = learner.value_network(td.clone())  # what DQNLoss reads: the network's own Q
     assert not (valued["agents", "action_value"][..., 4] == 1.0).any()
+
+
+def test_turns_memory_packs_each_agents_own_rows_with_the_same_gradient():
+    """Under turns a memory of M env steps holds about M / K transitions of each agent; the
+    loss runs on those rows only (``_active_rows``), and every network's gradient and the
+    summed squared TD error are those of the unpacked memory."""
+    from torchrl_falcon.envs import PursuitEnv
+
+    env = PursuitEnv(num_predators=4, size=8, state="cat", prey_policy="stationary", move_order="turns",
+                     max_steps=6, batch_size=[3], seed=0)
+    learner = QLearner(env, RPROPConfig(replay_size=40, steps_per_update=1000), seed=0)
+    td = env.reset()
+    for _ in range(40):
+        step, td = env.step_and_maybe_reset(learner.policy(td))
+        learner.update(step)
+    memory = learner.replay[:]
+    active = memory["agents", "mask"].bool()
+    packed = learner._active_rows(memory)
+    keep = int(active.sum(0).max())
+    assert packed.batch_size == torch.Size([keep, 3]) and keep <= 0.75 * 40
+    assert torch.equal(packed["agents", "mask"].sum(0), active.sum(0))  # every active row kept, once
+    # each agent's kept rows are its active ones, in their order
+    b, k = 1, 2
+    rows = active[:, b, k].nonzero()[:, 0]
+    torch.testing.assert_close(packed["agents", "observation"][:len(rows), b, k], memory["agents", "observation"][rows, b, k])
+    torch.testing.assert_close(packed["next", "agents", "reward"][:len(rows), b, k],
+                               memory["next", "agents", "reward"][rows, b, k])
+    grads = {}
+    for fraction in (0.0, QLearner.pack_fraction):  # 0: never pack
+        for p in learner.params:
+            p.grad.zero_()
+        learner.pack_fraction = fraction
+        out = learner._accumulate(memory)
+        grads[fraction] = ([p.grad.clone() for p in learner.params], out)
+    (g0, (sq0, n0)), (g1, (sq1, n1)) = grads.values()
+    assert n0 == n1 == int(active.sum()) and sq1 == pytest.approx(sq0, rel=1e-5)
+    assert any(bool(g.abs().sum() > 0) for g in g0)
+    for a, b_ in zip(g0, g1):
+        torch.testing.assert_close(a, b_, rtol=1e-5, atol=1e-7)
+    simultaneous = PursuitEnv(num_predators=4, size=8, state="cat", batch_size=[3], seed=0)
+    full = QLearner(simultaneous, RPROPConfig(replay_size=40), seed=0)
+    td = simultaneous.reset()
+    for _ in range(10):
+        step, td = simultaneous.step_and_maybe_reset(full.policy(td))
+        full.update(step)
+    mem = full.replay[:]
+    assert full._active_rows(mem) is mem  # every agent active in most steps: nothing to pack

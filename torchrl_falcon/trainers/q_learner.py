@@ -29,7 +29,11 @@ network's field, then takes one optimizer step (the weights stay fixed within th
 accumulating as the transitions arrive gives the batch gradient). With a memory of the last
 ``replay_size`` env steps (a TorchRL ``ReplayBuffer``), each update, due by the same
 ``steps_per_update`` rule, is on ``replay_batch`` env steps sampled from it, or on the whole
-memory when ``replay_batch=0``.
+memory when ``replay_batch=0``. The memory counts env steps, not an agent's own moves: under
+``move_order="turns"`` (one agent of ``K`` active per step) 1,000 env steps hold about
+``1000 / K`` transitions of each network, and an update every 30 env steps comes after about
+``30 / K`` of its own moves. The loss then runs on each agent's own rows only
+(:meth:`QLearner._active_rows`), which gives the same gradient at about ``1 / K`` of the cost.
 
 RPROP is a batch method: it adapts each weight's step size from the signs of successive
 full-batch gradients, and small or changing batches flip those signs at random, so the step
@@ -54,7 +58,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictSequential
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import EnvBase
@@ -333,6 +337,7 @@ class QLearner(Learner):
     def _accumulate(self, data: TensorDictBase) -> tuple[float, int]:
         """Add the gradient of ``data``'s loss (``[M, B]`` steps) to every network's; count it as pending."""
         G = self.qnet.num_networks
+        data = self._active_rows(data)
         err = self.loss(data)["loss"]                                   # [M, B, K] squared TD errors, 0 if inactive
         active = data.get((self.config.group, "mask")).bool()
         index = self.network_of.expand_as(err).reshape(-1)
@@ -341,6 +346,40 @@ class QLearner(Learner):
         (0.5 * (total / count.clamp(min=1))).sum().backward()           # mean per network, summed over networks
         self.pending += (count > 0).long()
         return float(total.detach().sum()), int(count.sum())
+
+    #: pack the active rows when at most this share of the memory's rows would be kept
+    pack_fraction = 0.75
+
+    def _active_rows(self, data: TensorDictBase) -> TensorDictBase:
+        """``data`` ``[M, B]`` with each agent's active transitions moved to the front, in
+        their order, and cut to the largest count ``M'`` (the agent's rows past its own count
+        are inactive padding), when that keeps at most :attr:`pack_fraction` of the rows.
+
+        Under ``move_order="turns"`` one agent in ``K`` is active per env step, so a memory of
+        ``M`` env steps holds about ``M / K`` transitions of each agent, and the loss would run
+        the networks over ``M`` rows of which ``K - 1`` in ``K`` are masked out. Each network's
+        loss (the mean over its active transitions) is unchanged: only the rows learned
+        nothing from are dropped. The result holds the keys the loss reads (the group's
+        entries, now and next), as a plain ``TensorDict``.
+        """
+        g = self.config.group
+        active = data.get((g, "mask")).bool()                           # [M, B, K]
+        M = active.shape[0]
+        keep = int(active.sum(0).max()) if active.numel() else 0
+        if M < 2 or keep > self.pack_fraction * M:
+            return data
+        keep = max(keep, 1)
+        order = torch.argsort((~active).to(torch.int8), dim=0, stable=True)[:keep]  # [M', B, K]
+
+        def pick(v: torch.Tensor) -> torch.Tensor:
+            idx = order.view(*order.shape, *([1] * (v.ndim - order.ndim))).expand(keep, *v.shape[1:])
+            return v.gather(0, idx)
+
+        now = data.get(g).select(*(k for _, k in self._keys[:4]))
+        nxt = data.get(("next", g)).select(*(k for *_, k in self._keys[4:9]))
+        return TensorDict({g: now.apply(pick, batch_size=[keep, *now.batch_size[1:]]),
+                           "next": {g: nxt.apply(pick, batch_size=[keep, *nxt.batch_size[1:]])}},
+                          batch_size=[keep, data.batch_size[1]])
 
     @torch.no_grad()
     def _step(self, due: torch.Tensor) -> None:
