@@ -383,3 +383,26 @@ def test_pursuit_value_targets_learn_watch_keeps_the_learned_nodes(monkeypatch):
     torch.testing.assert_close(net.node_values()[0, 0], torch.tensor(0.3))
     won = net.learn([v[:1] for v in x], networks=torch.tensor([1]))
     assert won.tolist() == [0] and watch.won.tolist() == [-1, 0, -1]
+
+
+def test_compare_runs_pairs_seeds_and_refuses_bad_windows(monkeypatch):
+    """The paired difference is taken seed by seed; windows that are not whole, or not yet
+    recorded in both runs, are refused with the value named."""
+    cr = load_example("compare_runs", monkeypatch)
+    a = torch.tensor([[0.0, 1.0, 0.0, 0.0], [1.0, 1.0, 1.0, 1.0], [0.0, 0.0, 0.0, 0.0]])
+    b = torch.tensor([[1.0, 1.0, 0.0, 1.0], [1.0, 1.0, 1.0, 1.0], [0.0, 0.0, 0.0, float("nan")]])
+    rows = cr.paired(a, b, 2, [2])
+    assert rows[0]["diff"] == pytest.approx(0.5 / 3) and (rows[0]["above"], rows[0]["level"], rows[0]["below"]) == (1, 2, 0)
+    assert rows[0]["a"] == pytest.approx(1.5 / 3) and rows[0]["diff_std"] > 0
+    with pytest.raises(ValueError, match="window end 3"):
+        cr.paired(a, b, 2, [3])
+    with pytest.raises(ValueError, match="window end 6 is past"):
+        cr.paired(a, b, 2, [6])
+    # seed 2 of b recorded trial 3 but not trial 4: a mean over its window still exists (nanmean), so
+    # an entirely missing window is what is refused
+    c = b.clone()
+    c[2, 2:] = float("nan")
+    with pytest.raises(ValueError, match="not complete"):
+        cr.paired(a, c, 2, [4])
+    text = cr.report("ra", "rb", "success", rows, dict(seed=0, seeds=3), "cmd")
+    assert "| 2 | 50.0% ± 40.8% | 66.7% ± 47.1% | +16.7 ± 23.6 pts | 1 / 2 / 0 |" in text
