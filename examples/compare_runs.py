@@ -1,9 +1,11 @@
 """Two runs of the same seeds, compared seed by seed: the paired difference of a metric per window.
 
 ``metrics.csv`` holds each window's mean and spread over the seeds. When two runs share
-their seeds (the same ``seed`` and ``seeds``, one switch apart), the spread over seeds
-mostly measures how hard each seed's fields are, which both runs share; the difference
-seed by seed removes it. This script loads the trial records of both run folders (from
+their seeds (the same ``seed`` and ``seeds``, one switch apart) and a seed's result is set
+mostly by its fields (the layouts drawn), both runs share that part, and the difference
+seed by seed removes it. When the two runs' trajectories part early (a learner's choices
+feed back into what it sees), the paired spread is as wide as the unpaired one, and this
+script shows that too. It loads the trial records of both run folders (from
 their checkpoints), takes each seed's mean of ``--metric`` over each window, and reports
 per window both runs' means, the mean and standard deviation of the paired difference
 (B − A), and in how many seeds B is above, level with or below A.
