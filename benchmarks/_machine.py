@@ -10,3 +10,11 @@ def cpu_name() -> str:
             return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
     except (OSError, StopIteration):
         return platform.processor() or platform.machine()
+
+
+def emit(text: str, out: str | None, title: str) -> None:
+    """Print a benchmark's table ``text`` and, if ``out`` is given, write it there as markdown under ``# title``."""
+    print(text)
+    if out:
+        with open(out, "w") as f:
+            f.write(f"# {title}\n\n{text}\n")

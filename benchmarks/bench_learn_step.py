@@ -20,7 +20,7 @@ import tempfile
 
 import torch
 
-from _machine import cpu_name  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from _machine import cpu_name, emit  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 from bench_turns import fresh, paired  # noqa: E402
 
 from torchrl_falcon.trainers.sweep import minefield_params
@@ -55,12 +55,7 @@ def main() -> None:
             print(lines[-1], flush=True)
     lines += ["", "Wall time is the whole `Trainer.train()` (env, collector, learner, logging), the faster of two "
               "runs per side, each run alone in this process; other processes may share the machine."]
-    text = "\n".join(lines)
-    print(text)
-    if args.out:
-        with open(args.out, "w") as f:
-            f.write("# The learn step without the unused read of Q(s', ·) (`benchmarks/bench_learn_step.py`)\n\n"
-                    + text + "\n")
+    emit("\n".join(lines), args.out, "The learn step without the unused read of Q(s', ·) (`benchmarks/bench_learn_step.py`)")
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ import time
 
 import torch
 
-from _machine import cpu_name  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from _machine import cpu_name, emit  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 from torchrl_falcon.trainers.config import apply_overrides, load_config
 from torchrl_falcon.trainers.q_learner import QLearner
@@ -79,12 +79,8 @@ def main() -> None:
              f"| each agent's own rows (default) | {w1:.1f} | {s1['agent_steps_per_s']:,.0f} | {w0 / w1:.2f}x |", "",
              f"Largest difference of any logged metric between the four runs: {diff:.3g}. Wall time is the whole "
              "`Trainer.train()`, the faster of two runs per side; other processes may share the machine."]
-    text = "\n".join(lines)
-    print(text)
-    if args.out:
-        with open(args.out, "w") as f:
-            f.write("# RPROP under turns: the full-batch loss on each agent's own rows (`benchmarks/bench_rprop_turns.py`)"
-                    "\n\n" + text + "\n")
+    emit("\n".join(lines), args.out,
+         "RPROP under turns: the full-batch loss on each agent's own rows (`benchmarks/bench_rprop_turns.py`)")
 
 
 if __name__ == "__main__":
