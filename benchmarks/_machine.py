@@ -15,6 +15,11 @@ def cpu_name() -> str:
 def emit(text: str, out: str | None, title: str) -> None:
     """Print a benchmark's table ``text`` and, if ``out`` is given, write it there as markdown under ``# title``."""
     print(text)
+    write_markdown(text, out, title)
+
+
+def write_markdown(text: str, out: str | None, title: str) -> None:
+    """Write a benchmark's table ``text`` to ``out`` (if given) as markdown under ``# title``."""
     if out:
         with open(out, "w") as f:
             f.write(f"# {title}\n\n{text}\n")

@@ -29,7 +29,7 @@ from collections import defaultdict
 
 import torch
 
-from _machine import cpu_name  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from _machine import cpu_name, write_markdown  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 from torchrl_falcon.trainers.config import apply_overrides, load_config
 from torchrl_falcon.trainers.trial_loop import Trainer
@@ -47,20 +47,18 @@ STATES = {"non_cooperative": ("pursuit_non_cooperative", []), "cat": ("pursuit_c
 PARTS = ("forward", "update", "env step")
 
 
-class Timer:
-    """Wraps ``obj.name`` (an instance attribute, so only this object is timed) to add its wall time to ``spent[part]``."""
+def time_calls(spent: dict, part: str, obj, name: str) -> None:
+    """Wrap ``obj.name`` (as an instance attribute, so only this object is timed) to add its wall time to ``spent[part]``."""
+    orig = getattr(obj, name)
 
-    def __init__(self, spent: dict, part: str, obj, name: str):
-        orig = getattr(obj, name)
+    def timed(*args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return orig(*args, **kwargs)
+        finally:
+            spent[part] += time.perf_counter() - start
 
-        def timed(*args, **kwargs):
-            start = time.perf_counter()
-            try:
-                return orig(*args, **kwargs)
-            finally:
-                spent[part] += time.perf_counter() - start
-
-        setattr(obj, name, timed)
+    setattr(obj, name, timed)
 
 
 def run(state: str, seeds: int, trials: int, out: str) -> dict:
@@ -74,9 +72,9 @@ def run(state: str, seeds: int, trials: int, out: str) -> dict:
     class TimedTrainer(Trainer):
         def _build(self):  # the env, the learner and the collector are built at the start of train()
             super()._build()
-            Timer(spent, "forward", self.learner.policy, "forward")
-            Timer(spent, "update", self.learner, "update")
-            Timer(spent, "env step", self.env, "_step")
+            time_calls(spent, "forward", self.learner.policy, "forward")
+            time_calls(spent, "update", self.learner, "update")
+            time_calls(spent, "env step", self.env, "_step")
 
     trainer = TimedTrainer(cfg)
     start = time.perf_counter()
@@ -103,13 +101,11 @@ def main() -> None:
              "| forward | update | env step | the rest |",
              "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     print("\n".join(lines), flush=True)
-    base = None
     with tempfile.TemporaryDirectory() as tmp:
         for seeds in args.seeds:
             r = run(args.state, seeds, args.trials, os.path.join(tmp, f"s{seeds}"))
             s, wall = r["summary"], r["wall"]
             shares = [r["spent"].get(p, 0.0) / wall for p in PARTS]
-            base = base or (s["agent_steps_per_s"], seeds)
             lines.append(f"| {seeds} | {wall:,.1f} | {s['agent_steps_per_s']:,.0f} | "
                          f"{1000 * wall / (args.trials * seeds):,.1f} | {s['nodes']:.0f} | {s['success']:.1%} | "
                          + " | ".join(f"{x:.0%}" for x in shares) + f" | {1 - sum(shares):.0%} |")
@@ -118,10 +114,8 @@ def main() -> None:
               "average above). `forward` is the policy's acting, `update` the learner's TD-FALCON learning "
               "(its Q(s') reads included), `env step` the env's own `_step`; the rest is the collector, "
               "tensordict and logging."]
-    if args.out:
-        with open(args.out, "w") as f:
-            f.write("# Pursuit under turns: seeds batched in one run (`benchmarks/bench_pursuit_seeds.py`)\n\n"
-                    + "\n".join(lines) + "\n")
+    print(lines[-1])
+    write_markdown("\n".join(lines), args.out, "Pursuit under turns: seeds batched in one run (`benchmarks/bench_pursuit_seeds.py`)")
 
 
 if __name__ == "__main__":

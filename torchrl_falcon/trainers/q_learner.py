@@ -287,9 +287,9 @@ class QLearner(Learner):
             self._replay_generator = torch.Generator().manual_seed(seed)
             self.replay = ReplayBuffer(storage=LazyTensorStorage(config.replay_size, device=env.device),
                                        batch_size=config.replay_batch or None, generator=self._replay_generator)
-        obs, nxt = [(g, k) for k in ("observation", "action", "mask", "action_mask")], \
-            [("next", g, k) for k in ("observation", "reward", "done", "terminated", "action_mask")]
-        self._keys = obs + nxt + [("next", "done")]
+        self._now_keys = ("observation", "action", "mask", "action_mask")  # the group's entries a step keeps
+        self._next_keys = ("observation", "reward", "done", "terminated", "action_mask")
+        self._keys = [(g, k) for k in self._now_keys] + [("next", g, k) for k in self._next_keys] + [("next", "done")]
 
     @property
     def policy(self) -> TensorDictSequential:
@@ -375,8 +375,8 @@ class QLearner(Learner):
             idx = order.view(*order.shape, *([1] * (v.ndim - order.ndim))).expand(keep, *v.shape[1:])
             return v.gather(0, idx)
 
-        now = data.get(g).select(*(k for _, k in self._keys[:4]))
-        nxt = data.get(("next", g)).select(*(k for *_, k in self._keys[4:9]))
+        now = data.get(g).select(*self._now_keys)
+        nxt = data.get(("next", g)).select(*self._next_keys)
         return TensorDict({g: now.apply(pick, batch_size=[keep, *now.batch_size[1:]]),
                            "next": {g: nxt.apply(pick, batch_size=[keep, *nxt.batch_size[1:]])}},
                           batch_size=[keep, data.batch_size[1]])
