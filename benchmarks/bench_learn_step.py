@@ -47,11 +47,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for i, (label, config, overrides, trials, quick) in enumerate(CASES):
             n = quick if args.quick else trials
-            w_read, s_read, w_skip, s_skip, same = paired(
+            w_read, s_read, w_skip, s_skip, diff = paired(
                 lambda tag: fresh(config, overrides, n, os.path.join(tmp, f"{i}_{tag}")), "skip_unused_next", False, True)
             lines.append(f"| {label} | {n} | {s_skip['nodes']:.0f} | {w_read:.1f} | {w_skip:.1f} "
                          f"| {w_read / w_skip:.2f}x | {s_read['agent_steps_per_s']:,.0f} / "
-                         f"{s_skip['agent_steps_per_s']:,.0f} | {'yes' if same else 'NO'} |")
+                         f"{s_skip['agent_steps_per_s']:,.0f} | {'yes' if diff == 0 else 'NO'} |")
             print(lines[-1], flush=True)
     lines += ["", "Wall time is the whole `Trainer.train()` (env, collector, learner, logging), the faster of two "
               "runs per side, each run alone in this process; other processes may share the machine."]

@@ -17,14 +17,13 @@ Run: ``python benchmarks/bench_rprop_turns.py [--trials 10] [--out docs/results/
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import tempfile
-import time
 
 import torch
 
 from _machine import cpu_name, emit  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from bench_turns import paired  # noqa: E402
 
 from torchrl_falcon.trainers.config import apply_overrides, load_config
 from torchrl_falcon.trainers.q_learner import QLearner
@@ -33,25 +32,13 @@ from torchrl_falcon.trainers.trial_loop import Trainer
 COMMAND = ["learner=rprop", "learner.epsilon=0.6", "learner.epsilon_decay=0.002", "learner.discount=0.01",
            "env.move_order=turns", "env.prey_policy=stationary", "env.num_predators=8", "env.capture_neighbours=8",
            "env.distance_bins=4", "env.cat_position=mean"]
-TIMING = ("wall_time", "agent_steps_per_s")
 
 
-def timed(fraction: float, trials: int, out: str) -> tuple[float, dict, list]:
-    """Train with ``QLearner.pack_fraction = fraction``: ``(wall s, summary, metrics rows without timings)``."""
-    default = QLearner.pack_fraction
-    QLearner.pack_fraction = fraction
-    try:
-        cfg = apply_overrides(load_config("pursuit_cat"), COMMAND + [
-            f"trials={trials}", f"window={trials}", "seeds=10", "seed=0", "threads=1", "progress=false",
-            "logging.figures=false", f"out={out}"])
-        start = time.perf_counter()
-        summary = Trainer(cfg).train()
-        wall = time.perf_counter() - start
-    finally:
-        QLearner.pack_fraction = default
-    with open(os.path.join(out, "metrics.csv")) as f:
-        rows = [{k: float(v) for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
-    return wall, summary, rows
+def fresh(trials: int, out: str) -> Trainer:
+    """A fresh trainer of the benchmark's command, ``trials`` trials, 10 seeds, at ``out``."""
+    return Trainer(apply_overrides(load_config("pursuit_cat"), COMMAND + [
+        f"trials={trials}", f"window={trials}", "seeds=10", "seed=0", "threads=1", "progress=false",
+        "logging.figures=false", f"out={out}"]))
 
 
 def main() -> None:
@@ -63,13 +50,9 @@ def main() -> None:
         parser.error(f"--trials={args.trials} must be >= 1")
     torch.set_num_threads(1)
     load = os.getloadavg()
-    order = [(0.0, "every_a"), (QLearner.pack_fraction, "own_a"), (QLearner.pack_fraction, "own_b"), (0.0, "every_b")]
     with tempfile.TemporaryDirectory() as tmp:
-        res = {tag: timed(fraction, args.trials, os.path.join(tmp, tag)) for fraction, tag in order}
-    (w0, s0, _), (w1, s1, _) = (min((res[f"{side}_a"], res[f"{side}_b"]), key=lambda r: r[0]) for side in ("every", "own"))
-    ref = res["every_a"][2]
-    diff = max((abs(a[k] - b[k]) for r in res.values() for a, b in zip(r[2], ref) for k in a
-                if a[k] == a[k] and b[k] == b[k]), default=0.0)  # NaN (no capture yet) compares as equal
+        w0, s0, w1, s1, diff = paired(lambda tag: fresh(args.trials, os.path.join(tmp, tag)), "pack_fraction",
+                                      0.0, QLearner.pack_fraction, cls=QLearner)
     lines = [f"Machine: {cpu_name()}; {os.cpu_count()} cores; CPU, 1 thread; torch {torch.__version__}; "
              f"load average before the runs {load[0]:.1f}, {load[1]:.1f}, {load[2]:.1f}", "",
              f"RPROP, pursuit CAT (exact centre, distance bins), 8 predators, turns, stationary prey; "

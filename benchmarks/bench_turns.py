@@ -51,32 +51,65 @@ CASES = [
 TIMING = ("wall_time", "agent_steps_per_s")
 
 
-def timed(trainer: Trainer, value, attr: str = "subset_fraction") -> tuple[float, dict, list]:
-    """Train ``trainer`` with ``TDFalconPolicy.<attr> = value``: ``(wall s, summary, metrics
-    rows without the timing columns)``."""
-    setattr(TDFalconPolicy, attr, value)
+def _number(v: str):
+    try:
+        return float(v)
+    except ValueError:
+        return v
+
+
+def timed(trainer: Trainer, value, attr: str = "subset_fraction", cls: type = TDFalconPolicy) -> tuple[float, dict, list]:
+    """Train ``trainer`` with ``cls.<attr> = value``: ``(wall s, summary, metrics rows without
+    the timing columns)``, each value a float where it parses as one."""
+    setattr(cls, attr, value)
     start = time.perf_counter()
     summary = trainer.train()
     wall = time.perf_counter() - start
     with open(trainer.out / "metrics.csv") as f:
-        rows = [{k: v for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
+        rows = [{k: _number(v) for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
     return wall, summary, rows
 
 
-def paired(make, attr: str, before, after) -> tuple[float, dict, float, dict, bool]:
+def largest_difference(runs: list[list[dict]]) -> float:
+    """The largest absolute difference of any logged metric between each run and the first
+    (``inf`` where the runs logged other rows, columns or a differing non-number; two NaNs,
+    as before a first capture, count as equal).
+
+    >>> largest_difference([[{"a": 1.0, "b": float("nan")}], [{"a": 1.5, "b": float("nan")}]])
+    0.5
+    """
+    ref, diff = runs[0], 0.0
+    for rows in runs[1:]:
+        if len(rows) != len(ref) or any(a.keys() != b.keys() for a, b in zip(rows, ref)):
+            return float("inf")
+        for a, b in zip(rows, ref):
+            for k, x in a.items():
+                y = b[k]
+                if isinstance(x, float) and isinstance(y, float):
+                    if (x != x) != (y != y):  # NaN in one run only
+                        return float("inf")
+                    if x == x:
+                        diff = max(diff, abs(x - y))
+                elif x != y:
+                    return float("inf")
+    return diff
+
+
+def paired(make, attr: str, before, after, cls: type = TDFalconPolicy) -> tuple[float, dict, float, dict, float]:
     """Train ``make(tag)`` (a fresh trainer per run, ``tag`` naming the run) four times, with
-    ``TDFalconPolicy.<attr>`` set to ``before`` / ``after`` / ``after`` / ``before``, so that a change
-    of load hits both sides alike, then restore the attribute: ``(wall s, summary)`` of the faster
-    run of each side, and whether all four logged the same metrics except the timings."""
-    default = getattr(TDFalconPolicy, attr)
+    ``cls.<attr>`` set to ``before`` / ``after`` / ``after`` / ``before``, so that a change of
+    load hits both sides alike, then restore the attribute: ``(wall s, summary)`` of the faster
+    run of each side, and the largest difference of any logged metric except the timings
+    between the four runs (:func:`largest_difference`; 0 when all four logged the same)."""
+    default = getattr(cls, attr)
     order = [(before, "before_a"), (after, "after_a"), (after, "after_b"), (before, "before_b")]
     try:
-        res = {tag: timed(make(tag), value, attr) for value, tag in order}
+        res = {tag: timed(make(tag), value, attr, cls) for value, tag in order}
     finally:
-        setattr(TDFalconPolicy, attr, default)
+        setattr(cls, attr, default)
     (w_b, s_b, _), (w_a, s_a, _) = (min((res[f"{side}_a"], res[f"{side}_b"]), key=lambda r: r[0])
                                     for side in ("before", "after"))
-    return w_b, s_b, w_a, s_a, all(r[2] == res["before_a"][2] for r in res.values())
+    return w_b, s_b, w_a, s_a, largest_difference([r[2] for r in res.values()])
 
 
 def fresh(config: str, overrides: list[str], trials: int, out: str) -> Trainer:
@@ -122,11 +155,11 @@ def main() -> None:
               for r in args.extend]
     with tempfile.TemporaryDirectory() as tmp:
         for i, (label, n, extension, make) in enumerate(cases):
-            w_all, s_all, w_sub, s_sub, same = paired(lambda tag: make(os.path.join(tmp, f"{i}_{tag}")),
+            w_all, s_all, w_sub, s_sub, diff = paired(lambda tag: make(os.path.join(tmp, f"{i}_{tag}")),
                                                       "subset_fraction", 0.0, default)
             lines.append(f"| {label} | {n} | {s_sub['nodes']:.0f} | {w_all:.1f} | {w_sub:.1f} | {w_all / w_sub:.2f}x "
                          f"| {rate(s_all, extension)} / {rate(s_sub, extension)} "
-                         f"| {'yes' if same else 'NO'} |")
+                         f"| {'yes' if diff == 0 else 'NO'} |")
             print(lines[-1], flush=True)
     lines += ["", "Wall time is the whole `Trainer.train()` (env, collector, learner, logging), the faster of two "
               "runs per side, each run alone in this process; other processes may share the machine. An extended run's "

@@ -36,12 +36,12 @@ def per_seed(run: str | Path, metric: str) -> tuple[torch.Tensor, int, dict]:
     """``([seeds, trials] records of metric, window, config)`` of a run folder with a checkpoint."""
     from torchrl_falcon.trainers.trial_loop import Trainer
 
-    trainer = Trainer.from_run(Path(run))
-    records = trainer.recorder.records
+    cfg, recorder = Trainer.records_of(run)  # the records only: no env or networks built
+    records = recorder.records
     if metric not in records:
         raise ValueError(f"metric={metric!r} is not recorded in {run}; expected one of {sorted(records)}")
-    t = trainer.cfg.trainer
-    return records[metric], trainer.recorder.window, dict(seed=t.seed, seeds=t.seeds)
+    t = cfg.trainer
+    return records[metric], recorder.window, dict(seed=t.seed, seeds=t.seeds)
 
 
 def paired(a: torch.Tensor, b: torch.Tensor, window: int, ends: list[int]) -> list[dict]:

@@ -137,14 +137,15 @@ def moves_along(env, pos0: torch.Tensor, prey0: torch.Tensor, allowed: torch.Ten
     return along
 
 
-def read_learns(policy, J: torch.Tensor) -> torch.Tensor | None:
+def read_learns(policy, J: torch.Tensor, fresh: torch.Tensor | None = None) -> torch.Tensor | None:
     """How many times each node read, ``J`` ``[G, A]`` (:meth:`FusionART.action_winners`), has
     learned under ``learner.td_learning_schedule=visits`` (0 for the uncommitted node), or
-    None without that schedule. Read afresh at each call, so it follows a learning play."""
+    None without that schedule. Read afresh at each call, so it follows a learning play.
+    ``fresh``: the caller's ``J >= num_committed`` mask (shaped as ``J``), if it holds one."""
     if getattr(policy, "node_learns", None) is None:
         return None
     learns = policy._node_learns()
-    fresh = J >= policy.net.num_committed[:, None]
+    fresh = J >= policy.net.num_committed[:, None] if fresh is None else fresh.view_as(J)
     return learns.gather(1, J.clamp(max=learns.shape[1] - 1)).masked_fill(fresh, 0)
 
 
@@ -253,7 +254,7 @@ def diagnose(run: str | Path, trials: int = 10, team: str | None = None) -> dict
                     x = policy.encoder(obs)
                     J = net.action_winners([x, None, None])  # [G, A]
                     fresh = (J >= net.num_committed[:, None]).view(B, K, -1)
-                    n_read = read_learns(policy, J)  # visits schedule: times each node learned
+                    n_read = read_learns(policy, J, fresh)  # visits schedule: times each node learned
                     n_read = None if n_read is None else n_read.view(B, K, -1)
                     w = net.weights_0.gather(1, J[..., None].expand(-1, -1, x.shape[-1]))
                     match = (torch.minimum(x[:, None], w).sum(-1) / x.sum(-1, keepdim=True)).view(B, K, -1)

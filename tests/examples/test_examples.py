@@ -327,6 +327,7 @@ def test_pursuit_value_targets_reads_what_the_forward_read(monkeypatch):
         learns = policy._node_learns()
         committed = J < net.num_committed[:, None]
         assert torch.equal(n[committed], learns.gather(1, J)[committed]) and not n[~committed].any()
+        assert torch.equal(diag.read_learns(policy, J, ~committed), n)  # the caller's mask, the same counts
         td = env.step(td)
         policy.update(td)
         td = step_mdp(td)

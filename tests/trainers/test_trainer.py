@@ -115,6 +115,27 @@ def test_extending_a_finished_run_equals_a_straight_run(tmp_path):
         Trainer(resume, trials=0)
 
 
+def test_records_of_reads_the_trial_records_without_building_the_run(tmp_path, monkeypatch):
+    """``Trainer.records_of`` loads the same records as ``from_run`` but builds no env or learner."""
+    Trainer(tiny(tmp_path, "learner=td_falcon", "trials=6", name="a")).train()
+    full = Trainer.from_run(tmp_path / "a").recorder
+    import dataclasses
+
+    from torchrl_falcon.trainers import registry
+
+    # building the learner or the env would now fail
+    monkeypatch.setitem(registry.LEARNERS, "td_falcon", dataclasses.replace(registry.LEARNERS["td_falcon"], cls=None))
+    monkeypatch.setitem(registry.ENVS, "minefield", dataclasses.replace(registry.ENVS["minefield"], cls=None))
+    cfg, recorder = Trainer.records_of(tmp_path / "a")
+    assert cfg.trainer.trials == 6 and recorder.window == full.window
+    assert recorder.records.keys() == full.records.keys()
+    for k in full.records:  # NaN where a trial has no value (steps of a failed trial)
+        torch.testing.assert_close(recorder.records[k], full.records[k], rtol=0, atol=0, equal_nan=True)
+    assert torch.equal(recorder.counts, full.counts) and int(recorder.completed().min()) == 6
+    with pytest.raises(ValueError, match="holds no config.json and checkpoint/"):
+        Trainer.records_of(tmp_path / "missing")
+
+
 def test_sweep_extends_a_shorter_run_of_the_same_config(tmp_path):
     from torchrl_falcon.trainers.sweep import run_one
 

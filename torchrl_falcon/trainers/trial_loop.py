@@ -109,6 +109,32 @@ class Trainer:
         trainer._build()
         return trainer
 
+    @staticmethod
+    def records_of(run: str | Path) -> tuple[ExperimentConfig, TrialRecorder]:
+        """The config and the :class:`TrialRecorder` (every trial's record) of run folder
+        ``run``, loaded from its checkpoint without building the env or the learner, so
+        lighter than :meth:`from_run` for a run of large networks. Raises ``ValueError``
+        when the folder holds no ``config.json`` and ``checkpoint/``.
+
+        Examples:
+            >>> import tempfile
+            >>> from torchrl_falcon.trainers.config import apply_overrides, ExperimentConfig
+            >>> out = tempfile.mkdtemp()
+            >>> _ = Trainer(apply_overrides(ExperimentConfig(), ["learner=random", "agents=2", "trials=2",
+            ...     "seeds=2", "window=1", "progress=false", "logging.figures=false", f"out={out}"])).train()
+            >>> cfg, recorder = Trainer.records_of(out)
+            >>> cfg.trainer.seeds, recorder.completed().tolist()
+            (2, [2, 2])
+        """
+        folder = Path(run)
+        if not (folder / "config.json").exists() or not (folder / "checkpoint").exists():
+            raise ValueError(f"run={str(run)!r} holds no config.json and checkpoint/ to read the records from")
+        cfg = read_config(folder / "config.json")
+        t, entry = cfg.trainer, ENVS[cfg.env]
+        recorder = TrialRecorder(t.seeds, t.trials, t.window, entry.summarize, entry.group)
+        Checkpoint(recorder=recorder).load(folder / "checkpoint")
+        return cfg, recorder
+
     # ------------------------------------------------------------------ building
     def _build(self):
         cfg, t = self.cfg, self.cfg.trainer
