@@ -56,9 +56,11 @@ PAPER_COLLAPSES = pytest.mark.xfail(
 
 
 # the paper sets' curves are marked slow (CI runs -m "not slow"): they are expected to fail
-# (3.5 min each here), so they record the collapse rather than guard against a regression
+# (3.5 min each here), so they record the collapse rather than guard against a regression.
+# The "lab" curve is slow too (89 s, the suite's longest): its claim, that the lab set learns
+# past random, is guarded with a stricter bound by test_lab_config_learns_minefield above.
 @pytest.mark.parametrize("config, overrides", [
-    ("lab", {}),
+    pytest.param("lab", {}, marks=pytest.mark.slow),
     pytest.param("paper", {}, marks=[PAPER_COLLAPSES, pytest.mark.slow]),
     pytest.param("paper", {"match_tracking": True}, marks=[PAPER_COLLAPSES, pytest.mark.slow]),
 ])
