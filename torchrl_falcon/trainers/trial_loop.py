@@ -102,6 +102,9 @@ class Trainer:
             ...     "seeds=2", "window=1", "progress=false", "logging.figures=false", f"out={out}"])).train()
             >>> Trainer.from_run(out).env.batch_size
             torch.Size([2])
+            >>> cfg, recorder = Trainer.records_of(out)  # the records alone (see records_of)
+            >>> cfg.trainer.seeds, recorder.completed().tolist()
+            (2, [2, 2])
         """
         cfg = ExperimentConfig()
         cfg.trainer.resume = str(run)
@@ -114,17 +117,8 @@ class Trainer:
         """The config and the :class:`TrialRecorder` (every trial's record) of run folder
         ``run``, loaded from its checkpoint without building the env or the learner, so
         lighter than :meth:`from_run` for a run of large networks. Raises ``ValueError``
-        when the folder holds no ``config.json`` and ``checkpoint/``.
-
-        Examples:
-            >>> import tempfile
-            >>> from torchrl_falcon.trainers.config import apply_overrides, ExperimentConfig
-            >>> out = tempfile.mkdtemp()
-            >>> _ = Trainer(apply_overrides(ExperimentConfig(), ["learner=random", "agents=2", "trials=2",
-            ...     "seeds=2", "window=1", "progress=false", "logging.figures=false", f"out={out}"])).train()
-            >>> cfg, recorder = Trainer.records_of(out)
-            >>> cfg.trainer.seeds, recorder.completed().tolist()
-            (2, [2, 2])
+        when the folder holds no ``config.json`` and ``checkpoint/``. An example is in
+        :meth:`from_run`'s.
         """
         folder = Path(run)
         if not (folder / "config.json").exists() or not (folder / "checkpoint").exists():
