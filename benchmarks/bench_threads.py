@@ -1,0 +1,85 @@
+"""Torch intra-op threads for a small-batch run: 1 thread against torch's default, end to end.
+
+The learners' tensors are small (10 seeds × a few hundred nodes), so a run is bound by op
+overhead, not by arithmetic, and a second intra-op thread has little to share. When another
+process holds a core, each op also waits for that thread. This benchmark trains the same
+command with ``threads=1`` and ``threads=0`` (torch's default: one per core), in the order
+1 / default / default / 1 so that a change of load hits both alike, and prints the faster
+time of each and the load average before the runs: run it alone, and beside a training run,
+to see both cases. Every logged metric is compared too (threads change the order of no
+reduction these runs depend on, so they must match).
+
+Run: ``python benchmarks/bench_threads.py [--trials 20] [--out docs/results/bench_threads.md]``.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+
+import torch
+
+from _machine import cpu_name, emit  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from bench_turns import TIMING, _number, largest_difference  # noqa: E402
+
+from torchrl_falcon.trainers.config import apply_overrides, load_config
+from torchrl_falcon.trainers.trial_loop import Trainer
+
+#: the non-cooperative turns command of docs/results/pursuit/README.md (fast decay)
+COMMAND = ["learner.params=pursuit", "learner.complement_dims=none", "learner.value_learning=replace",
+           "learner.epsilon_decay=0.002", "learner.rho=0.95,0.9,0.9", "env.move_order=turns",
+           "env.prey_policy=stationary", "env.num_predators=8", "env.capture_neighbours=8",
+           "learner.td_learning_schedule=visits", "learner.td_learning_rate=0.05",
+           "learner.part_vigilance=sonar[*]:1.0,prey_bearing:1.0,distance_bins:1.0",
+           "learner.readout_action_vigilance=true", "learner.readout_part_fallback=true",
+           "learner.readout_fallback_keep=sonar[@?],prey_bearing,distance_bins", "env.distance_bins=4"]
+
+
+def run(threads: int, trials: int, out: str) -> tuple[float, dict, list]:
+    """``(wall s, summary, metrics rows without timings)`` of the command with ``trainer.threads=threads``."""
+    import csv
+
+    default = torch.get_num_threads()
+    cfg = apply_overrides(load_config("pursuit_non_cooperative"), COMMAND + [
+        f"trials={trials}", f"window={trials}", "seeds=10", "seed=0", f"threads={threads}", "progress=false",
+        "logging.figures=false", f"out={out}"])
+    try:
+        start = time.perf_counter()
+        summary = Trainer(cfg).train()
+        wall = time.perf_counter() - start
+    finally:
+        torch.set_num_threads(default)  # the trainer sets it for the process
+    with open(os.path.join(out, "metrics.csv")) as f:
+        rows = [{k: _number(v) for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
+    return wall, summary, rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--trials", type=int, default=20)
+    parser.add_argument("--out", default=None, help="also write the table as markdown here")
+    args = parser.parse_args()
+    if args.trials < 1:
+        parser.error(f"--trials={args.trials} must be >= 1")
+    default = torch.get_num_threads()
+    load = os.getloadavg()
+    order = [(1, "one_a"), (0, "default_a"), (0, "default_b"), (1, "one_b")]
+    with tempfile.TemporaryDirectory() as tmp:
+        res = {tag: run(n, args.trials, os.path.join(tmp, tag)) for n, tag in order}
+    (w1, s1, _), (w0, s0, _) = (min((res[f"{side}_a"], res[f"{side}_b"]), key=lambda r: r[0]) for side in ("one", "default"))
+    diff = largest_difference([r[2] for r in res.values()])
+    lines = [f"Machine: {cpu_name()}; {os.cpu_count()} cores; CPU; torch {torch.__version__} (default threads "
+             f"{default}); load average before the runs {load[0]:.1f}, {load[1]:.1f}, {load[2]:.1f}", "",
+             f"Pursuit, non-cooperative state, 8 predators, turns, stationary prey (the fast-decay level command); "
+             f"{args.trials} trials, 10 seeds.", "",
+             "| torch intra-op threads | wall s | agent-steps/s | speed-up of 1 thread |", "|---|---:|---:|---:|",
+             f"| torch's default ({default}, `threads=0`) | {w0:.1f} | {s0['agent_steps_per_s']:,.0f} | 1.00x |",
+             f"| 1 (`threads=1`) | {w1:.1f} | {s1['agent_steps_per_s']:,.0f} | {w0 / w1:.2f}x |", "",
+             f"Largest difference of any logged metric between the four runs: {diff:.3g}. Wall time is the whole "
+             "`Trainer.train()`, the faster of two runs per side; the load average says what else was running."]
+    emit("\n".join(lines), args.out, "Torch threads for a small-batch run (`benchmarks/bench_threads.py`)")
+
+
+if __name__ == "__main__":
+    main()
