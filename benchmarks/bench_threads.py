@@ -21,7 +21,7 @@ import time
 import torch
 
 from _machine import cpu_name, emit  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
-from bench_turns import TIMING, _number, largest_difference  # noqa: E402
+from bench_turns import TIMING, parse_number, largest_difference  # noqa: E402
 
 from torchrl_falcon.trainers.config import apply_overrides, load_config
 from torchrl_falcon.trainers.trial_loop import Trainer
@@ -51,7 +51,7 @@ def run(threads: int, trials: int, out: str) -> tuple[float, dict, list]:
     finally:
         torch.set_num_threads(default)  # the trainer sets it for the process
     with open(os.path.join(out, "metrics.csv")) as f:
-        rows = [{k: _number(v) for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
+        rows = [{k: parse_number(v) for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
     return wall, summary, rows
 
 

@@ -51,7 +51,8 @@ CASES = [
 TIMING = ("wall_time", "agent_steps_per_s")
 
 
-def _number(v: str):
+def parse_number(v: str):
+    """A logged metric's text as a float where it parses as one, else the text."""
     try:
         return float(v)
     except ValueError:
@@ -66,7 +67,7 @@ def timed(trainer: Trainer, value, attr: str = "subset_fraction", cls: type = TD
     summary = trainer.train()
     wall = time.perf_counter() - start
     with open(trainer.out / "metrics.csv") as f:
-        rows = [{k: _number(v) for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
+        rows = [{k: parse_number(v) for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
     return wall, summary, rows
 
 
