@@ -16,12 +16,11 @@ from __future__ import annotations
 import argparse
 import os
 import tempfile
-import time
 
 import torch
 
 from _machine import cpu_name, emit  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
-from bench_turns import TIMING, parse_number, largest_difference  # noqa: E402
+from bench_turns import alternate, train_timed  # noqa: E402
 
 from torchrl_falcon.trainers.config import apply_overrides, load_config
 from torchrl_falcon.trainers.trial_loop import Trainer
@@ -37,22 +36,15 @@ COMMAND = ["learner.params=pursuit", "learner.complement_dims=none", "learner.va
 
 
 def run(threads: int, trials: int, out: str) -> tuple[float, dict, list]:
-    """``(wall s, summary, metrics rows without timings)`` of the command with ``trainer.threads=threads``."""
-    import csv
-
+    """:func:`~bench_turns.train_timed` of the command with ``trainer.threads=threads``."""
     default = torch.get_num_threads()
     cfg = apply_overrides(load_config("pursuit_non_cooperative"), COMMAND + [
         f"trials={trials}", f"window={trials}", "seeds=10", "seed=0", f"threads={threads}", "progress=false",
         "logging.figures=false", f"out={out}"])
     try:
-        start = time.perf_counter()
-        summary = Trainer(cfg).train()
-        wall = time.perf_counter() - start
+        return train_timed(Trainer(cfg))
     finally:
         torch.set_num_threads(default)  # the trainer sets it for the process
-    with open(os.path.join(out, "metrics.csv")) as f:
-        rows = [{k: parse_number(v) for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
-    return wall, summary, rows
 
 
 def main() -> None:
@@ -64,11 +56,8 @@ def main() -> None:
         parser.error(f"--trials={args.trials} must be >= 1")
     default = torch.get_num_threads()
     load = os.getloadavg()
-    order = [(1, "one_a"), (0, "default_a"), (0, "default_b"), (1, "one_b")]
-    with tempfile.TemporaryDirectory() as tmp:
-        res = {tag: run(n, args.trials, os.path.join(tmp, tag)) for n, tag in order}
-    (w1, s1, _), (w0, s0, _) = (min((res[f"{side}_a"], res[f"{side}_b"]), key=lambda r: r[0]) for side in ("one", "default"))
-    diff = largest_difference([r[2] for r in res.values()])
+    with tempfile.TemporaryDirectory() as tmp:  # in the order 1 / default / default / 1
+        w1, s1, w0, s0, diff = alternate(lambda n, tag: run(n, args.trials, os.path.join(tmp, tag)), 1, 0)
     lines = [f"Machine: {cpu_name()}; {os.cpu_count()} cores; CPU; torch {torch.__version__} (default threads "
              f"{default}); load average before the runs {load[0]:.1f}, {load[1]:.1f}, {load[2]:.1f}", "",
              f"Pursuit, non-cooperative state, 8 predators, turns, stationary prey (the fast-decay level command); "

@@ -59,16 +59,21 @@ def parse_number(v: str):
         return v
 
 
-def timed(trainer: Trainer, value, attr: str = "subset_fraction", cls: type = TDFalconPolicy) -> tuple[float, dict, list]:
-    """Train ``trainer`` with ``cls.<attr> = value``: ``(wall s, summary, metrics rows without
-    the timing columns)``, each value a float where it parses as one."""
-    setattr(cls, attr, value)
+def train_timed(trainer: Trainer) -> tuple[float, dict, list]:
+    """Train ``trainer``: ``(wall s, summary, metrics rows without the timing columns)``, each
+    value a float where it parses as one."""
     start = time.perf_counter()
     summary = trainer.train()
     wall = time.perf_counter() - start
     with open(trainer.out / "metrics.csv") as f:
         rows = [{k: parse_number(v) for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
     return wall, summary, rows
+
+
+def timed(trainer: Trainer, value, attr: str = "subset_fraction", cls: type = TDFalconPolicy) -> tuple[float, dict, list]:
+    """:func:`train_timed` with ``cls.<attr> = value``."""
+    setattr(cls, attr, value)
+    return train_timed(trainer)
 
 
 def largest_difference(runs: list[list[dict]]) -> float:
@@ -96,21 +101,26 @@ def largest_difference(runs: list[list[dict]]) -> float:
     return diff
 
 
-def paired(make, attr: str, before, after, cls: type = TDFalconPolicy) -> tuple[float, dict, float, dict, float]:
-    """Train ``make(tag)`` (a fresh trainer per run, ``tag`` naming the run) four times, with
-    ``cls.<attr>`` set to ``before`` / ``after`` / ``after`` / ``before``, so that a change of
-    load hits both sides alike, then restore the attribute: ``(wall s, summary)`` of the faster
-    run of each side, and the largest difference of any logged metric except the timings
-    between the four runs (:func:`largest_difference`; 0 when all four logged the same)."""
-    default = getattr(cls, attr)
+def alternate(run, before, after) -> tuple[float, dict, float, dict, float]:
+    """``run(value, tag)`` (a :func:`train_timed` result) four times, with ``before`` / ``after`` /
+    ``after`` / ``before``, so that a change of load hits both sides alike: ``(wall s, summary)``
+    of the faster run of each side, and the largest difference of any logged metric except the
+    timings between the four runs (:func:`largest_difference`; 0 when all four logged the same)."""
     order = [(before, "before_a"), (after, "after_a"), (after, "after_b"), (before, "before_b")]
-    try:
-        res = {tag: timed(make(tag), value, attr, cls) for value, tag in order}
-    finally:
-        setattr(cls, attr, default)
+    res = {tag: run(value, tag) for value, tag in order}
     (w_b, s_b, _), (w_a, s_a, _) = (min((res[f"{side}_a"], res[f"{side}_b"]), key=lambda r: r[0])
                                     for side in ("before", "after"))
     return w_b, s_b, w_a, s_a, largest_difference([r[2] for r in res.values()])
+
+
+def paired(make, attr: str, before, after, cls: type = TDFalconPolicy) -> tuple[float, dict, float, dict, float]:
+    """:func:`alternate` on ``make(tag)`` (a fresh trainer per run, ``tag`` naming the run) with
+    ``cls.<attr>`` set to each value, then restore the attribute."""
+    default = getattr(cls, attr)
+    try:
+        return alternate(lambda value, tag: timed(make(tag), value, attr, cls), before, after)
+    finally:
+        setattr(cls, attr, default)
 
 
 def fresh(config: str, overrides: list[str], trials: int, out: str) -> Trainer:
