@@ -158,6 +158,58 @@ def test_part_matches_equal_a_separate_min_and_sum_per_part(layout):
                 assert torch.equal(got, want if xs.ndim == 3 else want[:, 0])
 
 
+def test_part_matches_of_one_hot_parts_are_gathered_with_the_same_values():
+    """Where every part of a query holds at most one 1 and zeros elsewhere (the pursuit
+    state's sonar pairs, bearing and distance), the matches come from one gather of the
+    templates (``onehot_part_gather``). They equal the ``min``-then-``sum`` of eq. (4) bit
+    for bit, on fractional templates too (β < 1), for one or several queries, all networks
+    or a subset, empty parts included. A query with two 1s in a part, or a fraction, is
+    computed the ordinary way."""
+    from torchrl_falcon.modules.fusion_art import _onehot_parts
+
+    gen = torch.Generator().manual_seed(0)
+    G, D = 6, 21
+    parts = tuple(((i, i + 8), 1.0) for i in range(8)) + ((tuple(range(16, 20)), 0.9),)
+
+    def query(*lead):  # each sonar pair: its bit, its complement or neither; the 4-dim part one-hot or empty
+        x = torch.zeros(*lead, D)
+        pick = torch.randint(0, 3, (*lead, 8), generator=gen)
+        x[..., :8] = (pick == 0).float()
+        x[..., 8:16] = (pick == 1).float()
+        hot = torch.randint(0, 5, lead, generator=gen)
+        x[..., 16:20] = torch.nn.functional.one_hot(hot, 5)[..., :4].float()
+        x[..., 20] = torch.rand(lead, generator=gen)  # a dim in no part may hold anything
+        return x
+
+    net = FusionART((D, 5, 2), 0.1, 0.5, (0.5, 0.5, 0.0), 0.2, num_networks=G, part_vigilance=parts)
+    for t in range(150):
+        q = torch.rand(G, 1, generator=gen)
+        x = query(G) if t % 2 else torch.rand(G, D, generator=gen)
+        net.learn([x, torch.nn.functional.one_hot(torch.randint(5, (G,), generator=gen), 5).float(),
+                   torch.cat((q, 1 - q), -1)])
+    w = net.weights_0[:, :int(net.num_committed.max()) + 1]
+    assert bool(((w > 0) & (w < 1)).any())  # fractional templates
+    rows = int(net.num_committed.max()) + 1
+    union, slices = net._part_layout
+    for M in (1, 3):
+        xv = query(G, M)
+        xv[0, 0, :16] = 0.0  # every sonar part of one query empty
+        for nets in (None, T([0, 2, 5])):
+            xs = xv if nets is None else xv[nets]
+            assert _onehot_parts(xs.index_select(-1, union), slices) is not None
+            net.onehot_part_gather = True
+            fast = net._part_matches_fresh(xs, rows, nets)
+            net.onehot_part_gather = False
+            slow = net._part_matches_fresh(xs, rows, nets)
+            assert len(fast) == len(slow) == len(parts)
+            assert all(torch.equal(f, s) for f, s in zip(fast, slow))
+    twice, fraction = query(G, 1), query(G, 1)
+    twice[..., 16:18] = 1.0
+    fraction[..., 3] = 0.5
+    for x in (twice, fraction):
+        assert _onehot_parts(x.index_select(-1, union), slices) is None
+
+
 def test_part_vigilance_reads_the_best_node_that_passes_the_parts():
     """The node of highest choice fails the part for the query; the readout takes the next
     node that passes (the uncommitted one if none does), from the same weights."""

@@ -105,12 +105,12 @@ def test_stable_topk_is_the_head_of_a_stable_sort():
 @settings(max_examples=40, deadline=None)
 @given(params)
 def test_overlap_cache_and_search_prefix_change_nothing(p):
-    """The state-overlap, part-match and readout caches and the ranked prefix of the
-    match-tracking search are pure speed-ups: a network without them (no cache, full sort)
-    computes bit-identical values."""
+    """The state-overlap, part-match and readout caches, the gathered one-hot part matches
+    and the ranked prefix of the match-tracking search are pure speed-ups: a network without
+    them (no cache, full sort, ``min``-then-``sum`` parts) computes bit-identical values."""
     fast, slow = make(p), make(p)
     fast.search_prefix = 2  # most searches fall back to the full sort: both paths run
-    slow.overlap_cache_size, slow.search_prefix = 0, 10**9
+    slow.overlap_cache_size, slow.search_prefix, slow.onehot_part_gather = 0, 10**9, False
     gen = torch.Generator().manual_seed(p["seed"] + 1)
     previous = None
     for t, (x, mask) in enumerate(stream(p)):

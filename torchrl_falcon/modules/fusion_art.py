@@ -27,10 +27,44 @@ OVERLAP_CACHE_SIZE = 3
 
 def _pick(t: torch.Tensor, nets: torch.Tensor | None, rows: int | None = None) -> torch.Tensor:
     """The rows of ``t`` ``[G, ...]`` of networks ``nets`` ``[S]`` (None: every network), and of
-    those only the first ``rows`` nodes along dim 1 if given."""
+    those only the first ``rows`` nodes along dim 1 if given.
+
+    ``index_select`` on the sliced view, not ``t[nets, :rows]``: the same copy, 4-6x faster
+    on CPU for ``[80, 2048, 30]`` weights (advanced indexing goes through a general gather).
+    """
     if rows is None:
-        return t if nets is None else t[nets]
-    return t[:, :rows] if nets is None else t[nets, :rows]
+        return t if nets is None else t.index_select(0, nets)
+    return t[:, :rows] if nets is None else t[:, :rows].index_select(0, nets)
+
+
+def _kept(t: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
+    """``t`` where ``keep``, else ``-inf``: ``t.masked_fill(~keep, -inf)``, about twice as fast
+    on CPU (``torch.where`` with a scalar, and no inverted mask)."""
+    return torch.where(keep, t, float("-inf"))
+
+
+def _onehot_parts(xp: torch.Tensor, slices: list[tuple[int, int]]) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """For part dims ``xp`` ``[G, M, U]`` laid out as ``slices`` (P parts): where every value
+    is 0 or 1 and no part holds more than one 1, ``(idx, empty)`` ``[G, M, P]``: the dim of
+    each part's 1 (its first dim where it has none) and whether it has none; else None.
+
+    >>> xp = torch.tensor([[[0.0, 1.0, 0.0, 0.0]]])
+    >>> [t.tolist() for t in _onehot_parts(xp, [(0, 2), (2, 4)])]
+    [[[[1, 2]]], [[[False, True]]]]
+    >>> _onehot_parts(torch.tensor([[[0.5, 0.0, 1.0, 1.0]]]), [(0, 2), (2, 4)]) is None
+    True
+    """
+    if not bool(((xp == 0) | (xp == 1)).all()):
+        return None
+    idx, counts = [], []
+    for a, b in slices:
+        part = xp[..., a:b]
+        counts.append(part.sum(-1))
+        idx.append(part.argmax(-1) + a)
+    counts = torch.stack(counts, -1)
+    if bool((counts > 1).any()):
+        return None
+    return torch.stack(idx, -1), counts == 0
 
 
 def _runs(slices: list[tuple[int, int]]) -> list[tuple[int, int, int]]:
@@ -388,6 +422,9 @@ class FusionART(nn.Module):
         self.search_prefix = 32
         #: recent state queries whose overlaps are kept (0 turns the cache off).
         self.overlap_cache_size = OVERLAP_CACHE_SIZE
+        #: part matches by one gather where each part of the query is one-hot or empty
+        #: (:meth:`_part_matches_gather`: the same values; False: always ``min``-then-``sum``).
+        self.onehot_part_gather = True
 
     # ------------------------------------------------------------------ storage
     @property
@@ -649,6 +686,10 @@ class FusionART(nn.Module):
         union = union.to(xv.device)
         wp = _pick(self._part_weights(), nets, rows)  # [G, rows, U]
         xp = xv.index_select(-1, union)  # [G, M, U]
+        if self.onehot_part_gather:
+            hit = _onehot_parts(xp, slices)
+            if hit is not None:
+                return self._part_matches_gather(wp, *hit)
         mins = torch.minimum(xp[:, :, None, :], wp[:, None])  # [G, M, rows, U]
         out = []
         for a, size, k in _runs(slices):  # k consecutive parts of one size (as name[*] gives): one sum for all
@@ -658,6 +699,18 @@ class FusionART(nn.Module):
             norm = xp[..., a:a + k * size].unflatten(-1, (k, size)).sum(-1)[:, :, None]  # [G, M, 1, k]
             out.extend(torch.where(norm > 0, ov / norm.clamp_min(1e-30), 1.0).unbind(-1))
         return out
+
+    @staticmethod
+    def _part_matches_gather(wp: torch.Tensor, idx: torch.Tensor, empty: torch.Tensor) -> list[torch.Tensor]:
+        """:meth:`_part_matches_fresh` where every part of every query holds at most one
+        nonzero dim and it is 1 (:func:`_onehot_parts`): then ``|x_p ∧ w_p| / |x_p|`` is the
+        template's value at that dim (``min(1, w) = w``, and the part's other dims add
+        exact zeros), so one gather of templates ``wp`` ``[G, rows, U]`` at ``idx``
+        ``[G, M, P]`` gives every part's match, and 1 where the part is ``empty`` ``[G, M, P]``."""
+        G, M, P = idx.shape
+        vals = wp.gather(2, idx.reshape(G, 1, M * P).expand(-1, wp.shape[1], -1))  # [G, rows, M·P]
+        vals = vals.view(G, -1, M, P).permute(0, 2, 1, 3)  # [G, M, rows, P]
+        return list(torch.where(empty[:, :, None, :], 1.0, vals).unbind(-1))
 
     @staticmethod
     def _pass(matches: list, parts) -> torch.Tensor:
@@ -670,7 +723,7 @@ class FusionART(nn.Module):
 
     def _keep_pass(self, matches: list, num_actions: int) -> torch.Tensor:
         """Whether each node passes, for each action, the parts :attr:`readout_fallback_keep`
-        names for it, from the ``part_vigilance`` ``matches`` ``[G, (M,) rows]``: ``[G, (M,) rows, A]`` bool."""
+        names for it, from the ``part_vigilance`` ``matches`` ``[G, (M,) rows]``: ``[G, (M,) A, rows]`` bool."""
         keep = self.readout_fallback_keep
         if len(keep) != num_actions:
             raise ValueError(f"readout_fallback_keep has {len(keep)} entries; the action channel has {num_actions} "
@@ -684,7 +737,7 @@ class FusionART(nn.Module):
                     fails[p] = matches[p] < self.part_vigilance[p][1]
                 f = fails[p] if f is None else f | fails[p]
             kept.append(torch.ones_like(matches[0], dtype=torch.bool) if f is None else ~f)
-        return torch.stack(kept, -1)  # [G, (M,) rows, A]
+        return torch.stack(kept, -2)  # [G, (M,) A, rows]
 
     def _valid_rows(self, rows: int, ndim: int, include_uncommitted: bool = True,
                     nets: torch.Tensor | None = None) -> torch.Tensor:
@@ -700,7 +753,7 @@ class FusionART(nn.Module):
         inputs, _ = self._check(inputs, allow_none=True)
         rows = self._rows()
         T, _ = self._terms(inputs, rows, need_match=False)
-        return T.masked_fill(~self._valid_rows(rows, T.ndim), float("-inf"))
+        return _kept(T, self._valid_rows(rows, T.ndim))
 
     def match(self, inputs: Inputs) -> list[torch.Tensor]:
         """Match values ``m_k`` (eq. 4), one ``[G, N]`` tensor per channel, for rows ``0..max_g n_g``."""
@@ -769,37 +822,39 @@ class FusionART(nn.Module):
         """``(J, rows)`` of :meth:`_action_winners`, computed."""
         rows = self._rows(nets=nets)
         base, _ = self._terms(inputs, rows, need_match=False, skip=action_channel, nets=nets)
-        wa = _pick(self.weights[action_channel], nets, rows)  # [G, N, A]
-        norms_a = _pick(self._norms(action_channel), nets, rows)[..., None]
+        # nodes last ([G, A, N]): each action's argmax over nodes reads contiguous memory (about
+        # 2x faster than over dim -2 of [G, N, A]); the first largest node is the same either way
+        wa = _pick(self.weights[action_channel], nets, rows).transpose(1, 2).contiguous()  # [G, A, N]
+        norms_a = _pick(self._norms(action_channel), nets, rows)[:, None]  # [G, 1, N]
         scale = self.gamma[action_channel] / (self.alpha[action_channel] + norms_a)
         # rows beyond n_g are masked on the [G, (M,) N] base: -inf + a finite term stays -inf.
-        base = base.masked_fill(~self._valid_rows(rows, base.ndim, nets=nets), float("-inf"))
-        if num_actions is not None and num_actions != wa.shape[-1]:
-            raise ValueError(f"num_actions={num_actions} differs from the action channel's {wa.shape[-1]} dims")
+        base = _kept(base, self._valid_rows(rows, base.ndim, nets=nets))
+        if num_actions is not None and num_actions != wa.shape[1]:
+            raise ValueError(f"num_actions={num_actions} differs from the action channel's {wa.shape[1]} dims")
         x = inputs[self.state_channel]
         # a node kept from answering is -inf on the smaller of the two terms; the sum is -inf all the same
         parts = self._part_matches(x, rows, nets) if (self.part_vigilance or self.readout_prefer) and x is not None \
             else None  # per part of part_vigilance, then of readout_prefer
         loose = base  # before the part tests, for readout_part_fallback
         if self.part_vigilance and parts is not None:  # only nodes that could have learned x answer
-            base = base.masked_fill(~self._pass(parts[:len(self.part_vigilance)], self.part_vigilance), float("-inf"))
-        term = scale * wa  # [G, N, A]
+            base = _kept(base, self._pass(parts[:len(self.part_vigilance)], self.part_vigilance))
+        term = scale * wa  # [G, A, N]
         if self.readout_action_vigilance:  # only nodes that could have learned the action answer for it
-            term = term.masked_fill(wa < self.rho[action_channel], float("-inf"))
+            term = torch.where(wa < self.rho[action_channel], float("-inf"), term)
         term = term[:, None] if base.ndim == 3 else term  # broadcast over the queries M
-        Ta = base[..., None] + term  # [G, (M,) N, A]
-        J = Ta.argmax(-2)  # [G, (M,) A]
+        Ta = base[..., None, :] + term  # [G, (M,) A, N]
+        J = Ta.argmax(-1)  # [G, (M,) A]
         if self.readout_prefer and parts is not None:  # a committed node that passes the preferred parts, if any
             prefer = self._pass(parts[len(self.part_vigilance):], self.readout_prefer)
             prefer = prefer & self._valid_rows(rows, prefer.ndim, include_uncommitted=False, nets=nets)
-            Tp = Ta.masked_fill(~prefer[..., None], float("-inf"))
-            J = torch.where(Tp.amax(-2) > float("-inf"), Tp.argmax(-2), J)
+            Tp = _kept(Ta, prefer[..., None, :])
+            J = torch.where(Tp.amax(-1) > float("-inf"), Tp.argmax(-1), J)
         if self.readout_part_fallback and parts is not None:  # no node passes the parts: the ordinary winner
             n = _pick(self.num_committed, nets).view(-1, *([1] * (J.ndim - 1)))
-            Tl = loose[..., None] + term  # [G, (M,) N, A]
+            Tl = loose[..., None, :] + term  # [G, (M,) A, N]
             if self.readout_fallback_keep:  # only nodes that pass the action's kept parts answer for it
-                Tl = Tl.masked_fill(~self._keep_pass(parts[:len(self.part_vigilance)], Tl.shape[-1]), float("-inf"))
-            J_loose = Tl.argmax(-2)
+                Tl = _kept(Tl, self._keep_pass(parts[:len(self.part_vigilance)], Tl.shape[-2]))
+            J_loose = Tl.argmax(-1)
             J = torch.where((J == n) & (J_loose != n), J_loose, J)
         if self.readout_vigilance and x is not None:  # a winner the state could not resonate with: uncommitted
             xv = x if x.ndim == 3 else x[:, None]
@@ -984,7 +1039,7 @@ class FusionART(nn.Module):
         if self.part_vigilance:  # extra matches, tested after the channels' (see _resonance_tests)
             m = m + self._part_matches(inputs[self.state_channel], rows, nets)[:len(self.part_vigilance)]
         n = _pick(self.num_committed, nets)
-        T = T.masked_fill(~self._valid_rows(rows, 2, nets=nets), float("-inf"))
+        T = _kept(T, self._valid_rows(rows, 2, nets=nets))
         if self.match_tracking:
             stopped, J, overwrite = self._tracked_search(T, m, n)
             found = stopped & mask
@@ -992,7 +1047,7 @@ class FusionART(nn.Module):
             # every test is local to a node: the first resonant candidate in T order is the
             # resonant node of highest T, so no sort is needed.
             accept, stop = self._resonance_tests(T, torch.arange(rows, device=dev).expand(G, rows), m, n)
-            first = T.masked_fill(~stop, float("-inf")).argmax(1)
+            first = _kept(T, stop).argmax(1)
             found = stop.gather(1, first[:, None])[:, 0] & mask
             J = first
             overwrite = ~accept.gather(1, first[:, None])[:, 0]  # stopped by the overwrite rule only

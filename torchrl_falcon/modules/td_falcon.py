@@ -477,12 +477,13 @@ class TDFalconPolicy(TensorDictModuleBase):
         ``read_next=False`` (Q-learning only) takes ``max Q(s', ·)`` as 0 without reading it."""
         g, cfg = self.group, self.config
         visits = cfg.td_learning_schedule == "visits"
-        # [G, 2, A], one pass over the weights (and the nodes that answered, for the visits schedule);
-        # without read_next: [G, A] (as [G, 1, A]), Q(s', ·) unread and taken as 0
-        out = self.q_values(torch.stack((obs, nobs), 1) if read_next else obs, networks=nets, winners=visits)
-        q, answered = out if visits else (out, None)
-        if not read_next:  # [G, A] as [G, 1, A]
-            q, answered = q[:, None], None if answered is None else answered[:, None]
+        # [G, 2, A] (and the nodes that answered, for the visits schedule); without read_next:
+        # [G, A] (as [G, 1, A]), Q(s', ·) unread and taken as 0. s and s' are read one at a
+        # time: s is the acting step's query, whose winners FusionART kept (the weights have not
+        # changed since), so only s' is computed.
+        outs = [self.q_values(o, networks=nets, winners=visits) for o in ((obs, nobs) if read_next else (obs,))]
+        q = torch.stack([o[0] if visits else o for o in outs], 1)
+        answered = torch.stack([o[1] for o in outs], 1) if visits else None
         q_sa = q[:, 0].gather(1, action[:, None])[:, 0]
         if not read_next:
             q_next = torch.zeros_like(q_sa)
