@@ -57,14 +57,14 @@ def _onehot_parts(xp: torch.Tensor, slices: list[tuple[int, int]]) -> tuple[torc
     if not bool(((xp == 0) | (xp == 1)).all()):
         return None
     idx, counts = [], []
-    for a, b in slices:
-        part = xp[..., a:b]
-        counts.append(part.sum(-1))
-        idx.append(part.argmax(-1) + a)
-    counts = torch.stack(counts, -1)
+    for a, size, k in _runs(slices):  # k consecutive parts of one size: one sum and one argmax for all
+        block = xp[..., a:a + k * size].unflatten(-1, (k, size))  # [G, M, k, size]
+        counts.append(block.sum(-1))
+        idx.append(block.argmax(-1) + a + size * torch.arange(k, device=xp.device))
+    counts = torch.cat(counts, -1)
     if bool((counts > 1).any()):
         return None
-    return torch.stack(idx, -1), counts == 0
+    return torch.cat(idx, -1), counts == 0
 
 
 def _runs(slices: list[tuple[int, int]]) -> list[tuple[int, int, int]]:
