@@ -29,43 +29,12 @@ def _pick(t: torch.Tensor, nets: torch.Tensor | None, rows: int | None = None) -
     """The rows of ``t`` ``[G, ...]`` of networks ``nets`` ``[S]`` (None: every network), and of
     those only the first ``rows`` nodes along dim 1 if given.
 
-    Without ``rows``, a copy (``index_select``). With ``rows``, a read-only use: where
-    ``nets`` is evenly spaced (the movers of one turn, ``k, k + K, k + 2K, ...``) a strided
-    view, no copy; else ``index_select`` on the sliced view (the same copy as
-    ``t[nets, :rows]``, 4-6x faster on CPU for ``[80, 2048, 30]`` weights, where advanced
-    indexing goes through a general gather).
+    ``index_select`` on the sliced view, not ``t[nets, :rows]``: the same copy, 4-6x faster
+    on CPU for ``[80, 2048, 30]`` weights (advanced indexing goes through a general gather).
     """
-    if nets is None:
-        return t if rows is None else t[:, :rows]
     if rows is None:
-        return t.index_select(0, nets)
-    step = _even_slice(nets)
-    return t[step, :rows] if step is not None else t[:, :rows].index_select(0, nets)
-
-
-#: (networks tensor, its version, its slice or None) of the last :func:`_even_slice` call
-_LAST_SLICE: list = [None, -1, None]
-
-
-def _even_slice(nets: torch.Tensor) -> slice | None:
-    """``nets`` (ascending indices) as a slice where they are evenly spaced, else None; the
-    answer for the last tensor asked about is kept (a readout asks about one tensor many times).
-
-    >>> _even_slice(torch.tensor([1, 4, 7])), _even_slice(torch.tensor([1, 2, 4])), _even_slice(torch.tensor([3]))
-    (slice(1, 8, 3), None, slice(3, 4, 1))
-    """
-    if _LAST_SLICE[0] is nets and _LAST_SLICE[1] == nets._version:
-        return _LAST_SLICE[2]
-    n = nets.numel()
-    found = None
-    if n == 1:
-        found = slice(int(nets[0]), int(nets[0]) + 1, 1)
-    elif n > 1:
-        first, step = int(nets[0]), int(nets[1] - nets[0])
-        if step > 0 and bool((nets.diff() == step).all()):
-            found = slice(first, first + step * (n - 1) + 1, step)
-    _LAST_SLICE[:] = [nets, nets._version, found]
-    return found
+        return t if nets is None else t.index_select(0, nets)
+    return t[:, :rows] if nets is None else t[:, :rows].index_select(0, nets)
 
 
 def _kept(t: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
