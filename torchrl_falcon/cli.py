@@ -163,6 +163,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         print(f"torchrl-falcon: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C: the trainer saved a checkpoint and said how to resume
+        print("torchrl-falcon: interrupted", file=sys.stderr)
+        return 130  # the shell's code for a SIGINT
 
 
 if __name__ == "__main__":

@@ -66,6 +66,32 @@ def test_resume_is_bit_exact(tmp_path):
     assert cols(tmp_path / "a" / "metrics.csv") == cols(tmp_path / "b" / "metrics.csv")
 
 
+def test_cli_ctrl_c_exits_130_with_a_checkpoint_and_no_traceback(tmp_path, monkeypatch, capsys):
+    """Ctrl-C during ``torchrl-falcon train`` (the trainer's stop flag, set at trial 3 of 6):
+    the checkpoint is saved, the CLI says how to resume and exits with 130 (the shell's code
+    for SIGINT) instead of a traceback, and the resumed run finishes."""
+    from torchrl_falcon import cli
+
+    init = Trainer.__init__
+
+    def with_ctrl_c(self, *args, **kwargs):
+        init(self, *args, **kwargs)
+        self.callbacks.append(lambda tr, rows: setattr(tr, "_stop", int(tr.recorder.completed().min()) >= 3))
+
+    monkeypatch.setattr(Trainer, "__init__", with_ctrl_c)
+    out = tmp_path / "run"
+    args = ["train", "agents=2", "trials=6", "seeds=2", "window=3", "progress=false", "logging.figures=false",
+            f"out={out}"]
+    assert cli.main(args) == 130
+    printed = capsys.readouterr()
+    assert f"resume={out}" in printed.out and "Traceback" not in printed.err
+    assert printed.err.strip() == "torchrl-falcon: interrupted"
+    assert (out / "checkpoint").is_dir() and not (out / "summary.json").exists()
+    monkeypatch.setattr(Trainer, "__init__", init)
+    assert cli.main(["train", f"resume={out}"]) == 0
+    assert json.loads((out / "summary.json").read_text())["trials"] == 6
+
+
 def test_resume_after_a_hard_kill_logs_each_window_once(tmp_path):
     """A run killed between checkpoints (no Ctrl-C, so no final checkpoint) has logged
     windows past its last checkpoint; resuming logs them again exactly once."""
