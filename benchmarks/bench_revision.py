@@ -116,7 +116,7 @@ def main() -> None:
         if not (Path(run) / "checkpoint").is_dir():
             ap.error(f"--extend {run!r} is not a run folder with a checkpoint")
     sys.path.insert(0, str(Path(__file__).parent))
-    from _machine import cpu_name
+    from _machine import cpu_name, emit
 
     rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", args.base], capture_output=True,
                          text=True, check=False)
@@ -144,12 +144,8 @@ def main() -> None:
     finally:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base_root)], check=False)
         shutil.rmtree(tmp, ignore_errors=True)
-    table = "\n".join(lines)
-    print(table)
-    if args.out:
-        Path(args.out).write_text("# This checkout against an earlier revision\n\n"
-                                  "`python benchmarks/bench_revision.py " + " ".join(sys.argv[1:]) + "`\n\n"
-                                  + table + "\n")
+    emit("`python benchmarks/bench_revision.py " + " ".join(sys.argv[1:]) + "`\n\n" + "\n".join(lines), args.out,
+         "This checkout against an earlier revision")
 
 
 if __name__ == "__main__":
