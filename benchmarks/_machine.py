@@ -1,6 +1,8 @@
 """The CPU model name, for the machine line every benchmark table states."""
 from __future__ import annotations
 
+import argparse
+import os
 import platform
 
 
@@ -10,6 +12,31 @@ def cpu_name() -> str:
             return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
     except (OSError, StopIteration):
         return platform.processor() or platform.machine()
+
+
+def load_average() -> str:
+    """The load average now, as the machine line of a benchmark states it (what else was running)."""
+    one, five, fifteen = os.getloadavg()
+    return f"load average before the runs {one:.1f}, {five:.1f}, {fifteen:.1f}"
+
+
+def trials_parser(doc: str, trials: int) -> argparse.ArgumentParser:
+    """The argument parser of a benchmark that trains: ``--trials`` (default ``trials``, at
+    least 1) and ``--out`` (also write the table as markdown there); its description is the
+    first line of ``doc``."""
+    def at_least_one(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = 0
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"--trials={text!r} must be an integer >= 1")
+        return value
+
+    parser = argparse.ArgumentParser(description=doc.split("\n")[0])
+    parser.add_argument("--trials", type=at_least_one, default=trials, help=f"trials per training (default {trials})")
+    parser.add_argument("--out", default=None, help="also write the table as markdown here")
+    return parser
 
 
 def emit(text: str, out: str | None, title: str) -> None:

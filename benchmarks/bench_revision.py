@@ -4,13 +4,14 @@ Speed work must change nothing but the time. This benchmark checks out ``--base`
 of this repository) into a temporary git worktree and trains the same experiment with
 each side in a subprocess (the side's package first on ``PYTHONPATH``), in the order
 base / head / head / base so that a change of load on a shared machine hits both sides
-alike. It prints the faster of the two wall times of each side, the speed-up, and whether
-the logged metrics of all four trainings (every column but the timings) are identical.
+alike (:func:`bench_turns.alternate`). It prints the faster of the two wall times of each
+side, the speed-up, and the largest difference of any logged metric but the timings between
+the four trainings (0: identical).
 
-Cases:
+Cases (the trainers of :mod:`bench_turns`):
 
-* ``fresh``: the pursuit turns command of :mod:`bench_turns` (8 CAT predators, stationary
-  prey), ``--trials`` trials from trial 0 on 10 seeds; few nodes.
+* ``fresh``: its pursuit turns command (8 CAT predators, stationary prey), ``--trials``
+  trials from trial 0 on 10 seeds; few nodes.
 * ``--extend RUN ...``: a copy of each finished run folder is extended by ``--trials``
   trials from its checkpoint (e.g. a pursuit turns run at 1,800 trials, about 1,700 nodes
   per agent, where the readout dominates).
@@ -20,61 +21,48 @@ Run: ``python benchmarks/bench_revision.py --base REV [--trials 10] [--extend RU
 from __future__ import annotations
 
 import argparse
-import csv
-import hashlib
 import json
 import os
 import shutil
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
+from _machine import cpu_name, emit, load_average, trials_parser  # noqa: E402  (benchmarks/ on sys.path)
+
 ROOT = Path(__file__).resolve().parents[1]
-TIMING = ("wall_time", "agent_steps_per_s")
-FRESH = ("pursuit_cat", ["learner.params=pursuit", "learner.complement_dims=none", "learner.value_learning=replace",
-                         "learner.epsilon_decay=0.002", "learner.rho=0.95,0.9,0.9", "env.move_order=turns",
-                         "env.prey_policy=stationary"])
 
 
 def child(case: str, trials: int) -> None:
     """Train one case with the ``torchrl_falcon`` on ``sys.path``; print a JSON line
-    ``{"wall": s, "digest": md5 of the metrics rows without the timings, "package": dir}``."""
+    ``{"wall": s, "summary": {...}, "rows": metrics rows without the timings, "package": dir}``
+    (:func:`bench_turns.train_timed`)."""
     import torch
 
     import torchrl_falcon
-    from torchrl_falcon.trainers.config import ExperimentConfig, apply_overrides, load_config
-    from torchrl_falcon.trainers.trial_loop import Trainer
+    from bench_turns import CASES, extended, fresh, train_timed
 
     torch.set_num_threads(1)
     tmp = Path(tempfile.mkdtemp())
-    out = tmp / "run"
+    out = str(tmp / "run")
     try:
         if case == "fresh":
-            config, overrides = FRESH
-            trainer = Trainer(apply_overrides(load_config(config), overrides + [
-                f"trials={trials}", f"window={min(100, trials)}", "seeds=10", "seed=0", "threads=1",
-                "progress=false", "logging.figures=false", f"out={out}"]))
+            _, config, overrides, _, _ = next(c for c in CASES if c[1] == "pursuit_cat")
+            trainer = fresh(config, overrides, trials, out)
         else:
-            shutil.copytree(case, out)
-            cfg = ExperimentConfig()
-            cfg.trainer.resume = str(out)
-            trainer = Trainer(cfg, trials=Trainer(cfg).cfg.trainer.trials + trials)
+            trainer = extended(case, trials, out)
             trainer.cfg.trainer.progress = False
-        start = time.perf_counter()
-        trainer.train()
-        wall = time.perf_counter() - start
-        with open(out / "metrics.csv") as f:
-            rows = [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(f)]
-        print(json.dumps({"wall": wall, "digest": hashlib.md5(repr(rows).encode()).hexdigest(),
+        wall, summary, rows = train_timed(trainer)
+        print(json.dumps({"wall": wall, "summary": summary, "rows": rows,
                           "package": os.path.dirname(torchrl_falcon.__file__)}))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def side(root: Path, case: str, trials: int) -> dict:
-    """Run :func:`child` in a subprocess with ``root``'s package first on the path."""
+def side(root: Path, case: str, trials: int) -> tuple[float, dict, list]:
+    """Run :func:`child` in a subprocess with ``root``'s package first on the path:
+    ``(wall s, summary, metrics rows)``, as :func:`bench_turns.train_timed` gives."""
     env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     res = subprocess.run([sys.executable, __file__, "--child", case, "--trials", str(trials)], env=env,
                          capture_output=True, text=True, check=False)
@@ -83,31 +71,16 @@ def side(root: Path, case: str, trials: int) -> dict:
     got = json.loads(res.stdout.strip().splitlines()[-1])
     if Path(got["package"]).resolve() != (root / "torchrl_falcon").resolve():
         raise RuntimeError(f"the {root} side imported torchrl_falcon from {got['package']}")
-    return got
-
-
-def compare(base_root: Path, case: str, trials: int) -> tuple[float, float, bool]:
-    """``(best base wall, best head wall, identical metrics)`` over base / head / head / base."""
-    walls = {"base": [], "head": []}
-    digests = set()
-    for who in ("base", "head", "head", "base"):
-        got = side(base_root if who == "base" else ROOT, case, trials)
-        walls[who].append(got["wall"])
-        digests.add(got["digest"])
-    return min(walls["base"]), min(walls["head"]), len(digests) == 1
+    return got["wall"], got["summary"], got["rows"]
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = trials_parser(__doc__, 10)
     ap.add_argument("--base", help="the git revision to compare against (e.g. HEAD~3)")
-    ap.add_argument("--trials", type=int, default=10, help="trials per training (default 10)")
     ap.add_argument("--extend", nargs="*", default=[], help="finished run folders to extend by --trials")
     ap.add_argument("--no-fresh", action="store_true", help="skip the fresh case")
-    ap.add_argument("--out", default=None, help="also write the table to this markdown file")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
-    if args.trials < 1:
-        ap.error(f"--trials={args.trials} must be at least 1")
     if args.child is not None:
         return child(args.child, args.trials)
     if not args.base:
@@ -115,8 +88,7 @@ def main() -> None:
     for run in args.extend:
         if not (Path(run) / "checkpoint").is_dir():
             ap.error(f"--extend {run!r} is not a run folder with a checkpoint")
-    sys.path.insert(0, str(Path(__file__).parent))
-    from _machine import cpu_name, emit
+    from bench_turns import alternate
 
     rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", args.base], capture_output=True,
                          text=True, check=False)
@@ -132,14 +104,16 @@ def main() -> None:
                    check=True)
     cases = ([] if args.no_fresh else [("fresh", "pursuit 16×16, 8 CAT predators, turns, from trial 0")]) + [
         (os.path.abspath(r), f"extend `{Path(r).name}`") for r in args.extend]
-    lines = [f"Machine: {cpu_name()}, torch threads 1. Base `{rev.stdout.strip()}` against this checkout "
+    load = load_average()
+    lines = [f"Machine: {cpu_name()}, torch threads 1; {load}. Base `{rev.stdout.strip()}` against this checkout "
              f"(`{head}`{' with uncommitted changes' if dirty else ''}); {args.trials} trials, 10 seeds; "
              f"best of 2 each, alternated base / head / head / base.", "",
-             "| case | base s | this checkout s | speed-up | metrics identical |", "|---|---:|---:|---:|---|"]
+             "| case | base s | this checkout s | speed-up | metrics identical (largest difference) |",
+             "|---|---:|---:|---:|---|"]
     try:
         for case, label in cases:
-            b, h, same = compare(base_root, case, args.trials)
-            lines.append(f"| {label} | {b:.1f} | {h:.1f} | {b / h:.2f}x | {'yes' if same else 'NO'} |")
+            b, _, h, _, diff = alternate(lambda root, tag: side(root, case, args.trials), base_root, ROOT)
+            lines.append(f"| {label} | {b:.1f} | {h:.1f} | {b / h:.2f}x | {'yes' if diff == 0 else 'NO'} ({diff:.3g}) |")
             print(lines[-1], flush=True)
     finally:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base_root)], check=False)

@@ -16,13 +16,12 @@ Run: ``python benchmarks/bench_rprop_turns.py [--trials 10] [--out docs/results/
 """
 from __future__ import annotations
 
-import argparse
 import os
 import tempfile
 
 import torch
 
-from _machine import cpu_name, emit  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from _machine import cpu_name, emit, load_average, trials_parser  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 from bench_turns import paired  # noqa: E402
 
 from torchrl_falcon.trainers.config import apply_overrides, load_config
@@ -42,19 +41,14 @@ def fresh(trials: int, out: str) -> Trainer:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--trials", type=int, default=10)
-    parser.add_argument("--out", default=None, help="also write the table as markdown here")
-    args = parser.parse_args()
-    if args.trials < 1:
-        parser.error(f"--trials={args.trials} must be >= 1")
+    args = trials_parser(__doc__, 10).parse_args()
     torch.set_num_threads(1)
-    load = os.getloadavg()
+    load = load_average()
     with tempfile.TemporaryDirectory() as tmp:
         w0, s0, w1, s1, diff = paired(lambda tag: fresh(args.trials, os.path.join(tmp, tag)), "pack_fraction",
                                       0.0, QLearner.pack_fraction, cls=QLearner)
     lines = [f"Machine: {cpu_name()}; {os.cpu_count()} cores; CPU, 1 thread; torch {torch.__version__}; "
-             f"load average before the runs {load[0]:.1f}, {load[1]:.1f}, {load[2]:.1f}", "",
+             f"{load}", "",
              f"RPROP, pursuit CAT (exact centre, distance bins), 8 predators, turns, stationary prey; "
              f"{args.trials} trials, 10 seeds.", "",
              "| rows in the full-batch loss | wall s | agent-steps/s | speed-up |", "|---|---:|---:|---:|",

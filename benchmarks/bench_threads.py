@@ -13,13 +13,12 @@ Run: ``python benchmarks/bench_threads.py [--trials 20] [--out docs/results/benc
 """
 from __future__ import annotations
 
-import argparse
 import os
 import tempfile
 
 import torch
 
-from _machine import cpu_name, emit  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from _machine import cpu_name, emit, load_average, trials_parser  # noqa: E402  (benchmarks/ on sys.path)
 from bench_turns import alternate, train_timed  # noqa: E402
 
 from torchrl_falcon.trainers.config import apply_overrides, load_config
@@ -48,18 +47,13 @@ def run(threads: int, trials: int, out: str) -> tuple[float, dict, list]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--trials", type=int, default=20)
-    parser.add_argument("--out", default=None, help="also write the table as markdown here")
-    args = parser.parse_args()
-    if args.trials < 1:
-        parser.error(f"--trials={args.trials} must be >= 1")
+    args = trials_parser(__doc__, 20).parse_args()
     default = torch.get_num_threads()
-    load = os.getloadavg()
+    load = load_average()
     with tempfile.TemporaryDirectory() as tmp:  # in the order 1 / default / default / 1
         w1, s1, w0, s0, diff = alternate(lambda n, tag: run(n, args.trials, os.path.join(tmp, tag)), 1, 0)
     lines = [f"Machine: {cpu_name()}; {os.cpu_count()} cores; CPU; torch {torch.__version__} (default threads "
-             f"{default}); load average before the runs {load[0]:.1f}, {load[1]:.1f}, {load[2]:.1f}", "",
+             f"{default}); {load}", "",
              f"Pursuit, non-cooperative state, 8 predators, turns, stationary prey (the fast-decay level command); "
              f"{args.trials} trials, 10 seeds.", "",
              "| torch intra-op threads | wall s | agent-steps/s | speed-up of 1 thread |", "|---|---:|---:|---:|",
