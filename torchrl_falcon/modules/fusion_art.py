@@ -7,6 +7,8 @@ from typing import Literal
 import torch
 from torch import nn
 
+from .fusion_art_rows import compact, first_max, gather_rows, part_pass
+
 Inputs = Sequence["torch.Tensor | None"]
 
 
@@ -416,6 +418,7 @@ class FusionART(nn.Module):
         # state-channel overlaps |x ∧ w_j| of recent queries (see _state_overlap).
         self._overlap_cache: list[_OverlapEntry] = []
         self._part_w_cache = None  # (key of the state weights, their part dims)
+        self._part_wt_cache = None  # the same, dims-first
         self._part_cache: list[tuple] = []  # (w, version, rows, nets, x [S, D], matches [[S, rows], ...])
         self._winners_cache = None  # (settings and weight versions, nets, x, (J, rows)) of the last readout
         #: candidates ranked before a full sort under match tracking (see _tracked_search).
@@ -425,6 +428,13 @@ class FusionART(nn.Module):
         #: part matches by one gather where each part of the query is one-hot or empty
         #: (:meth:`_part_matches_gather`: the same values; False: always ``min``-then-``sum``).
         self.onehot_part_gather = True
+        #: read and learn on the rows that pass the query's part tests only, where its parts are
+        #: one-hot (:mod:`~torchrl_falcon.modules.fusion_art_rows`: the same values and winners;
+        #: False: every row, always).
+        self.part_index = True
+        #: the part index is used while the most rows left for a query are at most this share
+        #: of the rows (above it, gathering them costs more than it saves).
+        self.part_index_fraction = 0.5
 
     # ------------------------------------------------------------------ storage
     @property
@@ -465,6 +475,17 @@ class FusionART(nn.Module):
         if hit is None or hit[0] != key:
             hit = (key, w.index_select(-1, self._part_layout[0].to(w.device)))
             self._part_w_cache = hit
+        return hit[1]
+
+    def _part_weights_t(self) -> torch.Tensor:
+        """:meth:`_part_weights` dims-first, ``[G, U, capacity]``, contiguous (one part dim of
+        every node is one row), cached the same way; :meth:`learn` refreshes the column it writes."""
+        w = getattr(self, f"weights_{self.state_channel}")
+        key = _weights_key(w)
+        hit = self._part_wt_cache
+        if hit is None or hit[0] != key:
+            hit = (key, w.index_select(-1, self._part_layout[0].to(w.device)).transpose(1, 2).contiguous())
+            self._part_wt_cache = hit
         return hit[1]
 
     def _resize(self, capacity: int) -> None:
@@ -709,7 +730,7 @@ class FusionART(nn.Module):
         ``[G, M, P]`` gives every part's match, and 1 where the part is ``empty`` ``[G, M, P]``."""
         G, M, P = idx.shape
         vals = wp.gather(2, idx.reshape(G, 1, M * P).expand(-1, wp.shape[1], -1))  # [G, rows, M·P]
-        vals = vals.view(G, -1, M, P).permute(0, 2, 1, 3)  # [G, M, rows, P]
+        vals = vals.view(G, wp.shape[1], M, P).permute(0, 2, 1, 3)  # [G, M, rows, P]
         return list(torch.where(empty[:, :, None, :], 1.0, vals).unbind(-1))
 
     @staticmethod
@@ -821,6 +842,9 @@ class FusionART(nn.Module):
                               nets: torch.Tensor | None) -> tuple[torch.Tensor, int]:
         """``(J, rows)`` of :meth:`_action_winners`, computed."""
         rows = self._rows(nets=nets)
+        J = self._action_winners_indexed(inputs, action_channel, num_actions, nets, rows)
+        if J is not None:
+            return J, rows
         base, _ = self._terms(inputs, rows, need_match=False, skip=action_channel, nets=nets)
         # nodes last ([G, A, N]): each action's argmax over nodes reads contiguous memory (about
         # 2x faster than over dim -2 of [G, N, A]); the first largest node is the same either way
@@ -865,6 +889,150 @@ class FusionART(nn.Module):
             n = _pick(self.num_committed, nets).view(-1, *([1] * (J.ndim - 1)))
             J = torch.where(fails, n.expand_as(J), J)
         return J, rows
+
+    # ------------------------------------------------------------------ the part index
+    def _candidates(self, x: torch.Tensor, rows: int, nets: torch.Tensor | None, part_ids) -> tuple | None:
+        """The rows a readout or search must look at for state queries ``x`` ``[S, M, D]``:
+        ``(at, live, dims, empty)``, with ``at``, ``live`` ``[S, M, K]`` the valid rows that pass
+        the parts ``part_ids`` of :attr:`part_vigilance` (:func:`~.fusion_art_rows.compact`), and
+        ``dims``, ``empty`` ``[S, M, P]`` the state dim of each part's 1 and whether it has none.
+        None where the index does not apply (off, compiled overlaps, a part of the query not
+        one-hot) or leaves more than :attr:`part_index_fraction` of the rows: then every row is
+        computed."""
+        if not (self.part_index and self.part_vigilance and part_ids) or self._overlap is not _overlap:
+            return None
+        union, slices = self._part_layout
+        union = union.to(x.device)
+        hit = _onehot_parts(x.index_select(-1, union), slices)
+        if hit is None:
+            return None
+        dims, empty = union[hit[0]], hit[1]
+        ids = torch.tensor(part_ids, device=x.device)
+        mask = part_pass(self._part_weights_t(), nets, rows, hit[0].index_select(-1, ids),
+                         empty.index_select(-1, ids), [self.part_vigilance[p][1] for p in part_ids])
+        mask = mask & self._valid_rows(rows, 3, nets=nets)
+        most = int(mask.sum(-1).max()) if mask.numel() else 0
+        if most == 0 or most > self.part_index_fraction * rows:
+            return None
+        return (*compact(mask), dims, empty)
+
+    def _read_parts(self) -> list[int]:
+        """The parts of :attr:`part_vigilance` that every read of the readout tests: all of them,
+        or with ``readout_part_fallback`` those :attr:`readout_fallback_keep` keeps for every
+        action (none without it)."""
+        if not self.readout_part_fallback:
+            return list(range(len(self.part_vigilance)))
+        keep = self.readout_fallback_keep
+        return sorted(set(keep[0]).intersection(*keep[1:])) if keep else []
+
+    def _terms_at(self, inputs: list, at: torch.Tensor, need_match: bool, skip: int | None,
+                  nets: torch.Tensor | None, state_rows: torch.Tensor):
+        """:meth:`_terms` at rows ``at`` ``[S, M, K]`` only (``state_rows`` ``[S, M, K, D]`` the
+        state templates there): ``T`` and the matches ``[S, M, K]``, each value the one
+        :meth:`_terms` gives at that row (the same ``min``-then-``sum`` over one template)."""
+        T, matches = None, []
+        for k, (x, w) in enumerate(zip(inputs, self.weights)):
+            if k == skip or (x is None and self.gamma[k] == 0):
+                continue
+            norm_w = gather_rows(self._norms(k), nets, at)
+            if x is None:
+                overlap = norm_w
+            else:
+                xv = x if x.ndim == 3 else x[:, None]
+                wk = state_rows if k == self.state_channel else gather_rows(w, nets, at)
+                overlap = torch.minimum(xv[:, :, None, :], wk).sum(-1)
+            if self.gamma[k] > 0:
+                term = self.gamma[k] * overlap / (self.alpha[k] + norm_w)
+                T = term if T is None else T + term
+            if need_match:
+                norm_x = xv.sum(-1, keepdim=True)
+                matches.append(torch.where(norm_x > 0, overlap / norm_x.clamp_min(1e-30), 1.0))
+        if T is None:
+            T = torch.zeros(at.shape, dtype=self.weights_0.dtype, device=at.device)
+        return T, matches
+
+    @staticmethod
+    def _part_matches_at(state_rows: torch.Tensor, dims: torch.Tensor, empty: torch.Tensor) -> list[torch.Tensor]:
+        """Every part's match ``[S, M, K]`` at the gathered rows ``state_rows`` ``[S, M, K, D]``
+        for one-hot parts (``dims``, ``empty`` ``[S, M, P]``): the template value at the part's
+        1, as :meth:`_part_matches_gather` reads it."""
+        S, M, K, _ = state_rows.shape
+        vals = state_rows.gather(-1, dims[:, :, None, :].expand(S, M, K, -1))  # [S, M, K, P]
+        return list(torch.where(empty[:, :, None, :], 1.0, vals).unbind(-1))
+
+    def _action_winners_indexed(self, inputs: list, action_channel: int, num_actions: int | None,
+                                nets: torch.Tensor | None, rows: int) -> torch.Tensor | None:
+        """:meth:`_action_winners_fresh` on the rows that pass the parts every read of the
+        readout tests (all of :attr:`part_vigilance`, or with ``readout_part_fallback`` the
+        parts :attr:`readout_fallback_keep` keeps for every action), or None where the part
+        index does not apply. The same winners: the rows left out fail every test that could
+        let them answer."""
+        x = inputs[self.state_channel]
+        A = self.channel_dims[action_channel]
+        if x is None or (num_actions is not None and num_actions != A):
+            return None  # the full computation answers (or raises)
+        if self.readout_part_fallback and len(self.readout_fallback_keep) != A:
+            return None
+        xv = x if x.ndim == 3 else x[:, None]
+        cand = self._candidates(xv, rows, nets, self._read_parts())
+        if cand is None:
+            return None
+        at, live, dims, empty = cand
+        ws = gather_rows(getattr(self, f"weights_{self.state_channel}"), nets, at)  # [S, M, K, D]
+        base, _ = self._terms_at(inputs, at, False, action_channel, nets, ws)
+        base = _kept(base, live)
+        wa = gather_rows(self.weights[action_channel], nets, at).transpose(-1, -2)  # [S, M, A, K]
+        norms_a = gather_rows(self._norms(action_channel), nets, at)[:, :, None]  # [S, M, 1, K]
+        scale = self.gamma[action_channel] / (self.alpha[action_channel] + norms_a)
+        P = len(self.part_vigilance)
+        parts = self._part_matches_at(ws, dims, empty)
+        loose = base
+        base = _kept(base, self._pass(parts[:P], self.part_vigilance))
+        term = scale * wa
+        if self.readout_action_vigilance:
+            term = torch.where(wa < self.rho[action_channel], float("-inf"), term)
+        Ta = base[..., None, :] + term  # [S, M, A, K]
+        J = first_max(Ta, at)
+        n = _pick(self.num_committed, nets).view(-1, 1, 1)
+        if self.readout_prefer:
+            prefer = self._pass(parts[P:], self.readout_prefer) & (at < n)
+            Tp = _kept(Ta, prefer[..., None, :])
+            J = torch.where(Tp.amax(-1) > float("-inf"), first_max(Tp, at), J)
+        if self.readout_part_fallback:
+            Tl = loose[..., None, :] + term
+            if self.readout_fallback_keep:
+                Tl = _kept(Tl, self._keep_pass(parts[:P], A))
+            J_loose = first_max(Tl, at)
+            J = torch.where((J == n) & (J_loose != n), J_loose, J)
+        if self.readout_vigilance:
+            wJ = gather_rows(getattr(self, f"weights_{self.state_channel}"), nets, J)  # [S, M, A, D]
+            overlap = torch.minimum(xv[:, :, None, :], wJ).sum(-1)
+            fails = overlap / xv.sum(-1, keepdim=True).clamp_min(1e-30) < self.rho[self.state_channel] - 1e-6
+            J = torch.where(fails, n.expand_as(J), J)
+        return J if x.ndim == 3 else J[:, 0]
+
+    def _search_indexed(self, inputs: list, rows: int, nets: torch.Tensor | None, n: torch.Tensor):
+        """The resonance search of :meth:`learn` without match tracking and the overwrite rule,
+        on the rows that pass every part of :attr:`part_vigilance` (every other row fails a
+        test): ``(found_any, J, overwrite)`` ``[S]`` as the full search gives them, or None
+        where the part index does not apply."""
+        if self.match_tracking or self.overwrite_on_state_match:
+            return None
+        x = inputs[self.state_channel][:, None]
+        # the readout's parts select the rows (the others are tested on them): fewer values to read
+        cand = self._candidates(x, rows, nets, self._read_parts() or list(range(len(self.part_vigilance))))
+        if cand is None:
+            return None
+        at, live, dims, empty = cand
+        ws = gather_rows(getattr(self, f"weights_{self.state_channel}"), nets, at)
+        T, m = self._terms_at(inputs, at, True, None, nets, ws)
+        m = m + self._part_matches_at(ws, dims, empty)[:len(self.part_vigilance)]
+        at, T, m = at[:, 0], _kept(T, live)[:, 0], [mk[:, 0] for mk in m]
+        accept, stop = self._resonance_tests(T, at, m, n)
+        v, pos = _kept(T, stop).max(1)
+        found = v > float("-inf")
+        J = torch.where(found, at.gather(1, pos[:, None])[:, 0], 0)
+        return found, J, ~accept.gather(1, pos[:, None])[:, 0]
 
     def lacks_action(self, winners: torch.Tensor, action_channel: int = 1,
                      networks: torch.Tensor | None = None) -> torch.Tensor:
@@ -1002,6 +1170,20 @@ class FusionART(nn.Module):
         return accept, stop
 
     # ------------------------------------------------------------------ learning
+    def _search_full(self, inputs: list, rows: int, nets: torch.Tensor | None, n: torch.Tensor):
+        """The resonance search of :meth:`learn` over every row: ``(stopped, J, overwrite)`` ``[S]``."""
+        T, m = self._terms(inputs, rows, need_match=True, nets=nets)
+        if self.part_vigilance:  # extra matches, tested after the channels' (see _resonance_tests)
+            m = m + self._part_matches(inputs[self.state_channel], rows, nets)[:len(self.part_vigilance)]
+        T = _kept(T, self._valid_rows(rows, 2, nets=nets))
+        if self.match_tracking:
+            return self._tracked_search(T, m, n)
+        # every test is local to a node: the first resonant candidate in T order is the
+        # resonant node of highest T, so no sort is needed.
+        accept, stop = self._resonance_tests(T, torch.arange(rows, device=T.device).expand(T.shape[0], rows), m, n)
+        first = _kept(T, stop).argmax(1)[:, None]
+        return stop.gather(1, first)[:, 0], first[:, 0], ~accept.gather(1, first)[:, 0]  # overwrite: its stop only
+
     @torch.no_grad()
     def learn(self, inputs: Inputs, mask: torch.Tensor | None = None,
               networks: torch.Tensor | None = None) -> torch.Tensor:
@@ -1035,22 +1217,10 @@ class FusionART(nn.Module):
         if G == 0:
             return torch.zeros(0, dtype=torch.long, device=dev)
         rows = self._rows(extra=1, nets=nets)
-        T, m = self._terms(inputs, rows, need_match=True, nets=nets)
-        if self.part_vigilance:  # extra matches, tested after the channels' (see _resonance_tests)
-            m = m + self._part_matches(inputs[self.state_channel], rows, nets)[:len(self.part_vigilance)]
         n = _pick(self.num_committed, nets)
-        T = _kept(T, self._valid_rows(rows, 2, nets=nets))
-        if self.match_tracking:
-            stopped, J, overwrite = self._tracked_search(T, m, n)
-            found = stopped & mask
-        else:
-            # every test is local to a node: the first resonant candidate in T order is the
-            # resonant node of highest T, so no sort is needed.
-            accept, stop = self._resonance_tests(T, torch.arange(rows, device=dev).expand(G, rows), m, n)
-            first = _kept(T, stop).argmax(1)
-            found = stop.gather(1, first[:, None])[:, 0] & mask
-            J = first
-            overwrite = ~accept.gather(1, first[:, None])[:, 0]  # stopped by the overwrite rule only
+        searched = self._search_indexed(inputs, rows, nets, n)
+        stopped, J, overwrite = self._search_full(inputs, rows, nets, n) if searched is None else searched
+        found = stopped & mask
         new = found & (J == n)
         if self.max_nodes is not None and self.on_full == "error" and bool((new & (n >= self.max_nodes)).any()):
             raise RuntimeError(f"a network reached max_nodes={self.max_nodes} committed nodes and needs another; "
@@ -1083,6 +1253,12 @@ class FusionART(nn.Module):
                     else:
                         pw.index_put_((nets, idx), row)
                     self._part_w_cache = (self._norm_cache[k][0], pw)
+                if self._part_wt_cache is not None and self._part_wt_cache[0] == _weights_key(w, version_before):
+                    pwt = self._part_wt_cache[1]
+                    row = upd.index_select(-1, self._part_layout[0].to(upd.device))  # [S, U]
+                    g = torch.arange(pwt.shape[0], device=pwt.device) if nets is None else nets
+                    pwt.index_put_((g[:, None], torch.arange(pwt.shape[1], device=pwt.device), idx[:, None]), row)
+                    self._part_wt_cache = (self._norm_cache[k][0], pwt)
         if nets is None:
             self.num_committed += new.long()
             self.overwrites += (overwrite & found).long()
