@@ -188,7 +188,12 @@ class FusionART(nn.Module):
     resonant node in ``T`` order) is one masked ``argmax``; with match tracking the
     candidates are sorted by ``T`` once (stable: ties keep the lower index) and the raised
     vigilance is an exclusive cumulative maximum over that order. Node norms ``|w_jk|`` are
-    cached until the weights change.
+    cached until the weights change. With ``part_vigilance``, where every part of a query is
+    one-hot (the pursuit state's sonar pairs, bearing and distance), a node's part match is
+    one template value; the nodes that pass the parts every read tests are found from those
+    values, and the readout's choice and competitions and the resonance search (without
+    match tracking or the overwrite rule) run on them alone, with the same values and
+    winners (:attr:`part_index`, :mod:`~torchrl_falcon.modules.fusion_art_rows`).
 
     A channel whose input is ``None`` is presented as ``N`` (all ones), as the paper's
     predicting mode does for the reward field. An input with ``|x_k| = 0`` has match 1.
