@@ -586,18 +586,26 @@ class FusionART(nn.Module):
                     overlap = overlap[:, 0]
                 else:
                     norm_w = norm_w[:, None]
-            if self.gamma[k] > 0:
-                term = self.gamma[k] * overlap / (self.alpha[k] + norm_w)
-                T = term if T is None else T + term
-            if need_match:
-                norm_x = x.sum(-1, keepdim=True)
-                matches.append(torch.where(norm_x > 0, overlap / norm_x.clamp_min(1e-30), 1.0))
+            T = self._add_channel(T, matches if need_match else None, k, overlap, norm_w, x)
         if T is None:  # every γ_k is 0 on these channels: no node is preferred
             w = self.weights_0
             G = w.shape[0] if nets is None else nets.numel()
             shape = (G, rows) if queries is None else (G, queries, rows)
             T = torch.zeros(shape, dtype=w.dtype, device=w.device)
         return T, matches
+
+    def _add_channel(self, T: torch.Tensor | None, matches: list | None, k: int, overlap: torch.Tensor,
+                     norm_w: torch.Tensor, x: torch.Tensor | None) -> torch.Tensor | None:
+        """``T`` plus channel ``k``'s choice term ``γ_k |x ∧ w| / (α_k + |w|)`` (eq. 1), from its
+        ``overlap`` and node norms ``norm_w``; appends its match ``|x ∧ w| / |x|`` (eq. 4; 1 where
+        ``|x| = 0``) to ``matches`` unless None (then ``x`` may be None)."""
+        if self.gamma[k] > 0:
+            term = self.gamma[k] * overlap / (self.alpha[k] + norm_w)
+            T = term if T is None else T + term
+        if matches is not None:
+            norm_x = x.sum(-1, keepdim=True)
+            matches.append(torch.where(norm_x > 0, overlap / norm_x.clamp_min(1e-30), 1.0))
+        return T
 
     def _state_overlap(self, x: torch.Tensor, rows: int, nets: torch.Tensor | None = None) -> torch.Tensor:
         """``|x_m ∧ w_j|`` ``[G, M, rows]`` on the state channel, reusing recent queries.
@@ -946,12 +954,7 @@ class FusionART(nn.Module):
                 xv = x if x.ndim == 3 else x[:, None]
                 wk = state_rows if k == self.state_channel else gather_rows(w, nets, at)
                 overlap = torch.minimum(xv[:, :, None, :], wk).sum(-1)
-            if self.gamma[k] > 0:
-                term = self.gamma[k] * overlap / (self.alpha[k] + norm_w)
-                T = term if T is None else T + term
-            if need_match:
-                norm_x = xv.sum(-1, keepdim=True)
-                matches.append(torch.where(norm_x > 0, overlap / norm_x.clamp_min(1e-30), 1.0))
+            T = self._add_channel(T, matches if need_match else None, k, overlap, norm_w, xv)
         if T is None:
             T = torch.zeros(at.shape, dtype=self.weights_0.dtype, device=at.device)
         return T, matches
