@@ -122,3 +122,22 @@ def test_the_part_index_stays_off_where_it_cannot_apply():
             x = query(gen, 2)
             assert other._search_indexed([x, torch.eye(A)[:2], torch.tensor([[0.5, 0.5]] * 2)], 2, None,
                                          other.num_committed) is None
+
+
+def test_learn_keeps_both_part_dim_caches_current():
+    """After a learn, of all networks or of a subset, the row-major and the dims-first caches of
+    the templates' part dims are re-keyed to the new weights and hold their part dims (no rebuild)."""
+    from torchrl_falcon.modules.fusion_art import _weights_key
+
+    net = FusionART((6, 3, 2), 0.1, 1.0, (0.5, 0.5, 0.0), 0.5, num_networks=3,
+                    part_vigilance=[((0, 1), 1.0), ((2, 3), 1.0)])
+    x = [torch.tensor([[1.0, 0, 0, 1, 0.3, 0.7]] * 3), torch.eye(3), torch.tensor([[0.5, 0.5]] * 3)]
+    net.learn(x)
+    net._part_weights(), net._part_weights_t()
+    x[0] = torch.tensor([[0.0, 1, 1, 0, 0.2, 0.8]] * 3)
+    for nets in (None, torch.tensor([0, 2])):
+        net.learn(x if nets is None else [xk[nets] for xk in x], networks=nets)
+        w = net.weights_0
+        want = w.index_select(-1, net._part_layout[0])
+        assert net._part_w_cache[0] == _weights_key(w) and net._part_wt_cache[0] == _weights_key(w)
+        assert torch.equal(net._part_w_cache[1], want) and torch.equal(net._part_wt_cache[1], want.transpose(1, 2))

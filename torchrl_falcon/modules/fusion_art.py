@@ -474,24 +474,42 @@ class FusionART(nn.Module):
         """The state templates' part dims (those of :attr:`part_vigilance`, then of
         :attr:`readout_prefer`, laid end to end) ``[G, capacity, U]``, contiguous, cached like
         :meth:`_norms`; :meth:`learn` refreshes the row it writes."""
-        w = getattr(self, f"weights_{self.state_channel}")
-        key = _weights_key(w)
-        hit = self._part_w_cache
-        if hit is None or hit[0] != key:
-            hit = (key, w.index_select(-1, self._part_layout[0].to(w.device)))
-            self._part_w_cache = hit
-        return hit[1]
+        return self._part_dims("_part_w_cache", dims_first=False)
 
     def _part_weights_t(self) -> torch.Tensor:
         """:meth:`_part_weights` dims-first, ``[G, U, capacity]``, contiguous (one part dim of
         every node is one row), cached the same way; :meth:`learn` refreshes the column it writes."""
+        return self._part_dims("_part_wt_cache", dims_first=True)
+
+    def _part_dims(self, slot: str, dims_first: bool) -> torch.Tensor:
+        """The part dims of the state templates, cached in attribute ``slot`` as (key, tensor)."""
         w = getattr(self, f"weights_{self.state_channel}")
         key = _weights_key(w)
-        hit = self._part_wt_cache
+        hit = getattr(self, slot)
         if hit is None or hit[0] != key:
-            hit = (key, w.index_select(-1, self._part_layout[0].to(w.device)).transpose(1, 2).contiguous())
-            self._part_wt_cache = hit
+            pw = w.index_select(-1, self._part_layout[0].to(w.device))
+            hit = (key, pw.transpose(1, 2).contiguous() if dims_first else pw)
+            setattr(self, slot, hit)
         return hit[1]
+
+    def _refresh_part_dims(self, idx: torch.Tensor, upd: torch.Tensor, nets: torch.Tensor | None,
+                           key_before: tuple, key_after: tuple) -> None:
+        """After :meth:`learn` wrote ``upd`` ``[S, D]`` at node ``idx`` ``[S]`` of the state
+        weights, refresh that node in each part-dims cache that was current before the write."""
+        row = None
+        for slot, dims_first in (("_part_w_cache", False), ("_part_wt_cache", True)):
+            hit = getattr(self, slot)
+            if hit is None or hit[0] != key_before:
+                continue
+            if row is None:
+                row = upd.index_select(-1, self._part_layout[0].to(upd.device))  # [S, U]
+            t = hit[1]
+            g = torch.arange(t.shape[0], device=t.device) if nets is None else nets
+            if dims_first:
+                t.index_put_((g[:, None], torch.arange(t.shape[1], device=t.device), idx[:, None]), row)
+            else:
+                t.index_put_((g, idx), row)
+            setattr(self, slot, (key_after, t))
 
     def _resize(self, capacity: int) -> None:
         for k, w in enumerate(self.weights):
@@ -1253,20 +1271,7 @@ class FusionART(nn.Module):
             self._norm_cache[k] = (_weights_key(w), norms)
             if k == self.state_channel:
                 self._patch_overlaps(idx, upd, version_before, nets)
-                if self._part_w_cache is not None and self._part_w_cache[0] == _weights_key(w, version_before):
-                    pw = self._part_w_cache[1]  # still current before this write: refresh the row written
-                    row = upd.index_select(-1, self._part_layout[0].to(upd.device))
-                    if nets is None:
-                        pw.scatter_(1, idx[:, None, None].expand(-1, 1, pw.shape[-1]), row[:, None])
-                    else:
-                        pw.index_put_((nets, idx), row)
-                    self._part_w_cache = (self._norm_cache[k][0], pw)
-                if self._part_wt_cache is not None and self._part_wt_cache[0] == _weights_key(w, version_before):
-                    pwt = self._part_wt_cache[1]
-                    row = upd.index_select(-1, self._part_layout[0].to(upd.device))  # [S, U]
-                    g = torch.arange(pwt.shape[0], device=pwt.device) if nets is None else nets
-                    pwt.index_put_((g[:, None], torch.arange(pwt.shape[1], device=pwt.device), idx[:, None]), row)
-                    self._part_wt_cache = (self._norm_cache[k][0], pwt)
+                self._refresh_part_dims(idx, upd, nets, _weights_key(w, version_before), self._norm_cache[k][0])
         if nets is None:
             self.num_committed += new.long()
             self.overwrites += (overwrite & found).long()
