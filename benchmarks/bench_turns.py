@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import csv
 import functools
+import json
 import os
 import shutil
 import tempfile
@@ -133,6 +134,13 @@ def extended(run_dir: str, trials: int, out: str) -> Trainer:
     """A copy of the finished run ``run_dir`` at ``out``, to be extended by ``trials``."""
     from torchrl_falcon.trainers.config import ExperimentConfig
 
+    with open(os.path.join(run_dir, "config.json")) as f:
+        configured = json.load(f)["trainer"]["trials"]
+    with open(os.path.join(run_dir, "metrics.csv")) as f:
+        logged = max((int(float(r["trial"])) for r in csv.DictReader(f)), default=0)
+    if logged < configured:  # an unfinished run would first be trained to its configured trials
+        raise ValueError(f"{run_dir} has logged {logged} of its {configured} trials; extend a finished run, or a "
+                         f"copy whose config.json 'trials' is the trial its checkpoint was saved at")
     shutil.copytree(run_dir, out)
     cfg = ExperimentConfig()
     cfg.trainer.resume = out

@@ -21,6 +21,15 @@ def _overlap(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     return torch.minimum(x[:, :, None, :], w[:, None]).sum(-1)
 
 
+def _binary(t: torch.Tensor) -> bool:
+    """Whether every value of ``t`` is 0 or 1.
+
+    >>> _binary(torch.tensor([0.0, 1.0])), _binary(torch.tensor([0.5]))
+    (True, False)
+    """
+    return bool(((t == 0) | (t == 1)).all())
+
+
 _COMPILED: dict[str, object] = {}
 
 #: how many recent state queries :class:`FusionART` keeps overlaps for.
@@ -420,6 +429,7 @@ class FusionART(nn.Module):
         self.register_buffer("overwrites", torch.zeros(num_networks, dtype=torch.long, device=device),
                              persistent=False)
         self._norm_cache: dict[int, tuple] = {}
+        self._binary_cache: dict[int, tuple] = {}  # channel -> (key of its weights, whether all are 0 or 1)
         # state-channel overlaps |x ∧ w_j| of recent queries (see _state_overlap).
         self._overlap_cache: list[_OverlapEntry] = []
         self._part_w_cache = None  # (key of the state weights, their part dims)
@@ -440,6 +450,9 @@ class FusionART(nn.Module):
         #: the part index is used while the most rows left for a query are at most this share
         #: of the rows (above it, gathering them costs more than it saves).
         self.part_index_fraction = 0.5
+        #: overlaps ``|x ∧ w|`` as one matrix product where the query and the channel's templates
+        #: are all 0 or 1 (:meth:`_fuzzy_overlap`: the same values; False: always ``min``-then-``sum``).
+        self.binary_matmul = True
 
     # ------------------------------------------------------------------ storage
     @property
@@ -469,6 +482,42 @@ class FusionART(nn.Module):
             hit = (key, w.sum(-1))
             self._norm_cache[k] = hit
         return hit[1]
+
+    def _binary_weights(self, k: int) -> bool:
+        """Whether every template value of channel ``k`` is 0 or 1, cached like :meth:`_norms`;
+        :meth:`learn` keeps the answer current from the rows it writes."""
+        w = getattr(self, f"weights_{k}")
+        key = _weights_key(w)
+        hit = self._binary_cache.get(k)
+        if hit is None or hit[0] != key:
+            hit = (key, _binary(w))
+            self._binary_cache[k] = hit
+        return hit[1]
+
+    def _multiplies(self, k: int, x: torch.Tensor) -> bool:
+        """Whether :meth:`_fuzzy_overlap` takes channel ``k``'s overlaps with queries ``x`` as a
+        matrix product (both 0/1, :attr:`binary_matmul` on)."""
+        return self.binary_matmul and _binary(x) and self._binary_weights(k)
+
+    def _fuzzy_overlap(self, k: int, x: torch.Tensor, w: torch.Tensor, rows_first: bool = False) -> torch.Tensor:
+        """``|x ∧ w_j|`` of queries ``x`` ``[G, M, D]`` against templates ``w`` ``[G, N, D]``
+        (rows of channel ``k``) -> ``[G, M, N]``; with ``rows_first``, ``w`` ``[G, M, K, D]``
+        holds each query's own rows -> ``[G, M, K]``.
+
+        Where the query and every template of the channel are 0 or 1, ``min(x, w) = x · w``
+        and each sum counts ones: every product and partial sum is a small integer, exact in
+        any order, so one matrix product (:attr:`binary_matmul`) gives exactly what the
+        ``min``-then-``sum`` gives, without the ``[G, M, N, D]`` minimum (10x at 4,000 nodes
+        of 80 dims on CPU). This holds under fast learning (``β = 1``) on binary inputs, as in
+        the pursuit states: fuzzy AND of 0/1 values stays 0/1.
+        """
+        if self._multiplies(k, x):
+            if rows_first:
+                return torch.matmul(w, x[..., None])[..., 0]
+            return torch.matmul(x, w.transpose(-1, -2))
+        if rows_first:
+            return torch.minimum(x[:, :, None, :], w).sum(-1)
+        return self._overlap(x, w)
 
     def _part_weights(self) -> torch.Tensor:
         """The state templates' part dims (those of :attr:`part_vigilance`, then of
@@ -599,7 +648,7 @@ class FusionART(nn.Module):
                 xv = x if x.ndim == 3 else x[:, None]
                 # [G, M, N]; the state channel's overlaps come from the cache, without a copy of its templates
                 overlap = self._state_overlap(xv, rows, nets) if k == self.state_channel else \
-                    self._overlap(xv, _pick(w, nets, rows))
+                    self._fuzzy_overlap(k, xv, _pick(w, nets, rows))
                 if x.ndim == 2:
                     overlap = overlap[:, 0]
                 else:
@@ -651,17 +700,21 @@ class FusionART(nn.Module):
                 if n > best_n:
                     best, best_eq, best_n = e, eq, n
             if best is None:
-                ov = self._overlap(xm[:, None], _pick(w, nets, rows))[:, 0]
+                ov = self._fuzzy_overlap(self.state_channel, xm[:, None], _pick(w, nets, rows))[:, 0]
             else:
                 if best.ov.shape[1] < rows:  # new nodes since: extend every network's row
-                    extra = self._overlap(best.x[:, None], w[:, best.ov.shape[1]:rows])[:, 0]
+                    extra = self._fuzzy_overlap(self.state_channel, best.x[:, None], w[:, best.ov.shape[1]:rows])[:, 0]
                     best.ov = torch.cat((best.ov, extra), 1)
                 ov = _pick(best.ov, nets)[:, :rows]
-                if best_n < xm.shape[0]:
+                if best_n < xm.shape[0] and self._multiplies(self.state_channel, xm):
+                    # every network's product reads each template once: less than copying the missed ones
+                    fresh = self._fuzzy_overlap(self.state_channel, xm[:, None], _pick(w, nets, rows))[:, 0]
+                    ov = torch.where(best_eq[:, None], ov, fresh)
+                elif best_n < xm.shape[0]:
                     miss = (~best_eq).nonzero()[:, 0]
                     ov = ov.clone()
                     at = miss if nets is None else nets[miss]
-                    ov[miss] = self._overlap(xm[miss, None], w[at, :rows])[:, 0]
+                    ov[miss] = self._overlap(xm[miss, None], w[:, :rows].index_select(0, at))[:, 0]
             if best is None or best_n < xm.shape[0]:
                 if nets is None:
                     entry = _OverlapEntry(w, xm.clone(), ov, torch.ones(G, dtype=torch.bool, device=w.device))
@@ -971,7 +1024,7 @@ class FusionART(nn.Module):
             else:
                 xv = x if x.ndim == 3 else x[:, None]
                 wk = state_rows if k == self.state_channel else gather_rows(w, nets, at)
-                overlap = torch.minimum(xv[:, :, None, :], wk).sum(-1)
+                overlap = self._fuzzy_overlap(k, xv, wk, rows_first=True)
             T = self._add_channel(T, matches if need_match else None, k, overlap, norm_w, xv)
         if T is None:
             T = torch.zeros(at.shape, dtype=self.weights_0.dtype, device=at.device)
@@ -1269,6 +1322,9 @@ class FusionART(nn.Module):
                 w.index_put_((nets, idx), upd)
                 norms.index_put_((nets, idx), upd.sum(-1))
             self._norm_cache[k] = (_weights_key(w), norms)
+            hit = self._binary_cache.get(k)
+            if hit is not None and hit[0] == _weights_key(w, version_before):  # the rows written decide
+                self._binary_cache[k] = (self._norm_cache[k][0], hit[1] and _binary(upd))
             if k == self.state_channel:
                 self._patch_overlaps(idx, upd, version_before, nets)
                 self._refresh_part_dims(idx, upd, nets, _weights_key(w, version_before), self._norm_cache[k][0])

@@ -1,0 +1,104 @@
+"""Binary overlaps as one matrix product (``FusionART.binary_matmul``): where the query and a
+channel's templates are all 0 or 1, the product gives exactly the ``min``-then-``sum`` values,
+so reads, learns and weights are those of the plain computation."""
+from __future__ import annotations
+
+import torch
+
+from torchrl_falcon.modules import FusionART
+from torchrl_falcon.modules.fusion_art import _overlap, _weights_key
+
+D, A = 14, 4
+PARTS = [((0, 4), 1.0), ((1, 5), 1.0), (tuple(range(8, 12)), 1.0)]  # two sonar pairs, a bearing
+
+
+def binary_query(gen, *lead, fraction=0.0):
+    """States of 0/1 values: sonar pairs (bit, complement), a one-hot bearing, free bits; with
+    ``fraction`` some values made fractional (the product then does not apply)."""
+    x = torch.zeros(*lead, D)
+    bit = torch.rand(*lead, 4, generator=gen) < 0.5
+    x[..., :4], x[..., 4:8] = bit.float(), (~bit).float()
+    x[..., 8:12] = torch.nn.functional.one_hot(torch.randint(0, 4, lead, generator=gen), 4).float()
+    x[..., 12:] = (torch.rand(*lead, 2, generator=gen) < 0.5).float()
+    if fraction:
+        x = torch.where(torch.rand(x.shape, generator=gen) < fraction, torch.rand(x.shape, generator=gen), x)
+    return x
+
+
+def make(cfg: dict, G: int) -> FusionART:
+    parts = dict(part_vigilance=PARTS, readout_part_fallback=True, readout_fallback_keep=[(2,)] * A) \
+        if cfg["parts"] else {}
+    return FusionART((D, A, 2), 0.1, cfg["beta"], (0.4, 0.4, 0.2), (cfg["rho"], 0.9, 0.5), num_networks=G,
+                     initial_capacity=2, readout_action_vigilance=cfg["rav"], readout_vigilance=cfg["vigilance"],
+                     match_tracking=cfg["tracking"], overwrite_on_state_match=cfg["overwrite"],
+                     learning_rule=cfg["rule"], **parts)
+
+
+def test_binary_overlaps_read_and_learn_what_min_then_sum_gives():
+    """Random binary streams, plain and with part vigilance (where the part index reads rows),
+    with β 0.5 (templates turn fractional and the product stops applying), fractional queries,
+    subsets of networks, two queries at once, match tracking and the overwrite rule: a network
+    with ``binary_matmul`` and one without agree bit for bit, and the product is used."""
+    gen = torch.Generator().manual_seed(0)
+    used = 0
+    for c in range(16):
+        flip = lambda p=0.5: bool(torch.rand((), generator=gen) < p)  # noqa: E731
+        cfg = dict(beta=0.5 if c % 6 == 5 else 1.0, rho=float(torch.rand((), generator=gen)) * 0.95,
+                   parts=flip(), rav=flip(0.7), vigilance=flip(0.3), tracking=flip(0.2), overwrite=flip(0.2),
+                   rule=("fuzzy_and", "fuzzy_and", "replace" if flip() else "fuzzy_and"))
+        G = int(torch.randint(1, 5, (1,), generator=gen))
+        fast, slow = make(cfg, G), make(cfg, G)
+        slow.binary_matmul = False
+        inner = fast._fuzzy_overlap
+
+        def counted(k, x, w, rows_first=False, inner=inner, net=fast):
+            nonlocal used
+            used += bool(net.binary_matmul and ((x == 0) | (x == 1)).all() and net._binary_weights(k))
+            return inner(k, x, w, rows_first)
+
+        fast._fuzzy_overlap = counted
+        for t in range(30):
+            x = binary_query(gen, G, fraction=0.3 if t % 9 == 8 else 0.0)
+            q = torch.rand(G, 1, generator=gen)
+            a = torch.nn.functional.one_hot(torch.randint(0, A, (G,), generator=gen), A).float()
+            mask = torch.rand(G, generator=gen) < 0.8
+            nets = mask.nonzero()[:, 0]
+            two = torch.stack((x, binary_query(gen, G)), 1)
+            for net_args in ({}, {"networks": nets}):
+                xs = two if not net_args else two[nets]
+                got = [net.q_values([xs, None, None], upper=True, winners=True, **net_args) for net in (fast, slow)]
+                assert all(torch.equal(f, s) for f, s in zip(*got)), cfg
+            got = [net.activation([x, a, None]) for net in (fast, slow)]
+            assert torch.equal(*got), cfg
+            learned = [net.learn([x, a, torch.cat((q, 1 - q), -1)], mask) for net in (fast, slow)]
+            assert torch.equal(*learned), cfg
+            assert torch.equal(fast.num_committed, slow.num_committed), cfg
+            assert all(torch.equal(wf, ws) for wf, ws in zip(fast.weights, slow.weights)), cfg
+        if cfg["beta"] < 1.0 and int(fast.num_committed.max()) > 1:
+            assert not fast._binary_weights(0)  # fractional templates: the product no longer applies
+    assert used > 1000, used
+
+
+def test_the_product_equals_min_then_sum_on_large_binary_inputs():
+    """At 300 dims and 2,000 nodes, binary queries and templates: the same values, every one."""
+    gen = torch.Generator().manual_seed(1)
+    net = FusionART((300, 3), 0.1, 1.0, (0.5, 0.5), 0.5, num_networks=3, initial_capacity=2000)
+    net.weights_0.copy_((torch.rand(3, 2000, 300, generator=gen) < 0.4).float())
+    x = (torch.rand(3, 5, 300, generator=gen) < 0.5).float()
+    assert torch.equal(net._fuzzy_overlap(0, x, net.weights_0), _overlap(x, net.weights_0))
+    rows = net.weights_0[:, None, :700].expand(-1, 5, -1, -1)
+    assert torch.equal(net._fuzzy_overlap(0, x, rows, rows_first=True), _overlap(x, net.weights_0[:, :700]))
+
+
+def test_the_binary_answer_follows_the_weights():
+    """Learns keep the cached answer keyed to the weights (no rebuild); a learn of a fractional
+    row, or a write from outside, changes it."""
+    net = FusionART((4, 2), 0.1, (0.5, 1.0), (0.5, 0.5), 0.5, num_networks=2)
+    x = [torch.tensor([[1.0, 0.0, 0.0, 1.0]] * 2), torch.eye(2)]
+    assert net._binary_weights(0)
+    net.learn(x)  # new nodes learn with β = 1: still 0/1
+    assert net._binary_cache[0] == (_weights_key(net.weights_0), True)
+    net.learn([torch.tensor([[1.0, 0.0, 0.0, 0.0]] * 2), torch.eye(2)])  # β 0.5 on the committed node: a 0.5
+    assert net._binary_cache[0] == (_weights_key(net.weights_0), False) and not net._binary_weights(0)
+    net.weights_0.copy_(net.weights_0.round())  # a write from outside: checked again
+    assert net._binary_weights(0)
