@@ -7,6 +7,7 @@ import itertools
 import torch
 
 from torchrl_falcon.modules import FusionART
+from torchrl_falcon.modules.fusion_art import _weights_key
 
 SONAR, D, A = 4, 16, 5  # 4 sonar pairs (bit, complement), a 4-dim bearing, a 3-dim distance, a free dim
 PARTS = [((i, i + SONAR), 1.0) for i in range(SONAR)] + [(tuple(range(8, 12)), 1.0), (tuple(range(12, 15)), 1.0)]
@@ -127,7 +128,6 @@ def test_the_part_index_stays_off_where_it_cannot_apply():
 def test_learn_keeps_both_part_dim_caches_current():
     """After a learn, of all networks or of a subset, the row-major and the dims-first caches of
     the templates' part dims are re-keyed to the new weights and hold their part dims (no rebuild)."""
-    from torchrl_falcon.modules.fusion_art import _weights_key
 
     net = FusionART((6, 3, 2), 0.1, 1.0, (0.5, 0.5, 0.0), 0.5, num_networks=3,
                     part_vigilance=[((0, 1), 1.0), ((2, 3), 1.0)])
@@ -141,3 +141,24 @@ def test_learn_keeps_both_part_dim_caches_current():
         want = w.index_select(-1, net._part_layout[0])
         assert net._part_w_cache[0] == _weights_key(w) and net._part_wt_cache[0] == _weights_key(w)
         assert torch.equal(net._part_w_cache[1], want) and torch.equal(net._part_wt_cache[1], want.transpose(1, 2))
+
+
+def test_learn_keeps_the_action_terms_current():
+    """The readout's cached action terms ``[G, A, capacity]`` are refreshed by learns of all
+    networks and of a subset (re-keyed, no rebuild), and equal a fresh build after each,
+    with and without ``readout_action_vigilance``."""
+    for rav in (False, True):
+        net = FusionART((4, 3, 2), 0.1, 1.0, (0.4, 0.4, 0.2), (0.5, 0.9, 0.5), num_networks=3,
+                        readout_action_vigilance=rav)
+        x = [torch.tensor([[1.0, 0, 0, 1]] * 3), torch.eye(3), torch.tensor([[0.5, 0.5]] * 3)]
+        net.learn(x)
+        net.q_values([x[0], None, None])
+        for nets, state in ((None, [0.0, 1, 1, 0]), (torch.tensor([0, 2]), [1.0, 1, 0, 0]), (None, [1.0, 0, 0, 1])):
+            x[0] = torch.tensor([state] * 3)
+            x[1] = torch.eye(3).roll(1, 0)
+            before = net._action_term_cache[3]
+            net.learn(x if nets is None else [xk[nets] for xk in x], networks=nets)
+            hit = net._action_term_cache
+            assert hit[3] is before and hit[2] == _weights_key(net.weights_1)
+            net._action_term_cache = None
+            assert torch.equal(net._action_terms(1), before)

@@ -434,6 +434,7 @@ class FusionART(nn.Module):
         self._overlap_cache: list[_OverlapEntry] = []
         self._part_w_cache = None  # (key of the state weights, their part dims)
         self._part_wt_cache = None  # the same, dims-first
+        self._action_term_cache = None  # (action channel, settings, key of its weights, [G, A, capacity] terms)
         self._part_cache: list[tuple] = []  # (w, version, rows, nets, x [S, D], matches [[S, rows], ...])
         self._winners_cache = None  # (settings and weight versions, nets, x, (J, rows)) of the last readout
         #: candidates ranked before a full sort under match tracking (see _tracked_search).
@@ -559,6 +560,42 @@ class FusionART(nn.Module):
             else:
                 t.index_put_((g, idx), row)
             setattr(self, slot, (key_after, t))
+
+    def _action_terms(self, action_channel: int) -> torch.Tensor:
+        """Every node's choice term for each action's one-hot query, ``γ_a w_j^a[a] / (α_a + |w_j^a|)``
+        (eq. 1 on the action channel), ``-inf`` where ``readout_action_vigilance`` keeps the node
+        from answering (``w_j^a[a] < ρ_a``): ``[G, A, capacity]``, nodes last (each action's
+        competition reads one contiguous row). Cached like :meth:`_norms`; :meth:`learn`
+        refreshes the node it writes, so a readout reads the terms instead of rebuilding them."""
+        w = getattr(self, f"weights_{action_channel}")
+        settings = (self.alpha[action_channel], self.gamma[action_channel], self.rho[action_channel],
+                    self.readout_action_vigilance)
+        hit = self._action_term_cache
+        if hit is None or hit[:3] != (action_channel, settings, _weights_key(w)):
+            hit = (action_channel, settings, _weights_key(w),
+                   self._terms_of_actions(w, self._norms(action_channel), action_channel).transpose(1, 2).contiguous())
+            self._action_term_cache = hit
+        return hit[3]
+
+    def _terms_of_actions(self, wa: torch.Tensor, norms: torch.Tensor, k: int) -> torch.Tensor:
+        """:meth:`_action_terms` of action templates ``wa`` ``[..., A]`` with norms ``norms`` ``[...]``."""
+        term = self.gamma[k] / (self.alpha[k] + norms)[..., None] * wa
+        if self.readout_action_vigilance:
+            term = torch.where(wa < self.rho[k], float("-inf"), term)
+        return term
+
+    def _refresh_action_terms(self, k: int, idx: torch.Tensor, upd: torch.Tensor, norms: torch.Tensor,
+                              nets: torch.Tensor | None, key_before: tuple, key_after: tuple) -> None:
+        """After :meth:`learn` wrote ``upd`` ``[S, A]`` (norms ``norms`` ``[S]``) at node ``idx`` of
+        channel ``k``, refresh that node in :meth:`_action_terms` if it was current."""
+        hit = self._action_term_cache
+        if hit is None or hit[0] != k or hit[2] != key_before:
+            return
+        t = hit[3]
+        g = torch.arange(t.shape[0], device=t.device) if nets is None else nets
+        t.index_put_((g[:, None], torch.arange(t.shape[1], device=t.device), idx[:, None]),
+                     self._terms_of_actions(upd, norms, k))
+        self._action_term_cache = (*hit[:2], key_after, t)
 
     def _resize(self, capacity: int) -> None:
         for k, w in enumerate(self.weights):
@@ -932,13 +969,13 @@ class FusionART(nn.Module):
         base, _ = self._terms(inputs, rows, need_match=False, skip=action_channel, nets=nets)
         # nodes last ([G, A, N]): each action's argmax over nodes reads contiguous memory (about
         # 2x faster than over dim -2 of [G, N, A]); the first largest node is the same either way
-        wa = _pick(self.weights[action_channel], nets, rows).transpose(1, 2).contiguous()  # [G, A, N]
-        norms_a = _pick(self._norms(action_channel), nets, rows)[:, None]  # [G, 1, N]
-        scale = self.gamma[action_channel] / (self.alpha[action_channel] + norms_a)
+        A = self.channel_dims[action_channel]
+        if num_actions is not None and num_actions != A:
+            raise ValueError(f"num_actions={num_actions} differs from the action channel's {A} dims")
+        term = self._action_terms(action_channel)
+        term = term[:, :, :rows] if nets is None else term.index_select(0, nets)[:, :, :rows]  # [G, A, N]
         # rows beyond n_g are masked on the [G, (M,) N] base: -inf + a finite term stays -inf.
         base = _kept(base, self._valid_rows(rows, base.ndim, nets=nets))
-        if num_actions is not None and num_actions != wa.shape[1]:
-            raise ValueError(f"num_actions={num_actions} differs from the action channel's {wa.shape[1]} dims")
         x = inputs[self.state_channel]
         # a node kept from answering is -inf on the smaller of the two terms; the sum is -inf all the same
         parts = self._part_matches(x, rows, nets) if (self.part_vigilance or self.readout_prefer) and x is not None \
@@ -946,9 +983,7 @@ class FusionART(nn.Module):
         loose = base  # before the part tests, for readout_part_fallback
         if self.part_vigilance and parts is not None:  # only nodes that could have learned x answer
             base = _kept(base, self._pass(parts[:len(self.part_vigilance)], self.part_vigilance))
-        term = scale * wa  # [G, A, N]
-        if self.readout_action_vigilance:  # only nodes that could have learned the action answer for it
-            term = torch.where(wa < self.rho[action_channel], float("-inf"), term)
+        # term: under readout_action_vigilance only nodes that could have learned the action answer for it
         term = term[:, None] if base.ndim == 3 else term  # broadcast over the queries M
         Ta = base[..., None, :] + term  # [G, (M,) A, N]
         J = Ta.argmax(-1)  # [G, (M,) A]
@@ -1322,6 +1357,8 @@ class FusionART(nn.Module):
                 w.index_put_((nets, idx), upd)
                 norms.index_put_((nets, idx), upd.sum(-1))
             self._norm_cache[k] = (_weights_key(w), norms)
+            self._refresh_action_terms(k, idx, upd, upd.sum(-1), nets, _weights_key(w, version_before),
+                                       self._norm_cache[k][0])
             hit = self._binary_cache.get(k)
             if hit is not None and hit[0] == _weights_key(w, version_before):  # the rows written decide
                 self._binary_cache[k] = (self._norm_cache[k][0], hit[1] and _binary(upd))
