@@ -8,6 +8,8 @@ import torch
 from torchrl_falcon.modules import FusionART
 from torchrl_falcon.modules.fusion_art import _overlap, _weights_key
 
+from ._streams import assert_same_on_stream
+
 D, A = 14, 4
 PARTS = [((0, 4), 1.0), ((1, 5), 1.0), (tuple(range(8, 12)), 1.0)]  # two sonar pairs, a bearing
 
@@ -57,23 +59,7 @@ def test_binary_overlaps_read_and_learn_what_min_then_sum_gives():
             return inner(k, x, w, rows_first)
 
         fast._fuzzy_overlap = counted
-        for t in range(30):
-            x = binary_query(gen, G, fraction=0.3 if t % 9 == 8 else 0.0)
-            q = torch.rand(G, 1, generator=gen)
-            a = torch.nn.functional.one_hot(torch.randint(0, A, (G,), generator=gen), A).float()
-            mask = torch.rand(G, generator=gen) < 0.8
-            nets = mask.nonzero()[:, 0]
-            two = torch.stack((x, binary_query(gen, G)), 1)
-            for net_args in ({}, {"networks": nets}):
-                xs = two if not net_args else two[nets]
-                got = [net.q_values([xs, None, None], upper=True, winners=True, **net_args) for net in (fast, slow)]
-                assert all(torch.equal(f, s) for f, s in zip(*got)), cfg
-            got = [net.activation([x, a, None]) for net in (fast, slow)]
-            assert torch.equal(*got), cfg
-            learned = [net.learn([x, a, torch.cat((q, 1 - q), -1)], mask) for net in (fast, slow)]
-            assert torch.equal(*learned), cfg
-            assert torch.equal(fast.num_committed, slow.num_committed), cfg
-            assert all(torch.equal(wf, ws) for wf, ws in zip(fast.weights, slow.weights)), cfg
+        assert_same_on_stream(fast, slow, binary_query, gen, G, A, cfg, odd_every=9)
         if cfg["beta"] < 1.0 and int(fast.num_committed.max()) > 1:
             assert not fast._binary_weights(0)  # fractional templates: the product no longer applies
     assert used > 1000, used

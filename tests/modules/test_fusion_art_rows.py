@@ -9,6 +9,8 @@ import torch
 from torchrl_falcon.modules import FusionART
 from torchrl_falcon.modules.fusion_art import _weights_key
 
+from ._streams import assert_same_on_stream
+
 SONAR, D, A = 4, 16, 5  # 4 sonar pairs (bit, complement), a 4-dim bearing, a 3-dim distance, a free dim
 PARTS = [((i, i + SONAR), 1.0) for i in range(SONAR)] + [(tuple(range(8, 12)), 1.0), (tuple(range(12, 15)), 1.0)]
 KEEP = [(a, SONAR, SONAR + 1) for a in range(SONAR)] + [(SONAR, SONAR + 1)]  # a move's ray; the stay none
@@ -74,23 +76,7 @@ def test_the_part_index_reads_and_learns_what_every_row_gives():
             return out
 
         fast._action_winners_indexed, fast._search_indexed = counted_read, counted_search
-        for t in range(30):
-            x = query(gen, G, fraction=0.3 if t % 7 == 6 else 0.0)
-            q = torch.rand(G, 1, generator=gen)
-            a = torch.nn.functional.one_hot(torch.randint(0, A, (G,), generator=gen), A).float()
-            mask = torch.rand(G, generator=gen) < 0.8
-            nets = mask.nonzero()[:, 0]
-            two = torch.stack((x, query(gen, G)), 1)
-            for net_args in ({}, {"networks": nets}):
-                xs = two if not net_args else two[nets]
-                got = [net.q_values([xs, None, None], upper=True, winners=True, **net_args) for net in (fast, slow)]
-                assert all(torch.equal(f, s) for f, s in zip(*got)), cfg
-            got = [net.q_values([x, None, None], winners=True) for net in (fast, slow)]
-            assert all(torch.equal(f, s) for f, s in zip(*got)), cfg
-            learned = [net.learn([x, a, torch.cat((q, 1 - q), -1)], mask) for net in (fast, slow)]
-            assert torch.equal(*learned), cfg
-            assert torch.equal(fast.num_committed, slow.num_committed) and torch.equal(fast.overwrites, slow.overwrites)
-            assert all(torch.equal(wf, ws) for wf, ws in zip(fast.weights, slow.weights)), cfg
+        assert_same_on_stream(fast, slow, query, gen, G, A, cfg)
     assert used["read"] > 500 and used["learn"] > 200, used
 
 
