@@ -21,6 +21,13 @@ def _overlap(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     return torch.minimum(x[:, :, None, :], w[:, None]).sum(-1)
 
 
+def _put_column(t: torch.Tensor, nets: torch.Tensor | None, idx: torch.Tensor, vals: torch.Tensor) -> None:
+    """Write ``vals`` ``[S, U]`` into dims-first ``t`` ``[G, U, capacity]`` at node ``idx`` ``[S]`` of
+    networks ``nets`` ``[S]`` (None: every network)."""
+    g = torch.arange(t.shape[0], device=t.device) if nets is None else nets
+    t.index_put_((g[:, None], torch.arange(t.shape[1], device=t.device), idx[:, None]), vals)
+
+
 def _binary(t: torch.Tensor) -> bool:
     """Whether every value of ``t`` is 0 or 1.
 
@@ -555,11 +562,10 @@ class FusionART(nn.Module):
             if row is None:
                 row = upd.index_select(-1, self._part_layout[0].to(upd.device))  # [S, U]
             t = hit[1]
-            g = torch.arange(t.shape[0], device=t.device) if nets is None else nets
             if dims_first:
-                t.index_put_((g[:, None], torch.arange(t.shape[1], device=t.device), idx[:, None]), row)
+                _put_column(t, nets, idx, row)
             else:
-                t.index_put_((g, idx), row)
+                t.index_put_((torch.arange(t.shape[0], device=t.device) if nets is None else nets, idx), row)
             setattr(self, slot, (key_after, t))
 
     def _action_terms(self, action_channel: int) -> torch.Tensor:
@@ -592,11 +598,8 @@ class FusionART(nn.Module):
         hit = self._action_term_cache
         if hit is None or hit[0] != k or hit[2] != key_before:
             return
-        t = hit[3]
-        g = torch.arange(t.shape[0], device=t.device) if nets is None else nets
-        t.index_put_((g[:, None], torch.arange(t.shape[1], device=t.device), idx[:, None]),
-                     self._terms_of_actions(upd, norms, k))
-        self._action_term_cache = (*hit[:2], key_after, t)
+        _put_column(hit[3], nets, idx, self._terms_of_actions(upd, norms, k))
+        self._action_term_cache = (*hit[:2], key_after, hit[3])
 
     def _resize(self, capacity: int) -> None:
         for k, w in enumerate(self.weights):
@@ -974,7 +977,7 @@ class FusionART(nn.Module):
         if num_actions is not None and num_actions != A:
             raise ValueError(f"num_actions={num_actions} differs from the action channel's {A} dims")
         term = self._action_terms(action_channel)
-        term = term[:, :, :rows] if nets is None else term.index_select(0, nets)[:, :, :rows]  # [G, A, N]
+        term = term[:, :, :rows] if nets is None else term[:, :, :rows].index_select(0, nets)  # [G, A, N]
         # rows beyond n_g are masked on the [G, (M,) N] base: -inf + a finite term stays -inf.
         base = _kept(base, self._valid_rows(rows, base.ndim, nets=nets))
         x = inputs[self.state_channel]
@@ -1350,22 +1353,22 @@ class FusionART(nn.Module):
             upd = (1 - beta) * old + beta * fuzzy
             upd = torch.where(overwrite[:, None], x, upd)
             upd = torch.where(found[:, None], upd, old)
-            norms = self._norms(k)
+            norms, row_norms = self._norms(k), upd.sum(-1)  # [S]: the written rows' norms, once
             if nets is None:
                 w.scatter_(1, idx[:, None, None].expand(-1, 1, w.shape[-1]), upd[:, None])
-                norms.scatter_(1, idx[:, None], upd.sum(-1, keepdim=True))
+                norms.scatter_(1, idx[:, None], row_norms[:, None])
             else:
                 w.index_put_((nets, idx), upd)
-                norms.index_put_((nets, idx), upd.sum(-1))
-            self._norm_cache[k] = (_weights_key(w), norms)
-            self._refresh_action_terms(k, idx, upd, upd.sum(-1), nets, _weights_key(w, version_before),
-                                       self._norm_cache[k][0])
+                norms.index_put_((nets, idx), row_norms)
+            key_before, key_after = _weights_key(w, version_before), _weights_key(w)
+            self._norm_cache[k] = (key_after, norms)
+            self._refresh_action_terms(k, idx, upd, row_norms, nets, key_before, key_after)
             hit = self._binary_cache.get(k)
-            if hit is not None and hit[0] == _weights_key(w, version_before):  # the rows written decide
-                self._binary_cache[k] = (self._norm_cache[k][0], hit[1] and _binary(upd))
+            if hit is not None and hit[0] == key_before:  # the rows written decide
+                self._binary_cache[k] = (key_after, hit[1] and _binary(upd))
             if k == self.state_channel:
                 self._patch_overlaps(idx, upd, version_before, nets)
-                self._refresh_part_dims(idx, upd, nets, _weights_key(w, version_before), self._norm_cache[k][0])
+                self._refresh_part_dims(idx, upd, nets, key_before, key_after)
         if nets is None:
             self.num_committed += new.long()
             self.overwrites += (overwrite & found).long()
