@@ -51,14 +51,15 @@ def test_binary_overlaps_read_and_learn_what_min_then_sum_gives():
         G = int(torch.randint(1, 5, (1,), generator=gen))
         fast, slow = make(cfg, G), make(cfg, G)
         slow.binary_matmul = False
-        inner = fast._fuzzy_overlap
+        inner = fast._multiplies
 
-        def counted(k, x, w, rows_first=False, inner=inner, net=fast):
+        def counted(k, x, inner=inner):
             nonlocal used
-            used += bool(net.binary_matmul and ((x == 0) | (x == 1)).all() and net._binary_weights(k))
-            return inner(k, x, w, rows_first)
+            out = inner(k, x)
+            used += out
+            return out
 
-        fast._fuzzy_overlap = counted
+        fast._multiplies = counted
         assert_same_on_stream(fast, slow, binary_query, gen, G, A, cfg, odd_every=9)
         if cfg["beta"] < 1.0 and int(fast.num_committed.max()) > 1:
             assert not fast._binary_weights(0)  # fractional templates: the product no longer applies
@@ -66,14 +67,45 @@ def test_binary_overlaps_read_and_learn_what_min_then_sum_gives():
 
 
 def test_the_product_equals_min_then_sum_on_large_binary_inputs():
-    """At 300 dims and 2,000 nodes, binary queries and templates: the same values, every one."""
+    """At 300 dims and 2,000 nodes, binary queries and templates: the same values, every one, over
+    all networks, a subset (read in place), most networks (every network's product), from a
+    start row, and on each query's own rows."""
     gen = torch.Generator().manual_seed(1)
-    net = FusionART((300, 3), 0.1, 1.0, (0.5, 0.5), 0.5, num_networks=3, initial_capacity=2000)
-    net.weights_0.copy_((torch.rand(3, 2000, 300, generator=gen) < 0.4).float())
-    x = (torch.rand(3, 5, 300, generator=gen) < 0.5).float()
-    assert torch.equal(net._fuzzy_overlap(0, x, net.weights_0), _overlap(x, net.weights_0))
+    G = 20
+    net = FusionART((300, 3), 0.1, 1.0, (0.5, 0.5), 0.5, num_networks=G, initial_capacity=2000)
+    net.weights_0.copy_((torch.rand(G, 2000, 300, generator=gen) < 0.4).float())
+    x = (torch.rand(G, 5, 300, generator=gen) < 0.5).float()
+    ref = _overlap(x, net.weights_0)
+    assert torch.equal(net._overlaps(0, x, 2000), ref)
+    assert torch.equal(net._overlaps(0, x, 1500, start=700), ref[:, :, 700:1500])
+    for nets in (torch.tensor([3, 17]), torch.arange(16), torch.arange(1, 20)):  # in place, then every network's
+        assert torch.equal(net._overlaps(0, x[nets], 1200, nets), ref[nets, :, :1200])
     rows = net.weights_0[:, None, :700].expand(-1, 5, -1, -1)
-    assert torch.equal(net._fuzzy_overlap(0, x, rows, rows_first=True), _overlap(x, net.weights_0[:, :700]))
+    assert torch.equal(net._row_overlaps(0, x, rows), ref[..., :700])
+
+
+def test_learn_keeps_the_dims_first_templates_current():
+    """Learns write their column into the cached dims-first templates (re-keyed, not rebuilt),
+    full and subset alike, and the cache then equals a fresh transposition."""
+    gen = torch.Generator().manual_seed(2)
+    G = 4
+    net = FusionART((D, A, 2), 0.1, 1.0, (0.4, 0.4, 0.2), (0.6, 0.9, 0.5), num_networks=G, initial_capacity=64)
+    for step in range(30):
+        x = binary_query(gen, G)
+        q = torch.rand(G, 1, generator=gen)
+        inputs = [x, torch.nn.functional.one_hot(torch.randint(0, A, (G,), generator=gen), A).float(),
+                  torch.cat((q, 1 - q), -1)]
+        net.q_values([x, None, None])  # builds the cache (binary state queries and templates)
+        cached = net._dims_first_cache[0][1]
+        if step % 3 == 2:
+            nets = torch.tensor([1, 3])
+            net.learn([t[nets] for t in inputs], networks=nets)
+        else:
+            net.learn(inputs)
+        key, t = net._dims_first_cache[0]
+        assert t is cached and key == _weights_key(net.weights_0)
+        assert torch.equal(t, net.weights_0.transpose(1, 2))
+    assert int(net.num_committed.min()) > 3
 
 
 def test_the_binary_answer_follows_the_weights():

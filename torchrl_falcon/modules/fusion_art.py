@@ -1,6 +1,7 @@
 """Multi-channel fuzzy ART (fusion ART, Section III of Xiao & Tan) for G networks at once."""
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Literal
 
@@ -41,6 +42,7 @@ _COMPILED: dict[str, object] = {}
 
 #: how many recent state queries :class:`FusionART` keeps overlaps for.
 OVERLAP_CACHE_SIZE = 3
+
 
 
 def _pick(t: torch.Tensor, nets: torch.Tensor | None, rows: int | None = None) -> torch.Tensor:
@@ -437,6 +439,7 @@ class FusionART(nn.Module):
                              persistent=False)
         self._norm_cache: dict[int, tuple] = {}
         self._binary_cache: dict[int, tuple] = {}  # channel -> (key of its weights, whether all are 0 or 1)
+        self._dims_first_cache: dict[int, tuple] = {}  # channel -> (key of its 0/1 weights, them [G, D, capacity])
         # state-channel overlaps |x ∧ w_j| of recent queries (see _state_overlap).
         self._overlap_cache: list[_OverlapEntry] = []
         self._part_w_cache = None  # (key of the state weights, their part dims)
@@ -444,6 +447,7 @@ class FusionART(nn.Module):
         self._action_term_cache = None  # (action channel, settings, key of its weights, [G, A, capacity] terms)
         self._part_cache: list[tuple] = []  # (w, version, rows, nets, x [S, D], matches [[S, rows], ...])
         self._winners_cache = None  # (settings and weight versions, nets, x, (J, rows)) of the last readout
+        self._scratch_buf: torch.Tensor | None = None  # see _scratch
         #: candidates ranked before a full sort under match tracking (see _tracked_search).
         self.search_prefix = 32
         #: recent state queries whose overlaps are kept (0 turns the cache off).
@@ -459,7 +463,7 @@ class FusionART(nn.Module):
         #: of the rows (above it, gathering them costs more than it saves).
         self.part_index_fraction = 0.5
         #: overlaps ``|x ∧ w|`` as one matrix product where the query and the channel's templates
-        #: are all 0 or 1 (:meth:`_fuzzy_overlap`: the same values; False: always ``min``-then-``sum``).
+        #: are all 0 or 1 (:meth:`_multiplies`: the same values; False: always ``min``-then-``sum``).
         self.binary_matmul = True
 
     # ------------------------------------------------------------------ storage
@@ -502,31 +506,61 @@ class FusionART(nn.Module):
             self._binary_cache[k] = hit
         return hit[1]
 
+    def _weights_t(self, k: int) -> torch.Tensor:
+        """Channel ``k``'s templates dims-first, ``[G, D, capacity]``, contiguous, cached like
+        :meth:`_norms` (kept for 0/1 templates only, which the product reads); :meth:`learn`
+        refreshes the column it writes."""
+        w = getattr(self, f"weights_{k}")
+        key = _weights_key(w)
+        hit = self._dims_first_cache.get(k)
+        if hit is None or hit[0] != key:
+            hit = (key, w.transpose(1, 2).contiguous())
+            self._dims_first_cache[k] = hit
+        return hit[1]
+
+    def _overlaps(self, k: int, x: torch.Tensor, rows: int, nets: torch.Tensor | None = None,
+                  start: int = 0) -> torch.Tensor:
+        """``|x ∧ w_j|`` ``[S, M, rows - start]`` of queries ``x`` ``[S, M, D]`` against nodes
+        ``start..rows-1`` of channel ``k`` of the networks ``nets`` ``[S]`` (None: all).
+
+        Where :meth:`_multiplies` holds, a matrix product against the cached dims-first
+        templates (:meth:`_weights_t`): each row of ``[D, N]`` is one contiguous read, 2-2.7x
+        faster on CPU than a product with the transposed ``[N, D]`` view at 2,000-9,000 nodes.
+        A subset's templates are multiplied in place, one network at a time: copying them out
+        first costs more than the product (6x at 24 of 80 networks, 9,000 nodes). Otherwise
+        ``min``-then-``sum``.
+        """
+        if not self._multiplies(k, x):
+            w = getattr(self, f"weights_{k}")[:, start:rows]
+            return self._overlap(x, w if nets is None else w.index_select(0, nets))
+        wt = self._weights_t(k)[:, :, start:rows]
+        if nets is None:
+            return torch.matmul(x, wt)
+        if 4 * nets.numel() > 3 * wt.shape[0]:  # most networks: every network's product, then theirs
+            every = x.new_zeros(wt.shape[0], *x.shape[1:]).index_copy_(0, nets, x)
+            return torch.matmul(every, wt).index_select(0, nets)
+        return torch.stack([torch.matmul(x[i], wt[g]) for i, g in enumerate(nets.tolist())]) if nets.numel() \
+            else x.new_zeros(0, x.shape[1], rows - start)
+
     def _multiplies(self, k: int, x: torch.Tensor) -> bool:
-        """Whether :meth:`_fuzzy_overlap` takes channel ``k``'s overlaps with queries ``x`` as a
-        matrix product (both 0/1, :attr:`binary_matmul` on)."""
+        """Whether channel ``k``'s overlaps with queries ``x`` are one matrix product: both are all
+        0 or 1, and :attr:`binary_matmul` is on.
+
+        Then ``min(x, w) = x · w`` and each sum counts ones: every product and partial sum is a
+        small integer, exact in any order, so the product gives exactly what the
+        ``min``-then-``sum`` gives, without the ``[G, M, N, D]`` minimum (10x at 4,000 nodes of
+        80 dims on CPU). This holds under fast learning (``β = 1``) on binary inputs, as in the
+        pursuit states: fuzzy AND of 0/1 values stays 0/1.
+        """
         return self.binary_matmul and _binary(x) and self._binary_weights(k)
 
-    def _fuzzy_overlap(self, k: int, x: torch.Tensor, w: torch.Tensor, rows_first: bool = False) -> torch.Tensor:
-        """``|x ∧ w_j|`` of queries ``x`` ``[G, M, D]`` against templates ``w`` ``[G, N, D]``
-        (rows of channel ``k``) -> ``[G, M, N]``; with ``rows_first``, ``w`` ``[G, M, K, D]``
-        holds each query's own rows -> ``[G, M, K]``.
-
-        Where the query and every template of the channel are 0 or 1, ``min(x, w) = x · w``
-        and each sum counts ones: every product and partial sum is a small integer, exact in
-        any order, so one matrix product (:attr:`binary_matmul`) gives exactly what the
-        ``min``-then-``sum`` gives, without the ``[G, M, N, D]`` minimum (10x at 4,000 nodes
-        of 80 dims on CPU). This holds under fast learning (``β = 1``) on binary inputs, as in
-        the pursuit states: fuzzy AND of 0/1 values stays 0/1.
-        """
+    def _row_overlaps(self, k: int, x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        """``|x_m ∧ w_mj|`` of queries ``x`` ``[G, M, D]`` against each query's own rows ``w``
+        ``[G, M, K, D]`` of channel ``k`` -> ``[G, M, K]``; one matrix product where
+        :meth:`_multiplies` holds (see :meth:`_overlaps`), else ``min``-then-``sum``."""
         if self._multiplies(k, x):
-            # queries on the left, templates transposed: 2-3x faster on CPU than templates @ queries
-            if rows_first:
-                return torch.matmul(x[..., None, :], w.transpose(-1, -2))[..., 0, :]
-            return torch.matmul(x, w.transpose(-1, -2))
-        if rows_first:
-            return torch.minimum(x[:, :, None, :], w).sum(-1)
-        return self._overlap(x, w)
+            return torch.matmul(x[..., None, :], w.transpose(-1, -2))[..., 0, :]
+        return torch.minimum(x[:, :, None, :], w).sum(-1)
 
     def _part_weights(self) -> torch.Tensor:
         """The state templates' part dims (those of :attr:`part_vigilance`, then of
@@ -689,7 +723,7 @@ class FusionART(nn.Module):
                 xv = x if x.ndim == 3 else x[:, None]
                 # [G, M, N]; the state channel's overlaps come from the cache, without a copy of its templates
                 overlap = self._state_overlap(xv, rows, nets) if k == self.state_channel else \
-                    self._fuzzy_overlap(k, xv, _pick(w, nets, rows))
+                    self._overlaps(k, xv, rows, nets)
                 if x.ndim == 2:
                     overlap = overlap[:, 0]
                 else:
@@ -741,21 +775,17 @@ class FusionART(nn.Module):
                 if n > best_n:
                     best, best_eq, best_n = e, eq, n
             if best is None:
-                ov = self._fuzzy_overlap(self.state_channel, xm[:, None], _pick(w, nets, rows))[:, 0]
+                ov = self._overlaps(self.state_channel, xm[:, None], rows, nets)[:, 0]
             else:
                 if best.ov.shape[1] < rows:  # new nodes since: extend every network's row
-                    extra = self._fuzzy_overlap(self.state_channel, best.x[:, None], w[:, best.ov.shape[1]:rows])[:, 0]
+                    extra = self._overlaps(self.state_channel, best.x[:, None], rows, start=best.ov.shape[1])[:, 0]
                     best.ov = torch.cat((best.ov, extra), 1)
                 ov = _pick(best.ov, nets)[:, :rows]
-                if best_n < xm.shape[0] and self._multiplies(self.state_channel, xm):
-                    # every network's product reads each template once: less than copying the missed ones
-                    fresh = self._fuzzy_overlap(self.state_channel, xm[:, None], _pick(w, nets, rows))[:, 0]
-                    ov = torch.where(best_eq[:, None], ov, fresh)
-                elif best_n < xm.shape[0]:
+                if best_n < xm.shape[0]:  # the missed networks only
                     miss = (~best_eq).nonzero()[:, 0]
                     ov = ov.clone()
                     at = miss if nets is None else nets[miss]
-                    ov[miss] = self._overlap(xm[miss, None], w[:, :rows].index_select(0, at))[:, 0]
+                    ov[miss] = self._overlaps(self.state_channel, xm[miss, None], rows, at)[:, 0]
             if best is None or best_n < xm.shape[0]:
                 if nets is None:
                     entry = _OverlapEntry(w, xm.clone(), ov, torch.ones(G, dtype=torch.bool, device=w.device))
@@ -963,6 +993,17 @@ class FusionART(nn.Module):
                 self.part_vigilance, self.readout_prefer, self.readout_part_fallback, self.readout_fallback_keep,
                 self.readout_action_vigilance, self.readout_vigilance, self.max_nodes, self.on_full)
 
+    def _scratch(self, shape: tuple, like: torch.Tensor) -> torch.Tensor:
+        """A reused buffer of ``shape`` for the readout's ``[G, (M,) A, N]`` choices: a fresh tensor
+        that large is mapped and faulted in anew by the allocator each step (a sum into it took
+        2.5x as long at 9,000 nodes on CPU). Its contents are overwritten by each readout."""
+        n = math.prod(shape)
+        buf = self._scratch_buf
+        if buf is None or buf.numel() < n or buf.dtype != like.dtype or buf.device != like.device:
+            buf = self._scratch_buf = torch.empty(max(n, 2 * (0 if buf is None else buf.numel())), dtype=like.dtype,
+                                                  device=like.device)
+        return buf[:n].view(shape)
+
     def _action_winners_fresh(self, inputs: list, action_channel: int, num_actions: int | None,
                               nets: torch.Tensor | None) -> tuple[torch.Tensor, int]:
         """``(J, rows)`` of :meth:`_action_winners`, computed."""
@@ -989,7 +1030,7 @@ class FusionART(nn.Module):
             base = _kept(base, self._pass(parts[:len(self.part_vigilance)], self.part_vigilance))
         # term: under readout_action_vigilance only nodes that could have learned the action answer for it
         term = term[:, None] if base.ndim == 3 else term  # broadcast over the queries M
-        Ta = base[..., None, :] + term  # [G, (M,) A, N]
+        Ta = torch.add(base[..., None, :], term, out=self._scratch(base.shape[:-1] + term.shape[-2:], base))
         J = Ta.argmax(-1)  # [G, (M,) A]
         if self.readout_prefer and parts is not None:  # a committed node that passes the preferred parts, if any
             prefer = self._pass(parts[len(self.part_vigilance):], self.readout_prefer)
@@ -1063,7 +1104,7 @@ class FusionART(nn.Module):
             else:
                 xv = x if x.ndim == 3 else x[:, None]
                 wk = state_rows if k == self.state_channel else gather_rows(w, nets, at)
-                overlap = self._fuzzy_overlap(k, xv, wk, rows_first=True)
+                overlap = self._row_overlaps(k, xv, wk)
             T = self._add_channel(T, matches if need_match else None, k, overlap, norm_w, xv)
         if T is None:
             T = torch.zeros(at.shape, dtype=self.weights_0.dtype, device=at.device)
@@ -1366,6 +1407,12 @@ class FusionART(nn.Module):
             hit = self._binary_cache.get(k)
             if hit is not None and hit[0] == key_before:  # the rows written decide
                 self._binary_cache[k] = (key_after, hit[1] and _binary(upd))
+            hit = self._dims_first_cache.get(k)
+            if hit is not None and hit[0] == key_before and self._binary_cache.get(k, (None, False))[1]:
+                _put_column(hit[1], nets, idx, upd)
+                self._dims_first_cache[k] = (key_after, hit[1])
+            elif hit is not None:  # out of date, or no longer read (fractional templates): freed
+                del self._dims_first_cache[k]
             if k == self.state_channel:
                 self._patch_overlaps(idx, upd, version_before, nets)
                 self._refresh_part_dims(idx, upd, nets, key_before, key_after)
