@@ -129,6 +129,13 @@ def test_overlap_cache_and_search_prefix_change_nothing(p):
         fast.q_values([x[0], None, None])  # kept for x[0]: it must not answer after the learn
         assert torch.equal(fast.learn(x, mask), slow.learn(x, mask))
         assert torch.equal(fast.action_winners([x[0], None, None]), slow.action_winners([x[0], None, None]))
+        # as a TD step reads s', learns s, then acts on s' where some trials began anew: overlaps
+        # kept across the learn (its row recomputed) for some networks, computed for the others
+        nxt = torch.where(torch.rand(p["G"], 1, generator=gen) < 0.7, x[0], 1 - x[0])
+        assert torch.equal(fast.q_values([nxt, None, None]), slow.q_values([nxt, None, None]))
+        assert torch.equal(fast.learn(x, mask), slow.learn(x, mask))
+        nxt = torch.where(torch.rand(p["G"], 1, generator=gen) < 0.7, nxt, x[0])
+        assert torch.equal(fast.q_values([nxt, None, None]), slow.q_values([nxt, None, None]))
         if t % 7 == 6:  # a write outside learn must invalidate the cache
             for net in (fast, slow):
                 net.weights_0[:, 0] = net.weights_0[:, 0] * 0.5
