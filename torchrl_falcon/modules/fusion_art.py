@@ -524,11 +524,11 @@ class FusionART(nn.Module):
         ``start..rows-1`` of channel ``k`` of the networks ``nets`` ``[S]`` (None: all).
 
         Where :meth:`_multiplies` holds, a matrix product against the cached dims-first
-        templates (:meth:`_weights_t`): each row of ``[D, N]`` is one contiguous read, 2-2.7x
+        templates (:meth:`_weights_t`): each row of ``[D, N]`` is one contiguous read, 1.4-1.9x
         faster on CPU than a product with the transposed ``[N, D]`` view at 2,000-9,000 nodes.
         A subset's templates are multiplied in place, one network at a time: copying them out
-        first costs more than the product (6x at 24 of 80 networks, 9,000 nodes). Otherwise
-        ``min``-then-``sum``.
+        first costs more than the product (5.4x at 24 of 80 networks, 9,000 nodes; see
+        ``benchmarks/bench_overlap_layout.py``). Otherwise ``min``-then-``sum``.
         """
         if not self._multiplies(k, x):
             w = getattr(self, f"weights_{k}")[:, start:rows]

@@ -1,0 +1,81 @@
+"""The binary state overlap ``|x ∧ w_j|`` as a matrix product, by template layout, side by side in one run.
+
+``FusionART`` takes 0/1 overlaps as one product of the queries with the templates
+(``binary_matmul``). This compares the layouts and ways that product can read the templates,
+for G = 80 networks (8 predators × 10 seeds) and one query each, as a step of the Figs. 12-14
+all-bearing run reads them (144 complement-coded dims, half of them ones):
+
+* ``x @ w^T`` (nodes-first view): the product against the ``[G, N, D]`` weights, transposed
+  as a view (what ``FusionART`` did before it cached its templates dims-first);
+* ``x @ wt`` (dims-first): against a ``[G, D, capacity]`` copy sliced to N nodes, as
+  ``FusionART._overlaps`` reads it now;
+* for a subset of S networks (the networks whose trial began anew, read alone):
+  ``index_select`` of their dims-first templates then one product, against one product per
+  network on the templates in place.
+
+Every way gives the same values (each is an exact count of ones); the table checks that, and
+times each as the best of 5 repeats.
+
+Run: ``python benchmarks/bench_overlap_layout.py [--out docs/results/bench_overlap_layout.md]``.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import torch
+
+from _machine import cpu_name, load_average  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+
+G, D = 80, 144
+
+
+def best_ms(fn, repeats: int = 5) -> tuple[float, torch.Tensor]:
+    out = fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - start)
+    return 1e3 * min(times), out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--out", default=None, help="also write the table as markdown here")
+    parser.add_argument("--nodes", type=int, nargs="*", default=[300, 2000, 9000])
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    gen = torch.Generator().manual_seed(0)
+    lines = [f"Machine: {cpu_name()}; {os.cpu_count()} cores; torch {torch.__version__}, 1 thread; {load_average()}",
+             "", "| nodes per network | x @ w^T view ms | x @ wt dims-first ms | speed-up | subset S | "
+             "index_select + product ms | per network in place ms | speed-up | same values |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for N in args.nodes:
+        cap = 1 << (N - 1).bit_length()  # capacity doubles as the network grows
+        w = torch.ones(G, cap, D)
+        w[:, :N] = (torch.rand(G, N, D, generator=gen) < 0.5).float()
+        wt = w.transpose(1, 2).contiguous()
+        x = (torch.rand(G, 1, D, generator=gen) < 0.5).float()
+        view_ms, ref = best_ms(lambda: torch.matmul(x, w[:, :N].transpose(-1, -2)))
+        first_ms, got = best_ms(lambda: torch.matmul(x, wt[:, :, :N]))
+        same = torch.equal(ref, got)
+        for S in (8, 24):
+            nets = torch.arange(0, G, G // S)[:S]
+            copy_ms, a = best_ms(lambda: torch.matmul(x[nets], wt[:, :, :N].index_select(0, nets)))
+            loop_ms, b = best_ms(lambda: torch.stack([torch.matmul(x[g], wt[g, :, :N]) for g in nets.tolist()]))
+            ok = same and torch.equal(a, ref[nets]) and torch.equal(b, ref[nets])
+            lines.append(f"| {N:,} | {view_ms:.2f} | {first_ms:.2f} | {view_ms / first_ms:.2f}x | {S} | {copy_ms:.2f} "
+                         f"| {loop_ms:.2f} | {copy_ms / loop_ms:.2f}x | {'yes' if ok else 'NO'} |")
+    table = "\n".join(lines)
+    print(table)
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write("# The binary state overlap by template layout\n\n"
+                    "`python benchmarks/bench_overlap_layout.py --out docs/results/bench_overlap_layout.md`\n\n"
+                    f"{table}\n")
+
+
+if __name__ == "__main__":
+    main()
