@@ -44,7 +44,6 @@ _COMPILED: dict[str, object] = {}
 OVERLAP_CACHE_SIZE = 3
 
 
-
 def _pick(t: torch.Tensor, nets: torch.Tensor | None, rows: int | None = None) -> torch.Tensor:
     """The rows of ``t`` ``[G, ...]`` of networks ``nets`` ``[S]`` (None: every network), and of
     those only the first ``rows`` nodes along dim 1 if given.
@@ -464,6 +463,7 @@ class FusionART(nn.Module):
         self.part_index_fraction = 0.5
         #: overlaps ``|x ∧ w|`` as one matrix product where the query and the channel's templates
         #: are all 0 or 1 (:meth:`_multiplies`: the same values; False: always ``min``-then-``sum``).
+        #: Such a channel's templates are also kept dims-first (:meth:`_weights_t`): twice their memory.
         self.binary_matmul = True
 
     # ------------------------------------------------------------------ storage
@@ -711,7 +711,7 @@ class FusionART(nn.Module):
         T, matches = None, []
         queries = next(x.shape[1] for x in inputs if x is not None) if any(
             x is not None and x.ndim == 3 for x in inputs) else None
-        for k, (x, w) in enumerate(zip(inputs, self.weights)):
+        for k, x in enumerate(inputs):
             if k == skip:
                 continue
             if x is None and self.gamma[k] == 0:
