@@ -1408,7 +1408,7 @@ class FusionART(nn.Module):
             if hit is not None and hit[0] == key_before:  # the rows written decide
                 self._binary_cache[k] = (key_after, hit[1] and _binary(upd))
             hit = self._dims_first_cache.get(k)
-            if hit is not None and hit[0] == key_before and self._binary_cache.get(k, (None, False))[1]:
+            if hit is not None and hit[0] == key_before and self._binary_cache.get(k) == (key_after, True):
                 _put_column(hit[1], nets, idx, upd)
                 self._dims_first_cache[k] = (key_after, hit[1])
             elif hit is not None:  # out of date, or no longer read (fractional templates): freed
