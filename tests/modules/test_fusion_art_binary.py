@@ -78,7 +78,7 @@ def test_the_product_equals_min_then_sum_on_large_binary_inputs():
     ref = _overlap(x, net.weights_0)
     assert torch.equal(net._overlaps(0, x, 2000), ref)
     assert torch.equal(net._overlaps(0, x, 1500, start=700), ref[:, :, 700:1500])
-    for nets in (torch.tensor([3, 17]), torch.arange(1, 10), torch.arange(1, 20)):  # in place twice, then every network's
+    for nets in (torch.tensor([3, 17]), torch.arange(1, 10), torch.arange(1, 20)):  # in place, then all
         assert torch.equal(net._overlaps(0, x[nets], 1200, nets), ref[nets, :, :1200])
     rows = net.weights_0[:, None, :700].expand(-1, 5, -1, -1)
     assert torch.equal(net._row_overlaps(0, x, rows), ref[..., :700])
