@@ -10,6 +10,7 @@ import sys
 import pytest
 import torch
 
+from torchrl_falcon.cli import main
 from torchrl_falcon.trainers import ENVS, LEARNERS, ExperimentConfig, Trainer, apply_overrides, load_config
 from torchrl_falcon.trainers.config import CONFIG_DIR, read_config
 
@@ -264,7 +265,7 @@ def test_named_configs_load_and_round_trip(tmp_path):
         load_config("no_such_config")
 
 
-def test_cli_train_plot_and_errors(tmp_path):
+def test_cli_train_plot_and_errors(tmp_path, capsys):
     run = [sys.executable, "-m", "torchrl_falcon.cli"]
     out = subprocess.run(run + ["train", "learner=random", "agents=2", "trials=4", "seeds=2", "window=2",
                                 "progress=false", f"out={tmp_path / 'r'}"], capture_output=True, text=True)
@@ -277,19 +278,26 @@ def test_cli_train_plot_and_errors(tmp_path):
     assert out.returncode == 0, out.stderr
     assert read_config(tmp_path / "r" / "config.json").trainer.trials == 6
     assert (tmp_path / "r" / "metrics.csv").read_text().splitlines()[-1].startswith("6,")
-    out = subprocess.run(run + ["train", f"resume={tmp_path / 'r'}", "agents=3"], capture_output=True, text=True)
-    assert out.returncode == 2 and "beside it give only trials=N" in out.stderr
-    out = subprocess.run(run + ["train", "trials=4", "window=2", "learner.part_vigilance=mine_sonar"],
-                         capture_output=True, text=True)
-    assert out.returncode == 2 and "'part:rho' items" in out.stderr
-    out = subprocess.run(run + ["train", "trials=4", "learner.part_vigilance=mine_sonar:0.9"], capture_output=True,
-                         text=True)
-    assert out.returncode == 2 and "trainer.trials=4 is below trainer.window=100" in out.stderr
-    out = subprocess.run(run + ["train", "trialz=3"], capture_output=True, text=True)
-    assert out.returncode == 2 and "unknown option 'trialz'" in out.stderr
-    out = subprocess.run(run + ["train", "--help"], capture_output=True, text=True)
-    assert "env.num_mines" in out.stdout and "learner.rho" in out.stdout and "trainer.checkpoint_every" in out.stdout
+    # the errors and --help in-process (same main(), same exit codes and messages; a fresh
+    # interpreter per call cost about 8 s each)
+    def cli(*argv):
+        code = main(list(argv))
+        captured = capsys.readouterr()
+        return code, captured.out, captured.err
 
+    code, _, err = cli("train", f"resume={tmp_path / 'r'}", "agents=3")
+    assert code == 2 and "beside it give only trials=N" in err
+    code, _, err = cli("train", "trials=4", "window=2", "learner.part_vigilance=mine_sonar")
+    assert code == 2 and "'part:rho' items" in err
+    code, _, err = cli("train", "trials=4", "learner.part_vigilance=mine_sonar:0.9")
+    assert code == 2 and "trainer.trials=4 is below trainer.window=100" in err
+    code, _, err = cli("train", "trialz=3")
+    assert code == 2 and "unknown option 'trialz'" in err
+    with pytest.raises(SystemExit) as exit_info:
+        cli("train", "--help")
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    assert "env.num_mines" in out and "learner.rho" in out and "trainer.checkpoint_every" in out
 
 def test_lookahead_aid_runs_for_the_learners_that_apply_it(tmp_path):
     for learner in sorted(LEARNERS):
