@@ -3,7 +3,8 @@
 ``FusionART`` takes 0/1 overlaps as one product of the queries with the templates
 (``binary_matmul``). This compares the layouts and ways that product can read the templates,
 for G = 80 networks (8 predators × 10 seeds) and one query each, as a step of the Figs. 12-14
-all-bearing run reads them (144 complement-coded dims, half of them ones):
+runs reads them (144 complement-coded dims for the all-bearing state, 33 for CAT, half of
+them ones):
 
 * ``x @ w^T`` (nodes-first view): the product against the ``[G, N, D]`` weights, transposed
   as a view (what ``FusionART`` did before it cached its templates dims-first);
@@ -11,7 +12,8 @@ all-bearing run reads them (144 complement-coded dims, half of them ones):
   ``FusionART._overlaps`` reads it now;
 * for a subset of S networks (the networks whose trial began anew, read alone):
   ``index_select`` of their dims-first templates then one product, against one product per
-  network on the templates in place.
+  network on the templates in place; the last column names the one ``FusionART._overlaps``
+  takes (it copies where ``D · N <= _COPY_SUBSET_BELOW``).
 
 Every way gives the same values (each is an exact count of ones); the table checks that, and
 times each as the best of 5 repeats.
@@ -28,7 +30,9 @@ import torch
 
 from _machine import cpu_name, load_average  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
-G, D = 80, 144
+from torchrl_falcon.modules.fusion_art import _COPY_SUBSET_BELOW
+
+G = 80
 
 
 def best_ms(fn, repeats: int = 5) -> tuple[float, torch.Tensor]:
@@ -44,15 +48,16 @@ def best_ms(fn, repeats: int = 5) -> tuple[float, torch.Tensor]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", default=None, help="also write the table as markdown here")
-    parser.add_argument("--nodes", type=int, nargs="*", default=[300, 2000, 9000])
+    parser.add_argument("--nodes", type=int, nargs="*", default=[100, 300, 600, 2000, 9000])
+    parser.add_argument("--dims", type=int, nargs="*", default=[33, 144])
     args = parser.parse_args()
     torch.set_num_threads(1)
     gen = torch.Generator().manual_seed(0)
     lines = [f"Machine: {cpu_name()}; {os.cpu_count()} cores; torch {torch.__version__}, 1 thread; {load_average()}",
-             "", "| nodes per network | x @ w^T view ms | x @ wt dims-first ms | speed-up | subset S | "
-             "index_select + product ms | per network in place ms | speed-up | same values |",
-             "|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
-    for N in args.nodes:
+             "", "| dims | nodes per network | x @ w^T view ms | x @ wt dims-first ms | speed-up | subset S | "
+             "index_select + product ms | per network in place ms | copy ÷ in place | same values | FusionART takes |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|"]
+    for D, N in [(D, N) for D in args.dims for N in args.nodes]:
         cap = 1 << (N - 1).bit_length()  # capacity doubles as the network grows
         w = torch.ones(G, cap, D)
         w[:, :N] = (torch.rand(G, N, D, generator=gen) < 0.5).float()
@@ -66,8 +71,9 @@ def main() -> None:
             copy_ms, a = best_ms(lambda: torch.matmul(x[nets], wt[:, :, :N].index_select(0, nets)))
             loop_ms, b = best_ms(lambda: torch.stack([torch.matmul(x[g], wt[g, :, :N]) for g in nets.tolist()]))
             ok = same and torch.equal(a, ref[nets]) and torch.equal(b, ref[nets])
-            lines.append(f"| {N:,} | {view_ms:.2f} | {first_ms:.2f} | {view_ms / first_ms:.2f}x | {S} | {copy_ms:.2f} "
-                         f"| {loop_ms:.2f} | {copy_ms / loop_ms:.2f}x | {'yes' if ok else 'NO'} |")
+            takes = "copy" if D * N <= _COPY_SUBSET_BELOW else "in place"
+            lines.append(f"| {D} | {N:,} | {view_ms:.2f} | {first_ms:.2f} | {view_ms / first_ms:.2f}x | {S} | {copy_ms:.2f} "
+                         f"| {loop_ms:.2f} | {copy_ms / loop_ms:.2f}x | {'yes' if ok else 'NO'} | {takes} |")
     table = "\n".join(lines)
     print(table)
     if args.out:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import torch
 
 from torchrl_falcon.modules import FusionART
-from torchrl_falcon.modules.fusion_art import _overlap, _weights_key
+from torchrl_falcon.modules.fusion_art import _COPY_SUBSET_BELOW, _overlap, _weights_key
 
 from ._streams import assert_same_on_stream
 
@@ -51,6 +51,8 @@ def test_binary_overlaps_read_and_learn_what_min_then_sum_gives():
         G = int(torch.randint(1, 5, (1,), generator=gen))
         fast, slow = make(cfg, G), make(cfg, G)
         slow.binary_matmul = False
+        if c % 2:  # the state-overlap cache kept on the product path too (else these small ones recompute)
+            fast.overlap_cache_above = 0
         inner = fast._multiplies
 
         def counted(k, x, inner=inner):
@@ -68,8 +70,8 @@ def test_binary_overlaps_read_and_learn_what_min_then_sum_gives():
 
 def test_the_product_equals_min_then_sum_on_large_binary_inputs():
     """At 300 dims and 2,000 nodes, binary queries and templates: the same values, every one, over
-    all networks, a subset (read in place), most networks (every network's product), from a
-    start row, and on each query's own rows."""
+    all networks, a subset (read in place, or copied out at 60 nodes), most networks (every
+    network's product), from a start row, and on each query's own rows."""
     gen = torch.Generator().manual_seed(1)
     G = 20
     net = FusionART((300, 3), 0.1, 1.0, (0.5, 0.5), 0.5, num_networks=G, initial_capacity=2000)
@@ -78,8 +80,10 @@ def test_the_product_equals_min_then_sum_on_large_binary_inputs():
     ref = _overlap(x, net.weights_0)
     assert torch.equal(net._overlaps(0, x, 2000), ref)
     assert torch.equal(net._overlaps(0, x, 1500, start=700), ref[:, :, 700:1500])
-    for nets in (torch.tensor([3, 17]), torch.arange(1, 10), torch.arange(1, 20)):  # in place, then all
-        assert torch.equal(net._overlaps(0, x[nets], 1200, nets), ref[nets, :, :1200])
+    assert 300 * 60 <= _COPY_SUBSET_BELOW < 300 * 1200  # 60 nodes: the subset's templates copied out
+    for rows in (1200, 60):
+        for nets in (torch.tensor([3, 17]), torch.arange(1, 10), torch.arange(1, 20)):  # in place, then all
+            assert torch.equal(net._overlaps(0, x[nets], rows, nets), ref[nets, :, :rows])
     rows = net.weights_0[:, None, :700].expand(-1, 5, -1, -1)
     assert torch.equal(net._row_overlaps(0, x, rows), ref[..., :700])
 
@@ -120,3 +124,25 @@ def test_the_binary_answer_follows_the_weights():
     assert net._binary_cache[0] == (_weights_key(net.weights_0), False) and not net._binary_weights(0)
     net.weights_0.copy_(net.weights_0.round())  # a write from outside: checked again
     assert net._binary_weights(0)
+
+
+def test_small_binary_networks_recompute_their_state_overlaps():
+    """Up to ``overlap_cache_above`` template values a binary state overlap is computed afresh and
+    no entry is kept; above it (here the limit 0) the cache keeps its entries. Reads and learns
+    agree bit for bit, and a fractional query (no product) is cached at any size."""
+    gen = torch.Generator().manual_seed(3)
+    G = 3
+    fresh, cached = (FusionART((D, A, 2), 0.1, 1.0, (0.4, 0.4, 0.2), (0.6, 0.9, 0.5), num_networks=G)
+                     for _ in range(2))
+    cached.overlap_cache_above = 0
+    for step in range(20):
+        x = binary_query(gen, G)
+        q = torch.rand(G, 1, generator=gen)
+        inputs = [x, torch.nn.functional.one_hot(torch.randint(0, A, (G,), generator=gen), A).float(),
+                  torch.cat((q, 1 - q), -1)]
+        assert torch.equal(fresh.q_values([x, None, None]), cached.q_values([x, None, None]))
+        assert fresh._overlap_cache == [] and len(cached._overlap_cache) >= 1
+        assert torch.equal(fresh.learn(inputs), cached.learn(inputs))
+    assert torch.equal(fresh.weights_0, cached.weights_0) and int(fresh.num_committed.min()) > 1
+    fresh.q_values([binary_query(gen, G, fraction=0.3), None, None])
+    assert len(fresh._overlap_cache) == 1

@@ -17,6 +17,18 @@ Inputs = Sequence["torch.Tensor | None"]
 LEARNING_RULES = ("fuzzy_and", "replace")
 
 
+#: a network's template values (``D · N``) up to which a subset's binary overlaps copy the
+#: subset's templates out for one batched product instead of one product per network. On this
+#: CPU, one thread, 8-24 of 80 networks: 2.2-2.8x faster at 26-144 dims and 10,000-17,000
+#: values, level at about 21,000-29,000, slower above (``benchmarks/bench_overlap_layout.py``).
+_COPY_SUBSET_BELOW = 20_000
+#: template values of all networks (``G · D · rows``) up to which :meth:`FusionART._state_overlap`
+#: computes binary overlaps afresh instead of keeping them: the product is then cheaper than
+#: the cache's upkeep (on this CPU, one thread, the product of 80 networks of 33 dims took
+#: 0.55 ms at 300 nodes and 1.2 ms at 600, the cache's lookup and patch about 1.7 ms a step).
+OVERLAP_CACHE_ABOVE = 1 << 20
+
+
 def _overlap(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     """``|x ∧ w_j|`` for queries ``x`` ``[G, M, D]`` and templates ``w`` ``[G, N, D]`` -> ``[G, M, N]``."""
     return torch.minimum(x[:, :, None, :], w[:, None]).sum(-1)
@@ -451,6 +463,9 @@ class FusionART(nn.Module):
         self.search_prefix = 32
         #: recent state queries whose overlaps are kept (0 turns the cache off).
         self.overlap_cache_size = OVERLAP_CACHE_SIZE
+        #: template values (``G · D · rows``) up to which binary state overlaps are computed
+        #: afresh instead of cached (0: always cached; see :meth:`_state_overlap`).
+        self.overlap_cache_above = OVERLAP_CACHE_ABOVE
         #: part matches by one gather where each part of the query is one-hot or empty
         #: (:meth:`_part_matches_gather`: the same values; False: always ``min``-then-``sum``).
         self.onehot_part_gather = True
@@ -528,7 +543,9 @@ class FusionART(nn.Module):
         faster on CPU than a product with the transposed ``[N, D]`` view at 2,000-9,000 nodes.
         A subset's templates are multiplied in place, one network at a time: copying them out
         first costs more than the product (5.4x at 24 of 80 networks, 9,000 nodes; see
-        ``benchmarks/bench_overlap_layout.py``). Otherwise ``min``-then-``sum``.
+        ``benchmarks/bench_overlap_layout.py``), except for small networks (``D · N`` up to
+        ``_COPY_SUBSET_BELOW``), where a product's call costs more than the copy. Otherwise
+        ``min``-then-``sum``.
         """
         if not self._multiplies(k, x):
             w = getattr(self, f"weights_{k}")[:, start:rows]
@@ -536,6 +553,8 @@ class FusionART(nn.Module):
         wt = self._weights_t(k)[:, :, start:rows]
         if nets is None:
             return torch.matmul(x, wt)
+        if wt.shape[1] * wt.shape[2] <= _COPY_SUBSET_BELOW:  # small templates: copied out, one product
+            return torch.matmul(x, wt.index_select(0, nets))
         if 4 * nets.numel() > 3 * wt.shape[0]:  # most networks: every network's product, then theirs
             every = x.new_zeros(wt.shape[0], *x.shape[1:]).index_copy_(0, nets, x)
             return torch.matmul(every, wt).index_select(0, nets)
@@ -761,9 +780,16 @@ class FusionART(nn.Module):
         (their in-place version changes) drops the entries. The values are those of a fresh
         computation: each is the same ``min``-then-``sum`` over one template. With ``nets``
         ``[S]`` the query ``x`` ``[S, M, D]`` is that of those networks only.
+
+        Binary overlaps of small networks (``G · D · rows`` up to :attr:`overlap_cache_above`) are
+        computed afresh and nothing is kept: there the product costs less than finding,
+        extending and patching the kept rows.
         """
         w = getattr(self, f"weights_{self.state_channel}")
         G = self.num_networks
+        if G * w.shape[-1] * rows <= self.overlap_cache_above and self._multiplies(self.state_channel, x):
+            self._overlap_cache = []  # small networks: one product costs less than the cache's upkeep
+            return self._overlaps(self.state_channel, x, rows, nets)
         entries = [e for e in self._overlap_cache if e.w is w and e.version == w._version]
         out = []
         for m in range(x.shape[1]):

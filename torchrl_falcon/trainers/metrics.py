@@ -61,8 +61,9 @@ class TrialRecorder:
             theirs) keeps those records too, so a resumed run extended to more trials
             (``Trainer(..., trials=N)``) reports the same windows as a straight run.
         window: trials per window.
-        summarize: ``final_td -> {name: [n] tensor}`` for the fields that just ended
-            a trial (e.g. :func:`minefield_trial_summary`).
+        summarize: ``final_td -> {name: [n] tensor}``, what each field's trial produced,
+            field by field (e.g. :func:`minefield_trial_summary`); it is given every field
+            and the rows of those that just ended a trial are kept.
         group: the env's agent group.
 
     Examples:
@@ -89,17 +90,19 @@ class TrialRecorder:
     def record(self, next_td: TensorDictBase, nodes: torch.Tensor | None = None,
                epsilon: torch.Tensor | None = None) -> torch.Tensor:
         """Record the trials that ended in ``next_td`` (``[B]`` or ``[B, T]``); return the ended mask ``[B]``."""
-        if next_td.ndim == 1:
-            next_td = next_td.unsqueeze(-1)
+        flat = next_td.ndim == 1
         done = next_td.get("done")[..., 0].cpu()  # [B, T]
+        done = done[:, None] if flat else done
         any_ended = done.any(-1)
         for t in range(done.shape[1]):
             ended = done[:, t]
             if not ended.any():
                 continue
             idx = ended.nonzero().squeeze(-1)
-            values = {k: v.detach().float().cpu() for k, v in self.summarize(next_td[:, t][idx.to(next_td.device)],
-                                                                              self.group).items()}
+            # summarized over every field, then the ended ones kept: indexing the tensordict's
+            # leaves first cost more than the summary (a step's ~1.2 ms in a pursuit run)
+            final = next_td if flat else next_td[:, t]
+            values = {k: v.detach().float().cpu()[idx] for k, v in self.summarize(final, self.group).items()}
             if nodes is not None:
                 values["nodes"] = nodes.detach().float().reshape(self.num_runs, -1).mean(-1).cpu()[idx]
             if epsilon is not None:
