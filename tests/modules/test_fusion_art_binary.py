@@ -71,7 +71,8 @@ def test_binary_overlaps_read_and_learn_what_min_then_sum_gives():
 def test_the_product_equals_min_then_sum_on_large_binary_inputs():
     """At 300 dims and 2,000 nodes, binary queries and templates: the same values, every one, over
     all networks, a subset (read in place, or copied out at 60 nodes), most networks (every
-    network's product), from a start row, and on each query's own rows."""
+    network's product), from a start row, on each query's own rows, and for sparse queries as
+    sums of template rows."""
     gen = torch.Generator().manual_seed(1)
     G = 20
     net = FusionART((300, 3), 0.1, 1.0, (0.5, 0.5), 0.5, num_networks=G, initial_capacity=2000)
@@ -86,6 +87,19 @@ def test_the_product_equals_min_then_sum_on_large_binary_inputs():
             assert torch.equal(net._overlaps(0, x[nets], rows, nets), ref[nets, :, :rows])
     rows = net.weights_0[:, None, :700].expand(-1, 5, -1, -1)
     assert torch.equal(net._row_overlaps(0, x, rows), ref[..., :700])
+    # sparse queries (30 ones in 300, some none): sums of template rows, all networks and subsets
+    sparse = torch.zeros(G, 5, 300)
+    sparse.scatter_(2, torch.randint(0, 300, (G, 5, 30), generator=gen), 1.0)
+    sparse[4, 2] = 0.0
+    ref = _overlap(sparse, net.weights_0)
+    for nets, n in ((None, 2000), (None, 1200), (torch.tensor([3, 17]), 1900), (torch.arange(1, 20), 2000)):
+        query = sparse if nets is None else sparse[nets]
+        want = ref[:, :, :n] if nets is None else ref[nets, :, :n]
+        assert net._bag_overlaps(net._weights_t(0, n), query, n, nets) is not None
+        assert torch.equal(net._overlaps(0, query, n, nets), want)
+    net.bag_overlaps = False
+    assert torch.equal(net._overlaps(0, sparse, 2000), ref)
+    assert net._bag_overlaps(net._weights_t(0, 2000), sparse, 2000, None) is None
 
 
 def test_learn_keeps_the_dims_first_templates_current():
@@ -110,6 +124,12 @@ def test_learn_keeps_the_dims_first_templates_current():
         assert t is cached and key == _weights_key(net.weights_0)
         assert torch.equal(t, net.weights_0.transpose(1, 2))
     assert int(net.num_committed.min()) > 3
+    # at a large capacity the copy holds the nodes read and 1,024-2,047 more, kept while wide enough
+    wide = FusionART((D, A), 0.1, 1.0, (0.5, 0.5), 0.5, num_networks=2, initial_capacity=8192)
+    wide.weights_0.copy_((torch.rand(2, 8192, D, generator=gen) < 0.5).float())
+    for rows, width in ((1, 2048), (2048, 2048), (2049, 4096), (4097, 6144), (7000, 8192)):
+        t = wide._weights_t(0, rows)
+        assert t.shape == (2, D, width) and torch.equal(t, wide.weights_0[:, :width].transpose(1, 2)), rows
 
 
 def test_the_binary_answer_follows_the_weights():

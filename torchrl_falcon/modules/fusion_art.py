@@ -27,6 +27,11 @@ _COPY_SUBSET_BELOW = 20_000
 #: the cache's upkeep (on this CPU, one thread, the product of 80 networks of 33 dims took
 #: 0.55 ms at 300 nodes and 1.2 ms at 600, the cache's lookup and patch about 1.7 ms a step).
 OVERLAP_CACHE_ABOVE = 1 << 20
+#: product size (``S · M · D · rows``) from which sparse 0/1 queries read their overlaps as sums
+#: of template rows (:meth:`FusionART._bag_overlaps`); below it the call costs more than it saves
+#: (on this CPU: 2.1x slower than the product at 80 networks of 33 dims and 216 nodes, 1.4x
+#: faster at 2,000).
+_BAG_ABOVE = 1 << 21
 
 
 def _overlap(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -466,6 +471,9 @@ class FusionART(nn.Module):
         #: template values (``G · D · rows``) up to which binary state overlaps are computed
         #: afresh instead of cached (0: always cached; see :meth:`_state_overlap`).
         self.overlap_cache_above = OVERLAP_CACHE_ABOVE
+        #: sparse 0/1 queries' overlaps as sums of template rows where cheaper than the product
+        #: (:meth:`_bag_overlaps`: the same values; False: always the product).
+        self.bag_overlaps = True
         #: part matches by one gather where each part of the query is one-hot or empty
         #: (:meth:`_part_matches_gather`: the same values; False: always ``min``-then-``sum``).
         self.onehot_part_gather = True
@@ -521,15 +529,19 @@ class FusionART(nn.Module):
             self._binary_cache[k] = hit
         return hit[1]
 
-    def _weights_t(self, k: int) -> torch.Tensor:
-        """Channel ``k``'s templates dims-first, ``[G, D, capacity]``, contiguous, cached like
-        :meth:`_norms` (kept for 0/1 templates only, which the product reads); :meth:`learn`
-        refreshes the column it writes."""
+    def _weights_t(self, k: int, rows: int) -> torch.Tensor:
+        """Channel ``k``'s first nodes dims-first, ``[G, D, width]`` with ``rows <= width <=
+        capacity``, contiguous, cached like :meth:`_norms` (kept for 0/1 templates only, which the
+        product reads); :meth:`learn` refreshes the column it writes, and drops the copy when it
+        writes past its width. The width runs to the next multiple of 1,024 nodes past ``rows``
+        and 1,024 more: the row sums of :meth:`_bag_overlaps` read every column, and the
+        capacity, which doubles, can be twice the nodes."""
         w = getattr(self, f"weights_{k}")
         key = _weights_key(w)
         hit = self._dims_first_cache.get(k)
-        if hit is None or hit[0] != key:
-            hit = (key, w.transpose(1, 2).contiguous())
+        if hit is None or hit[0] != key or hit[1].shape[-1] < rows:
+            width = min(w.shape[1], (rows // 1024 + 2) * 1024)
+            hit = (key, w[:, :width].transpose(1, 2).contiguous())
             self._dims_first_cache[k] = hit
         return hit[1]
 
@@ -550,7 +562,11 @@ class FusionART(nn.Module):
         if not self._multiplies(k, x):
             w = getattr(self, f"weights_{k}")[:, start:rows]
             return self._overlap(x, w if nets is None else w.index_select(0, nets))
-        wt = self._weights_t(k)[:, :, start:rows]
+        if start == 0:
+            bags = self._bag_overlaps(self._weights_t(k, rows), x, rows, nets)
+            if bags is not None:
+                return bags
+        wt = self._weights_t(k, rows)[:, :, start:rows]
         if nets is None:
             return torch.matmul(x, wt)
         if wt.shape[1] * wt.shape[2] <= _COPY_SUBSET_BELOW:  # small templates: copied out, one product
@@ -560,6 +576,30 @@ class FusionART(nn.Module):
             return torch.matmul(every, wt).index_select(0, nets)
         return torch.stack([torch.matmul(x[i], wt[g]) for i, g in enumerate(nets.tolist())]) if nets.numel() \
             else x.new_zeros(0, x.shape[1], rows - start)
+
+    def _bag_overlaps(self, wt: torch.Tensor, x: torch.Tensor, rows: int,
+                      nets: torch.Tensor | None) -> torch.Tensor | None:
+        """The product of :meth:`_overlaps` as sums of template rows: for 0/1 queries ``x``
+        ``[S, M, D]``, ``x · w_j`` is the sum of the dims-first rows ``wt[g, d]`` at the query's
+        ones, one ``embedding_bag`` over ``wt`` viewed ``[G · D, capacity]``. It reads only those
+        rows (a pursuit state has 10 or 16 ones in 26-80 dims), though each whole, to the
+        capacity. Used where that is at most half the product's reads (``2 · ones · capacity <=
+        S · M · D · rows``) and the product is large (``S · M · D · rows >= _BAG_ABOVE``);
+        else None. The sums count ones, so they equal the product exactly."""
+        S, M, D = x.shape
+        dense = S * M * D * rows
+        if not self.bag_overlaps or dense < _BAG_ABOVE:
+            return None
+        ones = x.reshape(S * M, D).nonzero()  # [nnz, 2]: bag, dim; sorted by bag
+        if 2 * ones.shape[0] * wt.shape[-1] > dense:
+            return None
+        g = torch.arange(S, device=x.device) if nets is None else nets
+        bag = ones[:, 0]
+        offsets = torch.zeros(S * M, dtype=torch.long, device=x.device)
+        offsets[1:] = torch.bincount(bag, minlength=S * M).cumsum(0)[:-1]
+        sums = torch.nn.functional.embedding_bag(g[bag // M] * D + ones[:, 1], wt.view(-1, wt.shape[-1]), offsets,
+                                                 mode="sum")
+        return sums[:, :rows].view(S, M, rows)
 
     def _multiplies(self, k: int, x: torch.Tensor) -> bool:
         """Whether channel ``k``'s overlaps with queries ``x`` are one matrix product: both are all
@@ -1434,10 +1474,11 @@ class FusionART(nn.Module):
             if hit is not None and hit[0] == key_before:  # the rows written decide
                 self._binary_cache[k] = (key_after, hit[1] and _binary(upd))
             hit = self._dims_first_cache.get(k)
-            if hit is not None and hit[0] == key_before and self._binary_cache.get(k) == (key_after, True):
+            if (hit is not None and hit[0] == key_before and self._binary_cache.get(k) == (key_after, True)
+                    and (idx.numel() == 0 or int(idx.max()) < hit[1].shape[-1])):
                 _put_column(hit[1], nets, idx, upd)
                 self._dims_first_cache[k] = (key_after, hit[1])
-            elif hit is not None:  # out of date, or no longer read (fractional templates): freed
+            elif hit is not None:  # out of date, too narrow, or no longer read (fractional templates): freed
                 del self._dims_first_cache[k]
             if k == self.state_channel:
                 self._patch_overlaps(idx, upd, version_before, nets)
