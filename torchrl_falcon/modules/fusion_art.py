@@ -34,6 +34,17 @@ OVERLAP_CACHE_ABOVE = 1 << 20
 _BAG_ABOVE = 1 << 21
 
 
+def _first_max(t: torch.Tensor) -> torch.Tensor:
+    """The index of the first largest value along the last dim, as ``t.argmax(-1)`` gives it
+    (both are documented to return the first of tied maxima), by ``max``: 1.4x faster than
+    ``argmax`` on CPU over ``[80, 9, 2,000-9,000]`` readout choices.
+
+    >>> _first_max(torch.tensor([[1.0, 3.0, 3.0], [float("-inf")] * 3])).tolist()
+    [1, 0]
+    """
+    return t.max(-1).indices
+
+
 def _overlap(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     """``|x ∧ w_j|`` for queries ``x`` ``[G, M, D]`` and templates ``w`` ``[G, N, D]`` -> ``[G, M, N]``."""
     return torch.minimum(x[:, :, None, :], w[:, None]).sum(-1)
@@ -1097,18 +1108,19 @@ class FusionART(nn.Module):
         # term: under readout_action_vigilance only nodes that could have learned the action answer for it
         term = term[:, None] if base.ndim == 3 else term  # broadcast over the queries M
         Ta = torch.add(base[..., None, :], term, out=self._scratch(base.shape[:-1] + term.shape[-2:], base))
-        J = Ta.argmax(-1)  # [G, (M,) A]
+        J = _first_max(Ta)  # [G, (M,) A]
         if self.readout_prefer and parts is not None:  # a committed node that passes the preferred parts, if any
             prefer = self._pass(parts[len(self.part_vigilance):], self.readout_prefer)
             prefer = prefer & self._valid_rows(rows, prefer.ndim, include_uncommitted=False, nets=nets)
             Tp = _kept(Ta, prefer[..., None, :])
-            J = torch.where(Tp.amax(-1) > float("-inf"), Tp.argmax(-1), J)
+            best = Tp.max(-1)
+            J = torch.where(best.values > float("-inf"), best.indices, J)
         if self.readout_part_fallback and parts is not None:  # no node passes the parts: the ordinary winner
             n = _pick(self.num_committed, nets).view(-1, *([1] * (J.ndim - 1)))
             Tl = loose[..., None, :] + term  # [G, (M,) A, N]
             if self.readout_fallback_keep:  # only nodes that pass the action's kept parts answer for it
                 Tl = _kept(Tl, self._keep_pass(parts[:len(self.part_vigilance)], Tl.shape[-2]))
-            J_loose = Tl.argmax(-1)
+            J_loose = _first_max(Tl)
             J = torch.where((J == n) & (J_loose != n), J_loose, J)
         if self.readout_vigilance and x is not None:  # a winner the state could not resonate with: uncommitted
             xv = x if x.ndim == 3 else x[:, None]
@@ -1406,7 +1418,7 @@ class FusionART(nn.Module):
         # every test is local to a node: the first resonant candidate in T order is the
         # resonant node of highest T, so no sort is needed.
         accept, stop = self._resonance_tests(T, torch.arange(rows, device=T.device).expand(T.shape[0], rows), m, n)
-        first = _kept(T, stop).argmax(1)[:, None]
+        first = _first_max(_kept(T, stop))[:, None]
         return stop.gather(1, first)[:, 0], first[:, 0], ~accept.gather(1, first)[:, 0]  # overwrite: its stop only
 
     @torch.no_grad()
