@@ -51,8 +51,6 @@ def test_binary_overlaps_read_and_learn_what_min_then_sum_gives():
         G = int(torch.randint(1, 5, (1,), generator=gen))
         fast, slow = make(cfg, G), make(cfg, G)
         slow.binary_matmul = False
-        if c % 2:  # the state-overlap cache kept on the product path too (else these small ones recompute)
-            fast.overlap_cache_above = 0
         inner = fast._multiplies
 
         def counted(k, x, inner=inner):
@@ -145,24 +143,3 @@ def test_the_binary_answer_follows_the_weights():
     net.weights_0.copy_(net.weights_0.round())  # a write from outside: checked again
     assert net._binary_weights(0)
 
-
-def test_small_binary_networks_recompute_their_state_overlaps():
-    """Up to ``overlap_cache_above`` template values a binary state overlap is computed afresh and
-    no entry is kept; above it (here the limit 0) the cache keeps its entries. Reads and learns
-    agree bit for bit, and a fractional query (no product) is cached at any size."""
-    gen = torch.Generator().manual_seed(3)
-    G = 3
-    fresh, cached = (FusionART((D, A, 2), 0.1, 1.0, (0.4, 0.4, 0.2), (0.6, 0.9, 0.5), num_networks=G)
-                     for _ in range(2))
-    cached.overlap_cache_above = 0
-    for step in range(20):
-        x = binary_query(gen, G)
-        q = torch.rand(G, 1, generator=gen)
-        inputs = [x, torch.nn.functional.one_hot(torch.randint(0, A, (G,), generator=gen), A).float(),
-                  torch.cat((q, 1 - q), -1)]
-        assert torch.equal(fresh.q_values([x, None, None]), cached.q_values([x, None, None]))
-        assert fresh._overlap_cache == [] and len(cached._overlap_cache) >= 1
-        assert torch.equal(fresh.learn(inputs), cached.learn(inputs))
-    assert torch.equal(fresh.weights_0, cached.weights_0) and int(fresh.num_committed.min()) > 1
-    fresh.q_values([binary_query(gen, G, fraction=0.3), None, None])
-    assert len(fresh._overlap_cache) == 1

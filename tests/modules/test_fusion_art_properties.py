@@ -110,7 +110,6 @@ def test_overlap_cache_and_search_prefix_change_nothing(p):
     them (no cache, full sort, ``min``-then-``sum`` parts) computes bit-identical values."""
     fast, slow = make(p), make(p)
     fast.search_prefix = 2  # most searches fall back to the full sort: both paths run
-    fast.overlap_cache_above = 0  # the state-overlap cache even for these small networks
     slow.overlap_cache_size, slow.search_prefix, slow.onehot_part_gather = 0, 10**9, False
     gen = torch.Generator().manual_seed(p["seed"] + 1)
     previous = None

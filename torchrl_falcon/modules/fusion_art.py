@@ -22,11 +22,6 @@ LEARNING_RULES = ("fuzzy_and", "replace")
 #: CPU, one thread, 8-24 of 80 networks: 2.2-2.8x faster at 26-144 dims and 10,000-17,000
 #: values, level at about 21,000-29,000, slower above (``benchmarks/bench_overlap_layout.py``).
 _COPY_SUBSET_BELOW = 20_000
-#: template values of all networks (``G · D · rows``) up to which :meth:`FusionART._state_overlap`
-#: computes binary overlaps afresh instead of keeping them: the product is then cheaper than
-#: the cache's upkeep (on this CPU, one thread, the product of 80 networks of 33 dims took
-#: 0.55 ms at 300 nodes and 1.2 ms at 600, the cache's lookup and patch about 1.7 ms a step).
-OVERLAP_CACHE_ABOVE = 1 << 20
 #: product size (``S · M · D · rows``) from which sparse 0/1 queries read their overlaps as sums
 #: of template rows (:meth:`FusionART._bag_overlaps`); below it the call costs more than it saves
 #: (on this CPU: 2.1x slower than the product at 80 networks of 33 dims and 216 nodes, 1.4x
@@ -479,9 +474,6 @@ class FusionART(nn.Module):
         self.search_prefix = 32
         #: recent state queries whose overlaps are kept (0 turns the cache off).
         self.overlap_cache_size = OVERLAP_CACHE_SIZE
-        #: template values (``G · D · rows``) up to which binary state overlaps are computed
-        #: afresh instead of cached (0: always cached; see :meth:`_state_overlap`).
-        self.overlap_cache_above = OVERLAP_CACHE_ABOVE
         #: sparse 0/1 queries' overlaps as sums of template rows where cheaper than the product
         #: (:meth:`_bag_overlaps`: the same values; False: always the product).
         self.bag_overlaps = True
@@ -831,16 +823,9 @@ class FusionART(nn.Module):
         (their in-place version changes) drops the entries. The values are those of a fresh
         computation: each is the same ``min``-then-``sum`` over one template. With ``nets``
         ``[S]`` the query ``x`` ``[S, M, D]`` is that of those networks only.
-
-        Binary overlaps of small networks (``G · D · rows`` up to :attr:`overlap_cache_above`) are
-        computed afresh and nothing is kept: there the product costs less than finding,
-        extending and patching the kept rows.
         """
         w = getattr(self, f"weights_{self.state_channel}")
         G = self.num_networks
-        if G * w.shape[-1] * rows <= self.overlap_cache_above and self._multiplies(self.state_channel, x):
-            self._overlap_cache = []  # small networks: one product costs less than the cache's upkeep
-            return self._overlaps(self.state_channel, x, rows, nets)
         entries = [e for e in self._overlap_cache if e.w is w and e.version == w._version]
         out = []
         for m in range(x.shape[1]):
