@@ -19,20 +19,23 @@ LEARNING_RULES = ("fuzzy_and", "replace")
 
 #: a network's template values (``D · N``) up to which a subset's binary overlaps copy the
 #: subset's templates out for one batched product instead of one product per network. On this
-#: CPU, one thread, 8-24 of 80 networks: 2.2-2.8x faster at 26-144 dims and 10,000-17,000
-#: values, level at about 21,000-29,000, slower above (``benchmarks/bench_overlap_layout.py``).
+#: CPU, one thread, 8 or 24 of 80 networks: 1.9-4.8x faster at 3,300-9,900 values, 1.6x to
+#: level at 19,800, 1.4x faster to 1.2x slower at 24,000, slower above
+#: (``benchmarks/bench_overlap_layout.py``, first table).
 _COPY_SUBSET_BELOW = 20_000
 #: product size (``S · M · D · rows``) from which sparse 0/1 queries read their overlaps as sums
-#: of template rows (:meth:`FusionART._bag_overlaps`); below it the call costs more than it saves
-#: (on this CPU: 2.1x slower than the product at 80 networks of 33 dims and 216 nodes, 1.4x
-#: faster at 2,000).
+#: of template rows (:meth:`FusionART._bag_overlaps`); below it the call's fixed cost (finding the
+#: ones, the offsets) outweighs the reads it saves. Above it on this CPU: 1.5x faster than the
+#: product at 80 networks of 33 dims and 2,000 nodes, 1.7x at 80 dims and 600
+#: (``benchmarks/bench_overlap_layout.py``, second table).
 _BAG_ABOVE = 1 << 21
 
 
 def _first_max(t: torch.Tensor) -> torch.Tensor:
     """The index of the first largest value along the last dim, as ``t.argmax(-1)`` gives it
-    (both are documented to return the first of tied maxima), by ``max``: 1.4x faster than
-    ``argmax`` on CPU over ``[80, 9, 2,000-9,000]`` readout choices.
+    (both are documented to return the first of tied maxima), by ``max``: 1.3-1.5x faster than
+    ``argmax`` on CPU over ``[80, 9, 220-9,000]`` readout choices, and over learn's ``[80, N]``
+    from 2,000 nodes (0.8x at 220, 10 µs; ``benchmarks/bench_first_max.py``).
 
     >>> _first_max(torch.tensor([[1.0, 3.0, 3.0], [float("-inf")] * 3])).tolist()
     [1, 0]
@@ -565,11 +568,11 @@ class FusionART(nn.Module):
         if not self._multiplies(k, x):
             w = getattr(self, f"weights_{k}")[:, start:rows]
             return self._overlap(x, w if nets is None else w.index_select(0, nets))
-        if start == 0:
-            bags = self._bag_overlaps(self._weights_t(k, rows), x, rows, nets)
-            if bags is not None:
-                return bags
-        wt = self._weights_t(k, rows)[:, :, start:rows]
+        wt = self._weights_t(k, rows)
+        bags = self._bag_overlaps(wt, x, rows, nets) if start == 0 else None
+        if bags is not None:
+            return bags
+        wt = wt[:, :, start:rows]
         if nets is None:
             return torch.matmul(x, wt)
         if wt.shape[1] * wt.shape[2] <= _COPY_SUBSET_BELOW:  # small templates: copied out, one product
@@ -584,11 +587,11 @@ class FusionART(nn.Module):
                       nets: torch.Tensor | None) -> torch.Tensor | None:
         """The product of :meth:`_overlaps` as sums of template rows: for 0/1 queries ``x``
         ``[S, M, D]``, ``x · w_j`` is the sum of the dims-first rows ``wt[g, d]`` at the query's
-        ones, one ``embedding_bag`` over ``wt`` viewed ``[G · D, capacity]``. It reads only those
-        rows (a pursuit state has 10 or 16 ones in 26-80 dims), though each whole, to the
-        capacity. Used where that is at most half the product's reads (``2 · ones · capacity <=
-        S · M · D · rows``) and the product is large (``S · M · D · rows >= _BAG_ABOVE``);
-        else None. The sums count ones, so they equal the product exactly."""
+        ones, one ``embedding_bag`` over ``wt`` ``[G, D, width]`` viewed ``[G · D, width]``. It
+        reads only those rows (a pursuit state has 10 or 16 ones in 26-80 dims), though each
+        whole, to the copy's width. Used where that is at most half the product's reads
+        (``2 · ones · width <= S · M · D · rows``) and the product is large (``S · M · D · rows
+        >= _BAG_ABOVE``); else None. The sums count ones, so they equal the product exactly."""
         S, M, D = x.shape
         dense = S * M * D * rows
         if not self.bag_overlaps or dense < _BAG_ABOVE:
