@@ -16,7 +16,7 @@ import time
 
 import torch
 
-from _machine import cpu_name, load_average  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from _machine import cpu_name, emit, load_average  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 
 def best_ms(fn, repeats: int = 20) -> float:
@@ -49,13 +49,8 @@ def main() -> None:
         a, m = best_ms(lambda: t.argmax(-1)), best_ms(lambda: t.max(-1).indices)
         lines.append(f"| {list(shape)} | {a:.3f} | {m:.3f} | {a / m:.2f}x | {best_ms(lambda: t.amax(-1)):.3f} | "
                      f"{'yes' if same else 'NO'} |")
-    table = "\n".join(lines)
-    print(table)
-    if args.out:
-        with open(args.out, "w") as f:
-            f.write("# The first largest node: argmax against max\n\n"
-                    "`python benchmarks/bench_first_max.py --out docs/results/bench_first_max.md`\n\n"
-                    f"{table}\n")
+    emit("`python benchmarks/bench_first_max.py --out docs/results/bench_first_max.md`\n\n" + "\n".join(lines),
+         args.out, "The first largest node: argmax against max")
 
 
 if __name__ == "__main__":

@@ -35,7 +35,8 @@ def _first_max(t: torch.Tensor) -> torch.Tensor:
     """The index of the first largest value along the last dim, as ``t.argmax(-1)`` gives it
     (both are documented to return the first of tied maxima), by ``max``: 1.3-1.5x faster than
     ``argmax`` on CPU over ``[80, 9, 220-9,000]`` readout choices, and over learn's ``[80, N]``
-    from 2,000 nodes (0.8x at 220, 10 µs; ``benchmarks/bench_first_max.py``).
+    from 2,000 nodes; at ``[80, 220]`` the two are within noise (0.83x and 1.19x in two runs,
+    about 10 µs; ``benchmarks/bench_first_max.py``).
 
     >>> _first_max(torch.tensor([[1.0, 3.0, 3.0], [float("-inf")] * 3])).tolist()
     [1, 0]
