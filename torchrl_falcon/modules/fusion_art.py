@@ -8,6 +8,7 @@ from typing import Literal
 import torch
 from torch import nn
 
+from .fusion_art_groups import ActionGroups
 from .fusion_art_rows import compact, first_max, gather_rows, part_pass
 
 Inputs = Sequence["torch.Tensor | None"]
@@ -29,6 +30,12 @@ _COPY_SUBSET_BELOW = 20_000
 #: product at 80 networks of 33 dims and 2,000 nodes, 1.7x at 80 dims and 600
 #: (``benchmarks/bench_overlap_layout.py``, second table).
 _BAG_ABOVE = 1 << 21
+#: size of the summed readout (``S · A · rows``) from which each action's competition runs by
+#: action group (:attr:`FusionART.grouped_readout`): below it the grouped readout's fixed cost
+#: (a dozen small calls) outweighs the ``[S, A, rows]`` sum it saves. 80 networks, 9 actions:
+#: 0.81x at 220 nodes, 1.1-1.5x at 500-2,000, 1.74x at 10,000 (``benchmarks/bench_readout_groups.py``);
+#: the rule takes it from 417 nodes there.
+_GROUPED_ABOVE = 300_000
 
 
 def _first_max(t: torch.Tensor) -> torch.Tensor:
@@ -45,7 +52,18 @@ def _first_max(t: torch.Tensor) -> torch.Tensor:
 
 
 def _overlap(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-    """``|x ∧ w_j|`` for queries ``x`` ``[G, M, D]`` and templates ``w`` ``[G, N, D]`` -> ``[G, M, N]``."""
+    """``|x ∧ w_j|`` for queries ``x`` ``[G, M, D]`` and templates ``w`` ``[G, N, D]`` -> ``[G, M, N]``.
+
+    With ``D = 2`` (a value channel ``(Q, 1 - Q)``) as the sum of the two minima, one addition,
+    which is what the sum over the last dim gives: a reduction over a dim of 2 is slow on CPU
+    (2.4-4x at 80 networks of 500-10,000 nodes; ``benchmarks/bench_readout_groups.py``).
+
+    >>> x, w = torch.tensor([[[0.3, 0.7]]]), torch.tensor([[[0.5, 0.5], [0.1, 0.9]]])
+    >>> torch.equal(_overlap(x, w), torch.minimum(x[:, :, None, :], w[:, None]).sum(-1))
+    True
+    """
+    if x.shape[-1] == 2:
+        return torch.minimum(x[:, :, None, 0], w[:, None, :, 0]) + torch.minimum(x[:, :, None, 1], w[:, None, :, 1])
     return torch.minimum(x[:, :, None, :], w[:, None]).sum(-1)
 
 
@@ -237,7 +255,11 @@ class FusionART(nn.Module):
     one template value; the nodes that pass the parts every read tests are found from those
     values, and the readout's choice and competitions and the resonance search (without
     match tracking or the overwrite rule) run on them alone, with the same values and
-    winners (:attr:`part_index`, :mod:`~torchrl_falcon.modules.fusion_art_rows`).
+    winners (:attr:`part_index`, :mod:`~torchrl_falcon.modules.fusion_art_rows`). Where every
+    committed node's action template is one-hot or 0 (fast learning on one-hot actions), each
+    action's competition in the readout runs among that action's nodes, the first largest of
+    the rest and the uncommitted node, with the same winners as the ``[G, A, N]`` sum
+    (:attr:`grouped_readout`, :mod:`~torchrl_falcon.modules.fusion_art_groups`).
 
     A channel whose input is ``None`` is presented as ``N`` (all ones), as the paper's
     predicting mode does for the reward field. An input with ``|x_k| = 0`` has match 1.
@@ -471,6 +493,7 @@ class FusionART(nn.Module):
         self._part_w_cache = None  # (key of the state weights, their part dims)
         self._part_wt_cache = None  # the same, dims-first
         self._action_term_cache = None  # (action channel, settings, key of its weights, [G, A, capacity] terms)
+        self._groups: ActionGroups | None = None  # the nodes of each action, for the grouped readout
         self._part_cache: list[tuple] = []  # (w, version, rows, nets, x [S, D], matches [[S, rows], ...])
         self._winners_cache = None  # (settings and weight versions, nets, x, (J, rows)) of the last readout
         self._scratch_buf: torch.Tensor | None = None  # see _scratch
@@ -478,6 +501,11 @@ class FusionART(nn.Module):
         self.search_prefix = 32
         #: recent state queries whose overlaps are kept (0 turns the cache off).
         self.overlap_cache_size = OVERLAP_CACHE_SIZE
+        #: each action's competition in the readout among the nodes of that action, the others
+        #: and the uncommitted node, where every committed node's action template is one-hot or 0
+        #: (:mod:`~torchrl_falcon.modules.fusion_art_groups`: the same winners; False: always
+        #: the ``[G, A, N]`` sum).
+        self.grouped_readout = True
         #: sparse 0/1 queries' overlaps as sums of template rows where cheaper than the product
         #: (:meth:`_bag_overlaps`: the same values; False: always the product).
         self.bag_overlaps = True
@@ -700,6 +728,17 @@ class FusionART(nn.Module):
             return
         _put_column(hit[3], nets, idx, self._terms_of_actions(upd, norms, k))
         self._action_term_cache = (*hit[:2], key_after, hit[3])
+        groups = self._groups
+        if groups is not None and groups.key == hit[:3]:
+            groups.key = self._action_term_cache[:3] if groups.learned(idx, upd, hit[3], nets) else None
+
+    def _action_groups(self, action_channel: int, terms: torch.Tensor) -> ActionGroups:
+        """The nodes of each action (:class:`~.fusion_art_groups.ActionGroups`) for the current
+        action terms ``terms``, built anew when those changed other than by :meth:`learn`."""
+        key = self._action_term_cache[:3]
+        if self._groups is None or self._groups.key != key:
+            self._groups = ActionGroups(key, getattr(self, f"weights_{action_channel}"), terms)
+        return self._groups
 
     def _resize(self, capacity: int) -> None:
         for k, w in enumerate(self.weights):
@@ -1078,16 +1117,46 @@ class FusionART(nn.Module):
         if J is not None:
             return J, rows
         base, _ = self._terms(inputs, rows, need_match=False, skip=action_channel, nets=nets)
-        # nodes last ([G, A, N]): each action's argmax over nodes reads contiguous memory (about
-        # 2x faster than over dim -2 of [G, N, A]); the first largest node is the same either way
         A = self.channel_dims[action_channel]
         if num_actions is not None and num_actions != A:
             raise ValueError(f"num_actions={num_actions} differs from the action channel's {A} dims")
-        term = self._action_terms(action_channel)
-        term = term[:, :, :rows] if nets is None else term[:, :, :rows].index_select(0, nets)  # [G, A, N]
+        terms = self._action_terms(action_channel)
         # rows beyond n_g are masked on the [G, (M,) N] base: -inf + a finite term stays -inf.
         base = _kept(base, self._valid_rows(rows, base.ndim, nets=nets))
         x = inputs[self.state_channel]
+        J = self._grouped_winners(base, terms, action_channel, rows, nets)
+        if J is None:
+            J = self._summed_winners(base, terms, x, rows, nets)
+        if self.readout_vigilance and x is not None:  # a winner the state could not resonate with: uncommitted
+            xv = x if x.ndim == 3 else x[:, None]
+            overlap = self._state_overlap(xv, rows, nets)  # [G, M, N], cached
+            overlap = overlap if x.ndim == 3 else overlap[:, 0]
+            norm_x = x.sum(-1, keepdim=True).clamp_min(1e-30)
+            fails = overlap.gather(-1, J) / norm_x < self.rho[self.state_channel] - 1e-6
+            n = _pick(self.num_committed, nets).view(-1, *([1] * (J.ndim - 1)))
+            J = torch.where(fails, n.expand_as(J), J)
+        return J, rows
+
+    def _grouped_winners(self, base: torch.Tensor, terms: torch.Tensor, action_channel: int, rows: int,
+                         nets: torch.Tensor | None) -> torch.Tensor | None:
+        """The readout's winners ``[G, A]`` by action group (:attr:`grouped_readout`), or None
+        where that does not apply: several queries, part tests, the action vigilance (its
+        ``-inf`` terms), a small readout (below ``_GROUPED_ABOVE``), or a committed node whose
+        action template is neither one-hot nor 0."""
+        if (not self.grouped_readout or base.ndim != 2 or self.part_vigilance or self.readout_prefer
+                or self.readout_action_vigilance or base.numel() * terms.shape[1] < _GROUPED_ABOVE):
+            return None
+        groups = self._action_groups(action_channel, terms)
+        n = _pick(self.num_committed, nets)
+        return groups.winners(base, n, terms, nets) if groups.usable(n, nets) else None
+
+    def _summed_winners(self, base: torch.Tensor, terms: torch.Tensor, x: torch.Tensor | None, rows: int,
+                        nets: torch.Tensor | None) -> torch.Tensor:
+        """The readout's winners ``[G, (M,) A]`` from the full ``[G, (M,) A, N]`` sum of ``base``
+        and the action terms, with the part tests."""
+        # nodes last ([G, A, N]): each action's argmax over nodes reads contiguous memory (about
+        # 2x faster than over dim -2 of [G, N, A]); the first largest node is the same either way
+        term = terms[:, :, :rows] if nets is None else terms[:, :, :rows].index_select(0, nets)  # [G, A, N]
         # a node kept from answering is -inf on the smaller of the two terms; the sum is -inf all the same
         parts = self._part_matches(x, rows, nets) if (self.part_vigilance or self.readout_prefer) and x is not None \
             else None  # per part of part_vigilance, then of readout_prefer
@@ -1111,15 +1180,7 @@ class FusionART(nn.Module):
                 Tl = _kept(Tl, self._keep_pass(parts[:len(self.part_vigilance)], Tl.shape[-2]))
             J_loose = _first_max(Tl)
             J = torch.where((J == n) & (J_loose != n), J_loose, J)
-        if self.readout_vigilance and x is not None:  # a winner the state could not resonate with: uncommitted
-            xv = x if x.ndim == 3 else x[:, None]
-            overlap = self._state_overlap(xv, rows, nets)  # [G, M, N], cached
-            overlap = overlap if x.ndim == 3 else overlap[:, 0]
-            norm_x = x.sum(-1, keepdim=True).clamp_min(1e-30)
-            fails = overlap.gather(-1, J) / norm_x < self.rho[self.state_channel] - 1e-6
-            n = _pick(self.num_committed, nets).view(-1, *([1] * (J.ndim - 1)))
-            J = torch.where(fails, n.expand_as(J), J)
-        return J, rows
+        return J
 
     # ------------------------------------------------------------------ the part index
     def _candidates(self, x: torch.Tensor, rows: int, nets: torch.Tensor | None, part_ids) -> tuple | None:
