@@ -1,15 +1,22 @@
-"""A large TD-FALCON team's step, readout summed and by action group: two copies of one run, in turn.
+"""A large TD-FALCON team's step with and without two speed paths: copies of one run stepped in turn in one process.
 
 The Figs. 12-14 all-bearing team grows to ~9,000 nodes per agent by trial 4,400 and ~17,000 by
-10,000; no run folder that large is kept. This loads a finished run folder twice, repeats
-each network's committed nodes ``--copies`` times in both (so a 2,000-node team holds 10,000;
-the copies tie with their originals, which then win), sets ``FusionART.grouped_readout`` on
-in one and off in the other, and trains both on from the checkpoint in blocks of ``--steps``
-collector batches, in the order grouped / summed / summed / grouped / ... . The two
-readouts pick the same nodes, so both follow one trajectory and each block of one side
-replays the other's; a change of load on the machine hits both alike. The table gives the
-mean ms per batch (one env step of every seed and agent, its learn included) of each side and
-checks that both ended with the same nodes and weights.
+10,000; no run folder that large is kept. This loads a finished run folder three times,
+repeats each network's committed nodes ``--copies`` times in each (so a 2,000-node team holds
+10,000; the copies tie with their originals, which then win), and sets up three sides:
+
+* this code;
+* without the grouped readout (``FusionART.grouped_readout = False``: the ``[G, A, N]`` sum);
+* with the previous row mask and match: a ``[G, N]`` mask built and applied by ``where`` on
+  every choice (``_kept(T, _valid_rows(...))``) instead of ``FusionART._mask_rows`` writing
+  ``-inf`` into the few columns that can need it, and each match through a ``where`` even
+  where no query is empty (the previous ``_add_channel``, bound to that network only).
+
+Each side trains on from the checkpoint in blocks of ``--steps`` collector batches, the sides
+in turn (the order reversed every other round). All three pick the same nodes, so they follow
+one trajectory and replay each other's blocks; a change of load on the machine hits them
+alike. The table gives the mean ms per batch (one env step of every seed and agent, its learn
+included) and checks that every side ended with the same nodes and weights.
 
 Run: ``python benchmarks/bench_large_team.py RUN [--copies 5] [--steps 8] [--blocks 12] [--out FILE]``,
 with ``RUN`` a finished pursuit run folder, e.g. ``torchrl-falcon train config=pursuit_all_bearing
@@ -21,14 +28,17 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import sys
 import tempfile
 import time
+import types
 from pathlib import Path
 
 import torch
 
 from _machine import cpu_name, emit, load_average  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
+from torchrl_falcon.modules.fusion_art import _kept
 from torchrl_falcon.trainers.trial_loop import Trainer
 
 
@@ -45,6 +55,36 @@ def inflate(net, copies: int) -> None:
     net.num_committed.copy_(n * copies)
 
 
+def previous_mask(self, T, rows, nets=None):
+    """The row mask before ``_mask_rows``: a ``[S, rows]`` mask, then a ``where``."""
+    return _kept(T, self._valid_rows(rows, T.ndim, nets=nets))
+
+
+def previous_add_channel(self, T, matches, k, overlap, norm_w, x):
+    """``_add_channel`` before the match's ``where`` was skipped where no ``|x|`` is 0."""
+    if self.gamma[k] > 0:
+        term = self.gamma[k] * overlap / (self.alpha[k] + norm_w)
+        T = term if T is None else T + term
+    if matches is not None:
+        norm_x = x.sum(-1, keepdim=True)
+        matches.append(torch.where(norm_x > 0, overlap / norm_x.clamp_min(1e-30), 1.0))
+    return T
+
+
+def summed(net) -> None:
+    net.grouped_readout = False
+
+
+def previous_rows(net) -> None:
+    net._mask_rows = types.MethodType(previous_mask, net)
+    net._add_channel = types.MethodType(previous_add_channel, net)
+
+
+#: (label, what the side changes)
+SIDES = [("this code", None), ("without the grouped readout (summed `[G, A, N]`)", summed),
+         ("with the previous row mask and match `where`", previous_rows)]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("run", help="a finished TD-FALCON run folder (config.json and checkpoint/)")
@@ -55,50 +95,49 @@ def main() -> None:
     args = parser.parse_args()
     for name in ("copies", "steps", "blocks"):
         if getattr(args, name) < 1:
-            parser.error(f"--{name}={getattr(args, name)} is too small")
+            parser.error(f"--{name}={getattr(args, name)} must be >= 1")
     if not (Path(args.run) / "checkpoint").is_dir():
         parser.error(f"{args.run!r} is not a run folder with a checkpoint")
     tmp = Path(tempfile.mkdtemp())
-    sides = {}
+    sides = []
     try:
-        for grouped in (True, False):
-            shutil.copytree(args.run, tmp / str(grouped))
-            trainer = Trainer.from_run(tmp / str(grouped))
+        for i, (_, change) in enumerate(SIDES):
+            shutil.copytree(args.run, tmp / str(i))
+            trainer = Trainer.from_run(tmp / str(i))
             net = trainer.learner.policy.net
             before = net.num_committed.float().mean().item()
             inflate(net, args.copies)
-            net.grouped_readout = grouped
+            if change is not None:
+                change(net)
             it = iter(trainer.collector)
             for _ in range(2):  # warm-up: caches built at the new size
                 trainer.learner.update(next(it))
-            sides[grouped] = (trainer, it)
-        total, count = {True: 0.0, False: 0.0}, {True: 0, False: 0}
-        for block in range(2 * args.blocks):
-            grouped = block % 4 in (0, 3)
-            trainer, it = sides[grouped]
-            start = time.perf_counter()
-            for _ in range(args.steps):
-                trainer.learner.update(next(it))
-            total[grouped] += time.perf_counter() - start
-            count[grouped] += args.steps
-        nets = [sides[g][0].learner.policy.net for g in (True, False)]
+            sides.append((trainer, it))
+        total = [0.0] * len(sides)
+        for block in range(args.blocks):
+            for i in (range(len(sides)) if block % 2 == 0 else reversed(range(len(sides)))):
+                trainer, it = sides[i]
+                start = time.perf_counter()
+                for _ in range(args.steps):
+                    trainer.learner.update(next(it))
+                total[i] += time.perf_counter() - start
+        nets = [trainer.learner.policy.net for trainer, _ in sides]
         after = nets[0].num_committed.float().mean().item()
-        same = torch.equal(nets[0].num_committed, nets[1].num_committed) and all(
-            torch.equal(a, b) for a, b in zip(nets[0].weights, nets[1].weights, strict=True))
-        for trainer, _ in sides.values():
-            trainer.collector.shutdown()
+        same = all(torch.equal(nets[0].num_committed, n.num_committed) and all(
+            torch.equal(a, b) for a, b in zip(nets[0].weights, n.weights, strict=True)) for n in nets[1:])
     finally:
+        for trainer, _ in sides:
+            trainer.collector.shutdown()
         shutil.rmtree(tmp, ignore_errors=True)
-    summed, grouped = (1e3 * total[k] / count[k] for k in (False, True))
+    ms = [1e3 * t / (args.blocks * args.steps) for t in total]
     lines = [f"Machine: {cpu_name()}; {os.cpu_count()} cores; torch {torch.__version__}, 1 thread; {load_average()}",
              "", f"`{Path(args.run).name}`: {before:,.0f} nodes per agent copied {args.copies}x, {after:,.0f} after "
-             f"the blocks; {args.blocks} blocks of {args.steps} batches each side, in turn; same nodes and weights "
+             f"the blocks; {args.blocks} blocks of {args.steps} batches per side, in turn; same nodes and weights "
              f"at the end: {'yes' if same else 'NO'}.", "",
-             "| readout | ms per batch | speed-up |", "|---|---:|---:|",
-             f"| summed `[G, A, N]` | {summed:.1f} | 1.00x |",
-             f"| by action group | {grouped:.1f} | {summed / grouped:.2f}x |"]
-    emit("`python benchmarks/bench_large_team.py " + " ".join(os.sys.argv[1:]) + "`\n\n" + "\n".join(lines), args.out,
-         "A 10,000-node team's step: the readout summed and by action group")
+             "| side | ms per batch | this code's speed-up over it |", "|---|---:|---:|"]
+    lines += [f"| {label} | {t:.1f} | {t / ms[0]:.2f}x |" for (label, _), t in zip(SIDES, ms, strict=True)]
+    emit("`python benchmarks/bench_large_team.py " + " ".join(sys.argv[1:]) + "`\n\n" + "\n".join(lines), args.out,
+         "A large team's step with and without the grouped readout and the in-place row mask")
 
 
 if __name__ == "__main__":

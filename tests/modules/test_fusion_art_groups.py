@@ -118,3 +118,21 @@ def test_small_readouts_are_summed():
     net = FusionART((D, A, 2), 0.01, 1.0, (0.5, 0.5, 0.0), (0.9, 0.9, 0.5), num_networks=2)
     net.q_values([torch.ones(2, D), None, None])
     assert net._groups is None
+
+
+def test_mask_rows_writes_what_kept_gives():
+    """The in-place mask of the rows past each network's uncommitted node equals the masked copy,
+    for two and three dims, subsets, equal counts (nothing to mask) and the node cap's skip rule."""
+    gen = torch.Generator().manual_seed(3)
+    for cap in (None, 6):
+        net = FusionART((D, A, 2), 0.01, 1.0, (0.5, 0.5, 0.0), (0.9, 0.9, 0.5), num_networks=4, max_nodes=cap,
+                        on_full="skip" if cap else "error", initial_capacity=16)
+        for counts in ([3, 7, 5, 6], [4, 4, 4, 4], [0, 6, 2, 6]):
+            net.num_committed.copy_(torch.tensor(counts).clamp(max=cap or 99))
+            for nets in (None, torch.tensor([0, 2])):
+                rows = net._rows(nets=nets)
+                S = 4 if nets is None else 2
+                for shape in ((S, rows), (S, 2, rows)):
+                    T = torch.rand(shape, generator=gen)
+                    want = fusion_art._kept(T, net._valid_rows(rows, T.ndim, nets=nets))
+                    assert torch.equal(net._mask_rows(T.clone(), rows, nets), want)

@@ -851,7 +851,9 @@ class FusionART(nn.Module):
             T = term if T is None else T + term
         if matches is not None:
             norm_x = x.sum(-1, keepdim=True)
-            matches.append(torch.where(norm_x > 0, overlap / norm_x.clamp_min(1e-30), 1.0))
+            ratio = overlap / norm_x.clamp_min(1e-30)
+            # the where only where some |x| is 0 (one [G, N] pass fewer in the common case)
+            matches.append(ratio if bool((norm_x > 0).all()) else torch.where(norm_x > 0, ratio, 1.0))
         return T
 
     def _state_overlap(self, x: torch.Tensor, rows: int, nets: torch.Tensor | None = None) -> torch.Tensor:
@@ -1029,6 +1031,22 @@ class FusionART(nn.Module):
             valid = valid & ~((j == n) & (n >= self.max_nodes))
         return valid if ndim == 2 else valid[:, None]
 
+    def _mask_rows(self, T: torch.Tensor, rows: int, nets: torch.Tensor | None = None) -> torch.Tensor:
+        """``T`` ``[S, (M,) rows]``, a freshly computed choice, with ``-inf`` where
+        :meth:`_valid_rows` is False, written in place: only the columns from the smallest
+        committed count on can hold such rows, so the rest is not read. The same values as
+        ``_kept(T, self._valid_rows(rows, T.ndim, nets=nets))``, which the node cap's skip
+        rule takes."""
+        if self.max_nodes is not None and self.on_full == "skip":
+            return _kept(T, self._valid_rows(rows, T.ndim, nets=nets))
+        n = _pick(self.num_committed, nets)
+        lo = int(n.min()) + 1 if n.numel() else rows
+        if lo < rows:
+            j = torch.arange(lo, rows, device=T.device)
+            past = j > n.view(-1, *([1] * (T.ndim - 1)))  # [S, (1,) rows - lo]
+            T[..., lo:].masked_fill_(past, float("-inf"))
+        return T
+
     def activation(self, inputs: Inputs) -> torch.Tensor:
         """Choice values ``T`` (eq. 1) ``[G, (M,) N]`` of rows ``0..max_g n_g``; ``-inf`` beyond ``n_g``."""
         inputs, _ = self._check(inputs, allow_none=True)
@@ -1122,7 +1140,7 @@ class FusionART(nn.Module):
             raise ValueError(f"num_actions={num_actions} differs from the action channel's {A} dims")
         terms = self._action_terms(action_channel)
         # rows beyond n_g are masked on the [G, (M,) N] base: -inf + a finite term stays -inf.
-        base = _kept(base, self._valid_rows(rows, base.ndim, nets=nets))
+        base = self._mask_rows(base, rows, nets)
         x = inputs[self.state_channel]
         J = self._grouped_winners(base, terms, action_channel, rows, nets)
         if J is None:
@@ -1462,7 +1480,7 @@ class FusionART(nn.Module):
         T, m = self._terms(inputs, rows, need_match=True, nets=nets)
         if self.part_vigilance:  # extra matches, tested after the channels' (see _resonance_tests)
             m = m + self._part_matches(inputs[self.state_channel], rows, nets)[:len(self.part_vigilance)]
-        T = _kept(T, self._valid_rows(rows, 2, nets=nets))
+        T = self._mask_rows(T, rows, nets)
         if self.match_tracking:
             return self._tracked_search(T, m, n)
         # every test is local to a node: the first resonant candidate in T order is the
