@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import time
 
 
 def cpu_name() -> str:
@@ -18,6 +19,17 @@ def load_average() -> str:
     """The load average now, as the machine line of a benchmark states it (what else was running)."""
     one, five, fifteen = os.getloadavg()
     return f"load average before the runs {one:.1f}, {five:.1f}, {fifteen:.1f}"
+
+
+def best_ms(fn, repeats: int) -> float:
+    """The fastest of ``repeats`` timed calls of ``fn`` (after one untimed call), in ms."""
+    fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return 1e3 * min(times)
 
 
 def trials_parser(doc: str, trials: int) -> argparse.ArgumentParser:

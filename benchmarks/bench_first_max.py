@@ -12,21 +12,14 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
 
 import torch
 
-from _machine import cpu_name, emit, load_average  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from _machine import best_ms, cpu_name, emit, load_average  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 
-def best_ms(fn, repeats: int = 20) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return 1e3 * min(times)
+#: timed calls per measurement (the fastest is kept)
+REPEATS = 20
 
 
 def main() -> None:
@@ -46,8 +39,9 @@ def main() -> None:
         t.view(-1, shape[-1])[::7, : shape[-1] // 2] = float("-inf")
         t.view(-1, shape[-1])[3] = float("-inf")  # a row of -inf only
         same = torch.equal(t.argmax(-1), t.max(-1).indices)
-        a, m = best_ms(lambda: t.argmax(-1)), best_ms(lambda: t.max(-1).indices)
-        lines.append(f"| {list(shape)} | {a:.3f} | {m:.3f} | {a / m:.2f}x | {best_ms(lambda: t.amax(-1)):.3f} | "
+        a, m = best_ms(lambda: t.argmax(-1), REPEATS), best_ms(lambda: t.max(-1).indices, REPEATS)
+        am = best_ms(lambda: t.amax(-1), REPEATS)
+        lines.append(f"| {list(shape)} | {a:.3f} | {m:.3f} | {a / m:.2f}x | {am:.3f} | "
                      f"{'yes' if same else 'NO'} |")
     emit("`python benchmarks/bench_first_max.py --out docs/results/bench_first_max.md`\n\n" + "\n".join(lines),
          args.out, "The first largest node: argmax against max")

@@ -23,11 +23,10 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
 
 import torch
 
-from _machine import cpu_name, emit, load_average  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from _machine import best_ms, cpu_name, emit, load_average  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 import torchrl_falcon.modules.fusion_art as fusion_art
 from torchrl_falcon.modules import FusionART
@@ -36,14 +35,8 @@ from torchrl_falcon.modules.fusion_art import _overlap
 G, D, A = 80, 80, 9
 
 
-def best_ms(fn, repeats: int = 10) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return 1e3 * min(times)
+#: timed calls per measurement (the fastest is kept)
+REPEATS = 10
 
 
 def network(n: int, gen: torch.Generator) -> FusionART:
@@ -84,7 +77,7 @@ def main() -> None:
                 net._winners_cache = None  # the winners anew; the state overlaps stay cached
                 return net.action_winners([x, None, None])
             winners[grouped] = read()
-            times[grouped] = best_ms(read)
+            times[grouped] = best_ms(read, REPEATS)
         same = torch.equal(winners[False], winners[True])
         lines.append(f"| {n:,} | {times[False]:.2f} | {times[True]:.2f} | {times[False] / times[True]:.2f}x | "
                      f"{'yes' if same else 'NO'} |")
@@ -95,7 +88,7 @@ def main() -> None:
         x = torch.rand(G, 1, 2, generator=gen)
         summed = lambda: torch.minimum(x[:, :, None, :], w[:, None]).sum(-1)  # noqa: E731
         split = lambda: _overlap(x, w)  # noqa: E731
-        a, b = best_ms(summed), best_ms(split)
+        a, b = best_ms(summed, REPEATS), best_ms(split, REPEATS)
         same = torch.equal(summed(), split())
         lines.append(f"| {n:,} | {a:.3f} | {b:.3f} | {a / b:.2f}x | {'yes' if same else 'NO'} |")
     emit("`python benchmarks/bench_readout_groups.py --out docs/results/bench_readout_groups.md`\n\n"
