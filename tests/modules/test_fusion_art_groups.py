@@ -136,3 +136,7 @@ def test_mask_rows_writes_what_kept_gives():
                     T = torch.rand(shape, generator=gen)
                     want = fusion_art._kept(T, net._valid_rows(rows, T.ndim, nets=nets))
                     assert torch.equal(net._mask_rows(T.clone(), rows, nets), want)
+            x = [torch.rand(4, D, generator=gen), None, None]
+            T, _ = net._terms(net._check(x, allow_none=True)[0], net._rows(), need_match=False)
+            want = fusion_art._kept(T, net._valid_rows(net._rows(), T.ndim))
+            assert torch.equal(net.activation(x), want)  # activation masks through _mask_rows

@@ -1052,7 +1052,7 @@ class FusionART(nn.Module):
         inputs, _ = self._check(inputs, allow_none=True)
         rows = self._rows()
         T, _ = self._terms(inputs, rows, need_match=False)
-        return _kept(T, self._valid_rows(rows, T.ndim))
+        return self._mask_rows(T, rows)
 
     def match(self, inputs: Inputs) -> list[torch.Tensor]:
         """Match values ``m_k`` (eq. 4), one ``[G, N]`` tensor per channel, for rows ``0..max_g n_g``."""

@@ -48,6 +48,18 @@ def action_groups(wa: torch.Tensor) -> torch.Tensor:
     return torch.where(one_hot, wa.argmax(-1), torch.where(zeros == A, ZERO, MIXED))
 
 
+def own_terms(terms: torch.Tensor, group: torch.Tensor) -> torch.Tensor:
+    """Each node's term for its own action: ``terms`` ``[G, A, ...]`` read at ``group``
+    ``[G, ...]`` along the action axis; 0 where ``group`` is not an action (:data:`ZERO`,
+    :data:`MIXED`).
+
+    >>> own_terms(torch.tensor([[[0.1, 0.2, 0.3], [0.4, 0.5, 0.6]]]), torch.tensor([[1, 0, -2]])).tolist()
+    [[0.4000000059604645, 0.20000000298023224, 0.0]]
+    """
+    t = terms.gather(1, group.clamp(min=0).unsqueeze(1)).squeeze(1)
+    return torch.where(group >= 0, t, 0.0)
+
+
 class ActionGroups:
     """The nodes of each action, per network, for the grouped readout (module docstring).
 
@@ -80,7 +92,7 @@ class ActionGroups:
         if self.lists.shape[-1] == 0:  # no node has an action yet: one padding column
             self.lists = torch.zeros(G, A, 1, dtype=torch.long, device=wa.device)
         self.counts = live.sum(-1)
-        self.own = torch.where(self.group >= 0, terms.gather(1, self.group.clamp(min=0)[:, None])[:, 0], 0.0)
+        self.own = own_terms(terms, self.group)
         self.first_mixed = self._first_mixed(self.group)
         self._buf: torch.Tensor | None = None
 
@@ -145,7 +157,7 @@ class ActionGroups:
         g = torch.arange(G, device=idx.device) if nets is None else nets
         new, old = action_groups(upd), self.group[g, idx]
         t = terms[g, :, idx]  # [S, A]: the written nodes' terms
-        self.own[g, idx] = torch.where(new >= 0, t.gather(1, new.clamp(min=0)[:, None])[:, 0], 0.0)
+        self.own[g, idx] = own_terms(t, new)
         moved = new != old
         if not bool(moved.any()):
             return True
