@@ -1,13 +1,17 @@
-"""A large TD-FALCON team's step with and without two speed paths: copies of one run stepped in turn in one process.
+"""A large TD-FALCON team's step with and without three speed paths: copies of one run stepped in turn in one process.
 
 The Figs. 12-14 all-bearing team grows to ~9,000 nodes per agent by trial 4,400 and ~17,000 by
 10,000; no run folder that large is kept. This loads a finished run folder three times,
 repeats each network's committed nodes ``--copies`` times in each (so a 2,000-node team holds
-10,000; the copies tie with their originals, which then win), and sets up three sides:
+10,000; the copies tie with their originals, which then win), and sets up these sides (``--sides``
+picks some, by name; ``this`` is always first):
 
-* this code;
-* without the grouped readout (``FusionART.grouped_readout = False``: the ``[G, A, N]`` sum);
-* with the previous row mask and match: a ``[G, N]`` mask built and applied by ``where`` on
+* ``this``: this code;
+* ``unpatched``: each acting step's readout computed afresh (``FusionART.patch_readout = False``)
+  instead of brought up to date from the target's readout of the same state before the learn;
+* ``summed``: without the grouped readout (``FusionART.grouped_readout = False``: the
+  ``[G, A, N]`` sum);
+* ``rows``: with the previous row mask and match: a ``[G, N]`` mask built and applied by ``where`` on
   every choice (``_kept(T, _valid_rows(...))``) instead of ``FusionART._mask_rows`` writing
   ``-inf`` into the few columns that can need it, and each match through a ``where`` even
   where no query is empty (the previous ``_add_channel``, bound to that network only).
@@ -18,7 +22,8 @@ one trajectory and replay each other's blocks; a change of load on the machine h
 alike. The table gives the mean ms per batch (one env step of every seed and agent, its learn
 included) and checks that every side ended with the same nodes and weights.
 
-Run: ``python benchmarks/bench_large_team.py RUN [--copies 5] [--steps 8] [--blocks 12] [--out FILE]``,
+Run: ``python benchmarks/bench_large_team.py RUN [--copies 5] [--steps 8] [--blocks 12] [--sides this,unpatched]
+[--out FILE]``,
 with ``RUN`` a finished pursuit run folder, e.g. ``torchrl-falcon train config=pursuit_all_bearing
 env.move_order=predators_first trials=500 seeds=10 seed=0 window=100 threads=1 progress=false
 out=runs/bench_allbearing_spec_500``.
@@ -71,6 +76,10 @@ def previous_add_channel(self, T, matches, k, overlap, norm_w, x):
     return T
 
 
+def unpatched(net) -> None:
+    net.patch_readout = False
+
+
 def summed(net) -> None:
     net.grouped_readout = False
 
@@ -80,9 +89,11 @@ def previous_rows(net) -> None:
     net._add_channel = types.MethodType(previous_add_channel, net)
 
 
-#: (label, what the side changes)
-SIDES = [("this code", None), ("without the grouped readout (summed `[G, A, N]`)", summed),
-         ("with the previous row mask and match `where`", previous_rows)]
+#: name -> (label, what the side changes)
+SIDES = {"this": ("this code", None),
+         "unpatched": ("each acting readout computed afresh (`patch_readout=False`)", unpatched),
+         "summed": ("without the grouped readout (summed `[G, A, N]`)", summed),
+         "rows": ("with the previous row mask and match `where`", previous_rows)}
 
 
 def main() -> None:
@@ -91,8 +102,14 @@ def main() -> None:
     parser.add_argument("--copies", type=int, default=5)
     parser.add_argument("--steps", type=int, default=8, help="collector batches per block")
     parser.add_argument("--blocks", type=int, default=12, help="blocks of each side")
+    parser.add_argument("--sides", default=",".join(SIDES), help=f"comma-separated sides of {list(SIDES)}")
     parser.add_argument("--out", default=None, help="also write the table as markdown here")
     args = parser.parse_args()
+    names = ["this"] + [s for s in args.sides.split(",") if s != "this"]
+    bad = sorted(set(names) - set(SIDES))
+    if bad or len(names) < 2:
+        parser.error(f"--sides={args.sides!r}: unknown {bad} or nothing to compare; valid are {list(SIDES)}")
+    chosen = [SIDES[s] for s in names]
     for name in ("copies", "steps", "blocks"):
         if getattr(args, name) < 1:
             parser.error(f"--{name}={getattr(args, name)} must be >= 1")
@@ -101,7 +118,7 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp())
     sides = []
     try:
-        for i, (_, change) in enumerate(SIDES):
+        for i, (_, change) in enumerate(chosen):
             shutil.copytree(args.run, tmp / str(i))
             trainer = Trainer.from_run(tmp / str(i))
             net = trainer.learner.policy.net
@@ -135,9 +152,9 @@ def main() -> None:
              f"the blocks; {args.blocks} blocks of {args.steps} batches per side, in turn; same nodes and weights "
              f"at the end: {'yes' if same else 'NO'}.", "",
              "| side | ms per batch | this code's speed-up over it |", "|---|---:|---:|"]
-    lines += [f"| {label} | {t:.1f} | {t / ms[0]:.2f}x |" for (label, _), t in zip(SIDES, ms, strict=True)]
+    lines += [f"| {label} | {t:.1f} | {t / ms[0]:.2f}x |" for (label, _), t in zip(chosen, ms, strict=True)]
     emit("`python benchmarks/bench_large_team.py " + " ".join(sys.argv[1:]) + "`\n\n" + "\n".join(lines), args.out,
-         "A large team's step with and without the grouped readout and the in-place row mask")
+         "A large team's step with and without the patched readout, the grouped readout and the in-place row mask")
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ from torch import nn
 
 from .fusion_art_groups import ActionGroups
 from .fusion_art_rows import compact, first_max, gather_rows, part_pass
+from .fusion_art_since import applies, patched_winners, weights_state
 
 Inputs = Sequence["torch.Tensor | None"]
 
@@ -496,6 +497,8 @@ class FusionART(nn.Module):
         self._groups: ActionGroups | None = None  # the nodes of each action, for the grouped readout
         self._part_cache: list[tuple] = []  # (w, version, rows, nets, x [S, D], matches [[S, rows], ...])
         self._winners_cache = None  # (settings and weight versions, nets, x, (J, rows)) of the last readout
+        # the last learn: (weights_state before, after, nets, rows written, found, new), for patch_readout
+        self._learned: tuple | None = None
         self._scratch_buf: torch.Tensor | None = None  # see _scratch
         #: candidates ranked before a full sort under match tracking (see _tracked_search).
         self.search_prefix = 32
@@ -506,6 +509,10 @@ class FusionART(nn.Module):
         #: (:mod:`~torchrl_falcon.modules.fusion_art_groups`: the same winners; False: always
         #: the ``[G, A, N]`` sum).
         self.grouped_readout = True
+        #: a readout of the query read just before the last learn, over every network, brought
+        #: up to date from that readout's winners and the rows the learn wrote
+        #: (:mod:`~torchrl_falcon.modules.fusion_art_since`: the same winners; False: always read).
+        self.patch_readout = True
         #: sparse 0/1 queries' overlaps as sums of template rows where cheaper than the product
         #: (:meth:`_bag_overlaps`: the same values; False: always the product).
         self.bag_overlaps = True
@@ -1102,7 +1109,10 @@ class FusionART(nn.Module):
                 and (hit[1] is None) == (nets is None) and (nets is None or torch.equal(hit[1], nets))
                 and hit[2].shape == x.shape and torch.equal(hit[2], x)):
             return hit[3][0].clone(), hit[3][1], nets
-        J, rows = self._action_winners_fresh(inputs, action_channel, num_actions, nets)
+        patched = None
+        if hit is not None and applies(self, x, nets, num_actions, action_channel):
+            patched = patched_winners(self, hit, key, inputs, action_channel, num_actions)
+        J, rows = self._action_winners_fresh(inputs, action_channel, num_actions, nets) if patched is None else patched
         if x is not None and self.overlap_cache_size > 0:
             self._winners_cache = (key, None if nets is None else nets.clone(), x.clone(), (J.clone(), rows))
         return J, rows, nets
@@ -1531,6 +1541,7 @@ class FusionART(nn.Module):
             raise RuntimeError(f"a network reached max_nodes={self.max_nodes} committed nodes and needs another; "
                                f"raise max_nodes or use on_full='skip'")
         idx = J.clamp(max=self.capacity - 1)
+        self._learned, state_before = None, weights_state(self)
         for k, (x, w) in enumerate(zip(inputs, self.weights)):
             version_before = w._version
             old = w.gather(1, idx[:, None, None].expand(-1, 1, w.shape[-1]))[:, 0] if nets is None else w[nets, idx]
@@ -1569,4 +1580,5 @@ class FusionART(nn.Module):
         else:
             self.num_committed.index_add_(0, nets, new.long())
             self.overwrites.index_add_(0, nets, (overwrite & found).long())
+        self._learned = (state_before, weights_state(self), None if nets is None else nets.clone(), idx, found, new)
         return torch.where(found, J, -1)
