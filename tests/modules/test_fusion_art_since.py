@@ -31,13 +31,13 @@ def td_stream(fast: FusionART, slow: FusionART, gen: torch.Generator, G: int, st
         nxt = torch.where(redraw[:, None], few_states(gen, G, fraction=fraction if t % 3 == 0 else 0.0), x)
         for query in (x, nxt):
             got = [net.q_values([query, None, None], upper=True, winners=True) for net in (fast, slow)]
-            assert all(torch.equal(f, s) for f, s in zip(*got)), t
+            assert all(torch.equal(f, s) for f, s in zip(*got, strict=True)), t
         a = torch.nn.functional.one_hot(torch.randint(0, A, (G,), generator=gen), A).float()
         q = torch.rand(G, 1, generator=gen).mul(4).round().div(4)  # few values: ties
         mask = torch.rand(G, generator=gen) < 0.85
         learned = [net.learn([x, a, torch.cat((q, 1 - q), -1)], mask) for net in (fast, slow)]
         assert torch.equal(*learned), t
-        assert all(torch.equal(wf, ws) for wf, ws in zip(fast.weights, slow.weights)), t
+        assert all(torch.equal(wf, ws) for wf, ws in zip(fast.weights, slow.weights, strict=True)), t
         x = nxt
 
 
