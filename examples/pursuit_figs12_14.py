@@ -8,9 +8,11 @@ parallel over ``--jobs`` processes, resumed or reused when on disk), then under
 * ``figs12_14_summary.csv`` / ``figs12_14.md``: the last 100-trial window of each strategy
   (mean ± std over seeds) and the first trial whose window reached 95% success, beside the
   paper's figures;
+* ``figs12_14_curves.csv``: every logged window of each strategy (the runs' ``metrics.csv``
+  rows, a ``state`` column first), so the curves outlive the run folders;
 * ``fig12_success.png``, ``fig13_steps.png``, ``fig14_nodes.png``: success rate, steps to
   capture and cognitive nodes per agent against trials, the three strategies overlaid with
-  the spread over seeds shaded.
+  the spread over seeds shaded, drawn from ``figs12_14_curves.csv``.
 
 Env: predators move after the prey (``env.move_order=predators_first``). With the env's
 default simultaneous moves a predator may not follow the prey into the cell it leaves, and
@@ -87,7 +89,8 @@ def main(args: Args) -> None:
     results = Path(args.results)
     results.mkdir(parents=True, exist_ok=True)
     write_table(args, states, summaries, results)
-    write_figures(args, states, results)
+    curves = write_curves(args, states, results)
+    write_figures(args, curves, results)
 
 
 def first_trial_at(run: Path, level: float = 0.95) -> int | None:
@@ -132,7 +135,34 @@ def write_table(args: Args, states, summaries, results: Path) -> None:
     print("\n".join(lines))
 
 
-def write_figures(args: Args, states, results: Path) -> None:
+def write_curves(args: Args, states, results: Path) -> dict[str, dict[str, list[float]]]:
+    """Write ``figs12_14_curves.csv`` (each state's logged windows) and return its columns per state."""
+    from torchrl_falcon.trainers.plots import read_metrics
+
+    curves = {s: read_metrics(run_dir(args, s)) for s in states}
+    cols = list(next(iter(curves.values()))) if curves else []
+    with open(results / "figs12_14_curves.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["state", *cols])
+        for s, d in curves.items():
+            for i in range(len(d["trial"])):
+                w.writerow([s, *[d[c][i] for c in cols]])
+    return curves
+
+
+def read_curves(results: Path) -> dict[str, dict[str, list[float]]]:
+    """The columns of ``results/figs12_14_curves.csv`` per state, as :func:`write_curves` returned them."""
+    with open(Path(results) / "figs12_14_curves.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    curves: dict[str, dict[str, list[float]]] = {}
+    for r in rows:
+        d = curves.setdefault(r.pop("state"), {})
+        for k, v in r.items():
+            d.setdefault(k, []).append(float(v))
+    return curves
+
+
+def write_figures(args: Args, curves: dict[str, dict[str, list[float]]], results: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -142,8 +172,8 @@ def write_figures(args: Args, states, results: Path) -> None:
 
     for name, metric in (("fig12_success", "success"), ("fig13_steps", "steps"), ("fig14_nodes", "nodes")):
         fig, ax = plt.subplots(figsize=(6, 4))
-        for s in states:
-            draw_curve(ax, run_dir(args, s), metric, s)
+        for s, d in curves.items():
+            draw_curve(ax, d, metric, s)
         ax.set_title(f"8 predators, 16×16, {args.seeds} seeds", fontsize=10)
         if ax.lines:
             ax.legend(fontsize=8)

@@ -407,3 +407,29 @@ def test_compare_runs_pairs_seeds_and_refuses_bad_windows(monkeypatch):
         cr.paired(a, c, 2, [4])
     text = cr.report("ra", "rb", "success", rows, dict(seed=0, seeds=3), "cmd")
     assert "| 2 | 50.0% ± 40.8% | 66.7% ± 47.1% | +16.7 ± 23.6 pts | 1 / 2 / 0 |" in text
+
+
+def test_figs12_14_writes_every_window_of_every_state(tmp_path, monkeypatch):
+    """``figs12_14_curves.csv`` holds each state's logged windows as its run logged them, and the
+    figures are drawn from it (they are there after the run folders are gone)."""
+    import csv
+    import shutil
+
+    from torchrl_falcon.trainers.plots import read_metrics
+
+    figs = load_example("pursuit_figs12_14", monkeypatch)
+    args = figs.Args(trials=2, seeds=2, window=1, runs=str(tmp_path / "runs"), results=str(tmp_path / "results"),
+                     states=("non_cooperative", "cat"), extra=["logging.figures=false", "env.num_predators=3"])
+    figs.main(args)
+    with open(tmp_path / "results" / "figs12_14_curves.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    for state in args.states:
+        logged = read_metrics(figs.run_dir(args, state))
+        mine = [r for r in rows if r["state"] == state]
+        assert [float(r["trial"]) for r in mine] == logged["trial"] == [1.0, 2.0]
+        assert [float(r["nodes"]) for r in mine] == logged["nodes"]
+    shutil.rmtree(tmp_path / "runs")
+    for png in ("fig12_success.png", "fig14_nodes.png"):
+        (tmp_path / "results" / png).unlink()
+    figs.write_figures(args, figs.read_curves(tmp_path / "results"), tmp_path / "results")
+    assert (tmp_path / "results" / "fig14_nodes.png").stat().st_size > 0
