@@ -1,14 +1,18 @@
-"""A large TD-FALCON team's step with and without three speed paths: copies of one run stepped in turn in one process.
+"""A large TD-FALCON team's step with and without its speed paths: copies of one run stepped in turn in one process.
 
 The Figs. 12-14 all-bearing team grows to ~9,000 nodes per agent by trial 4,400 and ~17,000 by
-10,000; no run folder that large is kept. This loads a finished run folder three times,
+10,000; no run folder that large is kept. This loads a finished run folder once per side,
 repeats each network's committed nodes ``--copies`` times in each (so a 2,000-node team holds
 10,000; the copies tie with their originals, which then win), and sets up these sides (``--sides``
 picks some, by name; ``this`` is always first):
 
 * ``this``: this code;
-* ``unpatched``: each acting step's readout computed afresh (``FusionART.patch_readout = False``)
-  instead of brought up to date from the target's readout of the same state before the learn;
+* ``patched``: each acting step's readout brought up to date from the target's readout of the
+  same state before the learn (``FusionART.patch_readout = True``; off by default) instead of
+  computed afresh;
+* ``rewritten``: ``patched``, but reading afresh every network whose winner for some action is
+  the node the learn rewrote (session 34's first rule), instead of only those whose rewritten
+  winner's value fell: the readout's kept winner values are replaced by ``+inf``;
 * ``summed``: without the grouped readout (``FusionART.grouped_readout = False``: the
   ``[G, A, N]`` sum);
 * ``rows``: with the previous row mask and match: a ``[G, N]`` mask built and applied by ``where`` on
@@ -17,12 +21,12 @@ picks some, by name; ``this`` is always first):
   where no query is empty (the previous ``_add_channel``, bound to that network only).
 
 Each side trains on from the checkpoint in blocks of ``--steps`` collector batches, the sides
-in turn (the order reversed every other round). All three pick the same nodes, so they follow
+in turn (the order reversed every other round). All sides pick the same nodes, so they follow
 one trajectory and replay each other's blocks; a change of load on the machine hits them
 alike. The table gives the mean ms per batch (one env step of every seed and agent, its learn
 included) and checks that every side ended with the same nodes and weights.
 
-Run: ``python benchmarks/bench_large_team.py RUN [--copies 5] [--steps 8] [--blocks 12] [--sides this,unpatched]
+Run: ``python benchmarks/bench_large_team.py RUN [--copies 5] [--steps 8] [--blocks 12] [--sides this,patched]
 [--out FILE]``,
 with ``RUN`` a finished pursuit run folder, e.g. ``torchrl-falcon train config=pursuit_all_bearing
 env.move_order=predators_first trials=500 seeds=10 seed=0 window=100 threads=1 progress=false
@@ -76,8 +80,22 @@ def previous_add_channel(self, T, matches, k, overlap, norm_w, x):
     return T
 
 
-def unpatched(net) -> None:
-    net.patch_readout = False
+def patched(net) -> None:
+    net.patch_readout = True
+
+
+def every_rewritten(net) -> None:
+    net.patch_readout = True
+    orig = net._action_winners
+
+    def winners(*args, **kwargs):
+        out = orig(*args, **kwargs)
+        c = net._winners_cache
+        if c is not None and c[4] is not None:  # (key, nets, x, (J, rows), winner values)
+            net._winners_cache = (*c[:4], torch.full_like(c[4], float("inf")))
+        return out
+
+    net._action_winners = winners
 
 
 def summed(net) -> None:
@@ -91,7 +109,8 @@ def previous_rows(net) -> None:
 
 #: name -> (label, what the side changes)
 SIDES = {"this": ("this code", None),
-         "unpatched": ("each acting readout computed afresh (`patch_readout=False`)", unpatched),
+         "patched": ("each acting readout brought up to date (`patch_readout=True`)", patched),
+         "rewritten": ("every rewritten winner read afresh (its value not compared)", every_rewritten),
          "summed": ("without the grouped readout (summed `[G, A, N]`)", summed),
          "rows": ("with the previous row mask and match `where`", previous_rows)}
 

@@ -16,9 +16,11 @@ from .test_fusion_art_groups import A, D, few_states
 
 
 def make(beta: float, overwrite: bool, tracking: bool, rho_a: float, G: int) -> FusionART:
-    return FusionART((D, A, 2), 0.001, beta, (0.5, 0.5, 0.0), (0.9, rho_a, 0.5), num_networks=G,
-                     initial_capacity=2, match_tracking=tracking, overwrite_on_state_match=overwrite,
-                     overwrite_channels=(0, 1) if overwrite else None)
+    net = FusionART((D, A, 2), 0.001, beta, (0.5, 0.5, 0.0), (0.9, rho_a, 0.5), num_networks=G,
+                    initial_capacity=2, match_tracking=tracking, overwrite_on_state_match=overwrite,
+                    overwrite_channels=(0, 1) if overwrite else None)
+    net.patch_readout = True  # off by default
+    return net
 
 
 def td_stream(fast: FusionART, slow: FusionART, gen: torch.Generator, G: int, steps: int, fraction: float) -> None:
@@ -101,6 +103,7 @@ def test_a_rewritten_winner_is_read_afresh():
     ``s``'s bit from node 0, and node 1 wins. The other network did not learn: patched."""
     one = lambda *v: torch.tensor([list(v)] * 2, dtype=torch.float32)  # noqa: E731  two networks alike
     net = FusionART((3, 2, 2), 0.001, 1.0, (0.5, 0.5, 0.0), (0.6, 0.0, 0.5), num_networks=2)
+    net.patch_readout = True
     net.learn([one(1, 1, 0), one(1, 0), one(0.9, 0.1)])  # node 0
     net.learn([one(0, 1, 1), one(1, 0), one(0.2, 0.8)])  # node 1 (state match 1/2 < 0.6)
     s = one(0, 1, 0)
@@ -113,3 +116,29 @@ def test_a_rewritten_winner_is_read_afresh():
     net.patch_readout = False
     net._winners_cache = None
     assert torch.equal(patched[0], net.action_winners([s, None, None]))
+
+
+def test_a_rewritten_winner_whose_value_rose_is_patched(monkeypatch):
+    """Node 0 ``[1, 1, 0]`` wins action 0 for ``s = [1, 0, 0]``; the learn of ``[1, 0, 1]``
+    takes its second bit, which ``s`` lacks, so its value for ``s`` rises and it still wins.
+    No network is read afresh, and the answer is the fresh one's."""
+    one = lambda *v: torch.tensor([list(v)] * 2, dtype=torch.float32)  # noqa: E731  two networks alike
+    net = FusionART((3, 2, 2), 0.001, 1.0, (0.5, 0.5, 0.0), (0.4, 0.0, 0.5), num_networks=2)
+    net.patch_readout = True
+    net.learn([one(1, 1, 0), one(1, 0), one(0.9, 0.1)])  # node 0
+    s = one(1, 0, 0)
+    assert net.action_winners([s, None, None])[:, 0].tolist() == [0, 0]
+    net.learn([one(1, 0, 1), one(1, 0), one(0.5, 0.5)], torch.tensor([True, False]))  # node 0 -> [1, 0, 0]
+    assert net._learned[3].tolist()[0] == 0 and bool(net._learned[4][0]) and not bool(net._learned[5][0])
+    assert net.weights_0[0, 0].tolist() == [1.0, 0.0, 0.0]
+    fresh_reads = []
+    orig = net._action_winners_fresh
+    monkeypatch.setattr(net, "_action_winners_fresh", lambda *a: fresh_reads.append(a[3]) or orig(*a))
+    key = net._winners_key(1, 2, None)
+    patched = since.patched_winners(net, net._winners_cache, key, [s, None, None], 1, None)
+    assert patched is not None and fresh_reads == []
+    monkeypatch.undo()
+    net.patch_readout = False
+    net._winners_cache = None
+    assert torch.equal(patched[0], net.action_winners([s, None, None]))
+    assert patched[0][:, 0].tolist() == [0, 0]

@@ -10,7 +10,7 @@ from torch import nn
 
 from .fusion_art_groups import ActionGroups
 from .fusion_art_rows import compact, first_max, gather_rows, part_pass
-from .fusion_art_since import applies, patched_winners, weights_state
+from .fusion_art_since import applies, patched_winners, weights_state, winner_values
 
 Inputs = Sequence["torch.Tensor | None"]
 
@@ -496,7 +496,7 @@ class FusionART(nn.Module):
         self._action_term_cache = None  # (action channel, settings, key of its weights, [G, A, capacity] terms)
         self._groups: ActionGroups | None = None  # the nodes of each action, for the grouped readout
         self._part_cache: list[tuple] = []  # (w, version, rows, nets, x [S, D], matches [[S, rows], ...])
-        self._winners_cache = None  # (settings and weight versions, nets, x, (J, rows)) of the last readout
+        self._winners_cache = None  # (settings and weight versions, nets, x, (J, rows), winner values or None) of the last readout
         # the last learn: (weights_state before, after, nets, rows written, found, new), for patch_readout
         self._learned: tuple | None = None
         self._scratch_buf: torch.Tensor | None = None  # see _scratch
@@ -511,8 +511,10 @@ class FusionART(nn.Module):
         self.grouped_readout = True
         #: a readout of the query read just before the last learn, over every network, brought
         #: up to date from that readout's winners and the rows the learn wrote
-        #: (:mod:`~torchrl_falcon.modules.fusion_art_since`: the same winners; False: always read).
-        self.patch_readout = True
+        #: (:mod:`~torchrl_falcon.modules.fusion_art_since`: the same winners). Off by default:
+        #: end to end it measured 0.99-1.05x at 10,738 nodes per agent and 0.89-0.93x at 2,138
+        #: (``benchmarks/bench_large_team.py``, docs/results/bench_large_team_patch*.md).
+        self.patch_readout = False
         #: sparse 0/1 queries' overlaps as sums of template rows where cheaper than the product
         #: (:meth:`_bag_overlaps`: the same values; False: always the product).
         self.bag_overlaps = True
@@ -1109,12 +1111,14 @@ class FusionART(nn.Module):
                 and (hit[1] is None) == (nets is None) and (nets is None or torch.equal(hit[1], nets))
                 and hit[2].shape == x.shape and torch.equal(hit[2], x)):
             return hit[3][0].clone(), hit[3][1], nets
+        patchable = applies(self, x, nets, num_actions, action_channel)
         patched = None
-        if hit is not None and applies(self, x, nets, num_actions, action_channel):
+        if hit is not None and patchable:
             patched = patched_winners(self, hit, key, inputs, action_channel, num_actions)
         J, rows = self._action_winners_fresh(inputs, action_channel, num_actions, nets) if patched is None else patched
         if x is not None and self.overlap_cache_size > 0:
-            self._winners_cache = (key, None if nets is None else nets.clone(), x.clone(), (J.clone(), rows))
+            values = winner_values(self, inputs, J, action_channel) if patchable else None
+            self._winners_cache = (key, None if nets is None else nets.clone(), x.clone(), (J.clone(), rows), values)
         return J, rows, nets
 
     def _winners_key(self, action_channel: int, value_channel: int, num_actions: int | None) -> tuple:

@@ -15,13 +15,18 @@ uncommitted node:
 * where ``J_a`` was the uncommitted node ``n_g`` and a new node was committed there, the
   uncommitted template (all 1) moved to ``n_g + 1`` with the same value for every action; it
   was strictly above every other old row, and ``n_g + 1`` is after them all, so ``{c_g,
-  n_g + 1}`` holds the winner.
+  n_g + 1}`` holds the winner;
+* where ``J_a`` is the committed node ``c_g`` rewritten and its value for ``a`` did not fall
+  (under fast learning its template lost bits, often bits the query lacks, and its norm
+  fell), it is still above every unchanged row, or level with them and before them (it was
+  the first largest), so again ``{c_g, n_g}`` holds the winner. The readout keeps each
+  winner's value for this test.
 
 A network whose query changed (its trial was reset) or whose winner for some action is a
-committed node it rewrote is read afresh, as the full readout reads it. The candidates'
-values are those :meth:`FusionART._terms` gives at their rows (:meth:`FusionART._terms_at`,
-the same sums), plus the cached action terms: the same winners, bit for bit
-(``tests/modules/test_fusion_art_since.py``).
+rewritten node whose value fell is read afresh, as the full readout reads it. The
+candidates' values are those :meth:`FusionART._terms` gives at their rows
+(:meth:`FusionART._terms_at`, the same sums), plus the cached action terms: the same
+winners, bit for bit (``tests/modules/test_fusion_art_since.py``).
 """
 from __future__ import annotations
 
@@ -42,27 +47,45 @@ def weights_state(net) -> tuple:
 
 def applies(net, x: torch.Tensor | None, nets: torch.Tensor | None, num_actions: int | None,
             action_channel: int) -> bool:
-    """Whether :func:`patched_winners` may answer a readout of ``x`` over networks ``nets``:
-    one query per network over every network, and none of the tests that make a row's answer
-    depend on more than its own value (part tests, preferences, vigilance at readout, the
-    node cap's skip rule)."""
+    """Whether a readout of ``x`` over networks ``nets`` can be patched after a learn (and so
+    keeps its winners' values): one query per network over every network, and none of the
+    tests that make a row's answer depend on more than its own value (part tests,
+    preferences, vigilance at readout, the node cap's skip rule)."""
     return (net.patch_readout and x is not None and x.ndim == 2 and nets is None
-            and net._learned is not None and net._learned[2] is None
             and not (net.part_vigilance or net.readout_prefer or net.readout_vigilance
                      or net.readout_action_vigilance)
             and not (net.max_nodes is not None and net.on_full == "skip")
             and (num_actions is None or num_actions == net.channel_dims[action_channel]))
 
 
+def candidate_values(net, inputs: list, cand: torch.Tensor, action_channel: int) -> torch.Tensor:
+    """``[G, A, K]``: each action's choice value at rows ``cand`` ``[G, K]`` (every row at most
+    ``n_g``), the values the full readout compares: the other channels' terms at those rows
+    (:meth:`FusionART._terms_at`) plus the cached action terms."""
+    at = cand[:, None, :]  # [G, 1, K]
+    ws = gather_rows(net.weights[net.state_channel], None, at)
+    base, _ = net._terms_at(inputs, at, False, action_channel, None, ws)  # [G, 1, K]
+    terms = net._action_terms(action_channel)  # [G, A, capacity]
+    G, K = cand.shape
+    return base[:, 0][:, None, :] + terms.gather(2, cand[:, None, :].expand(G, terms.shape[1], K))
+
+
+def winner_values(net, inputs: list, J: torch.Tensor, action_channel: int) -> torch.Tensor:
+    """``[G, A]``: the value of each action's winner ``J`` ``[G, A]`` for that action."""
+    return candidate_values(net, inputs, J, action_channel).diagonal(dim1=1, dim2=2)
+
+
 def patched_winners(net, hit: tuple, key: tuple, inputs: list, action_channel: int,
                     num_actions: int | None) -> tuple[torch.Tensor, int] | None:
     """``(J, rows)`` of :meth:`FusionART._action_winners_fresh` over every network from the
-    cached readout ``hit`` (``(key, nets, x, (J, rows))``, read before the last learn), or
-    None where it cannot be brought up to date (another change since, a different query
-    shape, or most networks to read afresh). ``key`` is the readout's key now (see
-    :meth:`FusionART._winners_key`)."""
+    cached readout ``hit`` (``(key, nets, x, (J, rows), winner values)``, read before the
+    last learn), or None where it cannot be brought up to date (no learn or another change
+    since, a different query shape, or most networks to read afresh). ``key`` is the
+    readout's key now (see :meth:`FusionART._winners_key`)."""
+    if net._learned is None or net._learned[2] is not None or hit[4] is None:
+        return None
     before, after, _, idx, found, new = net._learned
-    old_key, old_nets, old_x, (J_old, _) = hit
+    old_key, old_nets, old_x, (J_old, _), v_old = hit
     if old_nets is not None or old_key[:3] != key[:3] or old_key[6:] != key[6:] \
             or old_key[3:6] != before or key[3:6] != after:
         return None
@@ -70,20 +93,15 @@ def patched_winners(net, hit: tuple, key: tuple, inputs: list, action_channel: i
     if old_x.shape != x.shape or J_old.ndim != 2:
         return None
     G, A = J_old.shape
-    rewritten = found & ~new
-    stale = (old_x != x).any(-1) | (rewritten[:, None] & (J_old == idx[:, None])).any(-1)
+    n = net.num_committed
+    c = torch.where(found, idx, J_old[:, 0])  # not learned: a repeat of a candidate
+    cand = torch.cat((J_old, c[:, None], n[:, None]), 1)  # [G, A + 2]: ascending not needed
+    vals = candidate_values(net, inputs, cand, action_channel)  # [G, A, A + 2]
+    fell = (found & ~new)[:, None] & (J_old == idx[:, None]) & (vals[:, :, A] < v_old)  # [G, A]
+    stale = (old_x != x).any(-1) | fell.any(-1)
     n_stale = int(stale.sum())
     if n_stale > STALE_FRACTION * G:
         return None
-    n = net.num_committed
-    c = torch.where(found, idx, J_old[:, 0])  # not learned: a repeat of a candidate
-    cand = torch.cat((J_old, c[:, None], n[:, None]), 1)  # [G, K]: ascending not needed
-    at = cand[:, None, :]  # [G, 1, K]
-    ws = gather_rows(net.weights[net.state_channel], None, at)
-    base, _ = net._terms_at(inputs, at, False, action_channel, None, ws)  # [G, 1, K]
-    terms = net._action_terms(action_channel)  # [G, A, capacity]
-    K = cand.shape[1]
-    vals = base[:, 0][:, None, :] + terms.gather(2, cand[:, None, :].expand(G, A, K))  # [G, A, K]
     best = vals.amax(-1, keepdim=True)
     rows = net._rows()
     J = torch.where(vals == best, cand[:, None, :], rows).amin(-1)
