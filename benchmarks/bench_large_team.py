@@ -7,10 +7,10 @@ repeats each network's committed nodes ``--copies`` times in each (so a 2,000-no
 picks some, by name; ``this`` is always first):
 
 * ``this``: this code;
-* ``patched``: each acting step's readout brought up to date from the target's readout of the
-  same state before the learn (``FusionART.patch_readout = True``; off by default) instead of
-  computed afresh;
-* ``rewritten``: ``patched``, but reading afresh every network whose winner for some action is
+* ``unpatched``: each acting step's readout computed afresh (``FusionART.patch_readout = False``)
+  instead of brought up to date from the target's readout of the same state before the learn
+  (which this code does from ``fusion_art_since.PATCHED_ABOVE`` networks × rows);
+* ``rewritten``: the patched readout, but reading afresh every network whose winner for some action is
   the node the learn rewrote (session 34's first rule), instead of only those whose rewritten
   winner's value fell: the readout's kept winner values are replaced by ``+inf``;
 * ``summed``: without the grouped readout (``FusionART.grouped_readout = False``: the
@@ -26,7 +26,7 @@ one trajectory and replay each other's blocks; a change of load on the machine h
 alike. The table gives the mean ms per batch (one env step of every seed and agent, its learn
 included) and checks that every side ended with the same nodes and weights.
 
-Run: ``python benchmarks/bench_large_team.py RUN [--copies 5] [--steps 8] [--blocks 12] [--sides this,patched]
+Run: ``python benchmarks/bench_large_team.py RUN [--copies 5] [--steps 8] [--blocks 12] [--sides this,unpatched]
 [--out FILE]``,
 with ``RUN`` a finished pursuit run folder, e.g. ``torchrl-falcon train config=pursuit_all_bearing
 env.move_order=predators_first trials=500 seeds=10 seed=0 window=100 threads=1 progress=false
@@ -80,8 +80,8 @@ def previous_add_channel(self, T, matches, k, overlap, norm_w, x):
     return T
 
 
-def patched(net) -> None:
-    net.patch_readout = True
+def unpatched(net) -> None:
+    net.patch_readout = False
 
 
 def every_rewritten(net) -> None:
@@ -109,7 +109,7 @@ def previous_rows(net) -> None:
 
 #: name -> (label, what the side changes)
 SIDES = {"this": ("this code", None),
-         "patched": ("each acting readout brought up to date (`patch_readout=True`)", patched),
+         "unpatched": ("each acting readout computed afresh (`patch_readout=False`)", unpatched),
          "rewritten": ("every rewritten winner read afresh (its value not compared)", every_rewritten),
          "summed": ("without the grouped readout (summed `[G, A, N]`)", summed),
          "rows": ("with the previous row mask and match `where`", previous_rows)}

@@ -15,11 +15,15 @@ from torchrl_falcon.modules import FusionART
 from .test_fusion_art_groups import A, D, few_states
 
 
+@pytest.fixture(autouse=True)
+def patched_from_any_size(monkeypatch):
+    monkeypatch.setattr(since, "PATCHED_ABOVE", 0)
+
+
 def make(beta: float, overwrite: bool, tracking: bool, rho_a: float, G: int) -> FusionART:
     net = FusionART((D, A, 2), 0.001, beta, (0.5, 0.5, 0.0), (0.9, rho_a, 0.5), num_networks=G,
                     initial_capacity=2, match_tracking=tracking, overwrite_on_state_match=overwrite,
                     overwrite_channels=(0, 1) if overwrite else None)
-    net.patch_readout = True  # off by default
     return net
 
 
@@ -103,7 +107,6 @@ def test_a_rewritten_winner_is_read_afresh():
     ``s``'s bit from node 0, and node 1 wins. The other network did not learn: patched."""
     one = lambda *v: torch.tensor([list(v)] * 2, dtype=torch.float32)  # noqa: E731  two networks alike
     net = FusionART((3, 2, 2), 0.001, 1.0, (0.5, 0.5, 0.0), (0.6, 0.0, 0.5), num_networks=2)
-    net.patch_readout = True
     net.learn([one(1, 1, 0), one(1, 0), one(0.9, 0.1)])  # node 0
     net.learn([one(0, 1, 1), one(1, 0), one(0.2, 0.8)])  # node 1 (state match 1/2 < 0.6)
     s = one(0, 1, 0)
@@ -124,7 +127,6 @@ def test_a_rewritten_winner_whose_value_rose_is_patched(monkeypatch):
     No network is read afresh, and the answer is the fresh one's."""
     one = lambda *v: torch.tensor([list(v)] * 2, dtype=torch.float32)  # noqa: E731  two networks alike
     net = FusionART((3, 2, 2), 0.001, 1.0, (0.5, 0.5, 0.0), (0.4, 0.0, 0.5), num_networks=2)
-    net.patch_readout = True
     net.learn([one(1, 1, 0), one(1, 0), one(0.9, 0.1)])  # node 0
     s = one(1, 0, 0)
     assert net.action_winners([s, None, None])[:, 0].tolist() == [0, 0]
@@ -142,3 +144,47 @@ def test_a_rewritten_winner_whose_value_rose_is_patched(monkeypatch):
     net._winners_cache = None
     assert torch.equal(patched[0], net.action_winners([s, None, None]))
     assert patched[0][:, 0].tolist() == [0, 0]
+
+
+def test_a_subset_query_keeps_one_entry_of_every_network(monkeypatch):
+    """Under ``patch_readout`` a state query of networks 1 and 3 that partly matches the kept
+    query of every network leaves one entry of every network, its overlaps those of a fresh
+    computation, and a query of every network on it computes nothing."""
+    gen = torch.Generator().manual_seed(4)
+    G = 5
+    net = make(1.0, False, False, 0.0, G)
+    for _ in range(6):
+        a = torch.nn.functional.one_hot(torch.randint(0, A, (G,), generator=gen), A).float()
+        net.learn([few_states(gen, G), a, torch.tensor([[0.5, 0.5]]).expand(G, 2)])
+    rows = int(net.num_committed.max()) + 1
+    x = few_states(gen, G)
+    net._state_overlap(x[:, None], rows)
+    nets = torch.tensor([1, 3])
+    y = torch.stack((x[1], 1.0 - x[3]))  # network 1's query kept, network 3's new
+    net._state_overlap(y[:, None], rows, nets)
+    entry = net._overlap_cache[0]
+    both = x.clone().index_copy_(0, nets, y)
+    assert bool(entry.filled.all()) and torch.equal(entry.x, both)
+    assert torch.equal(entry.ov, net._overlaps(net.state_channel, both[:, None], rows)[:, 0])
+    calls = []
+    monkeypatch.setattr(net, "_overlaps", lambda *a, **k: calls.append(a) or None)
+    net._state_overlap(both[:, None], rows)
+    assert calls == []
+
+
+def test_below_the_size_the_readout_is_read(monkeypatch):
+    """Below ``PATCHED_ABOVE`` networks × rows nothing is patched and no winner values are kept;
+    at it, they are."""
+    gen = torch.Generator().manual_seed(3)
+    G = 4
+    net = make(1.0, False, False, 0.0, G)
+    for _ in range(5):
+        a = torch.nn.functional.one_hot(torch.randint(0, A, (G,), generator=gen), A).float()
+        net.learn([few_states(gen, G), a, torch.tensor([[0.5, 0.5]]).expand(G, 2)])
+    x = few_states(gen, G)
+    monkeypatch.setattr(since, "PATCHED_ABOVE", G * net._rows() + 1)
+    net.q_values([x, None, None])
+    assert not since.in_use(net) and net._winners_cache[4] is None
+    monkeypatch.setattr(since, "PATCHED_ABOVE", G * net._rows())
+    net.q_values([1.0 - x, None, None])
+    assert since.in_use(net) and net._winners_cache[4] is not None

@@ -10,7 +10,7 @@ from torch import nn
 
 from .fusion_art_groups import ActionGroups
 from .fusion_art_rows import compact, first_max, gather_rows, part_pass
-from .fusion_art_since import applies, patched_winners, weights_state, winner_values
+from .fusion_art_since import applies, in_use, patched_winners, weights_state, winner_values
 
 Inputs = Sequence["torch.Tensor | None"]
 
@@ -511,10 +511,12 @@ class FusionART(nn.Module):
         self.grouped_readout = True
         #: a readout of the query read just before the last learn, over every network, brought
         #: up to date from that readout's winners and the rows the learn wrote
-        #: (:mod:`~torchrl_falcon.modules.fusion_art_since`: the same winners). Off by default:
-        #: end to end it measured 0.99-1.05x at 10,738 nodes per agent and 0.89-0.93x at 2,138
-        #: (``benchmarks/bench_large_team.py``, docs/results/bench_large_team_patch*.md).
-        self.patch_readout = False
+        #: (:mod:`~torchrl_falcon.modules.fusion_art_since`: the same winners). With it, a state
+        #: query of the networks read afresh keeps its overlaps beside the other networks' rows
+        #: of the kept query it partly matched (see :meth:`_state_overlap`), so that learn finds
+        #: every row in one entry. Used from a size (``fusion_art_since.PATCHED_ABOVE``), since
+        #: below it the patch costs more than it saves (``benchmarks/bench_large_team.py``).
+        self.patch_readout = True
         #: sparse 0/1 queries' overlaps as sums of template rows where cheaper than the product
         #: (:meth:`_bag_overlaps`: the same values; False: always the product).
         self.bag_overlaps = True
@@ -905,6 +907,15 @@ class FusionART(nn.Module):
             if best is None or best_n < xm.shape[0]:
                 if nets is None:
                     entry = _OverlapEntry(w, xm.clone(), ov, torch.ones(G, dtype=torch.bool, device=w.device))
+                elif best is not None and in_use(self):
+                    # the best entry's other networks kept beside this subset's rows: the entry
+                    # a readout of every network would have left. The patched readout reads
+                    # only its reset networks afresh; learn, which reads every network on that
+                    # query next, then finds all of its rows in one entry.
+                    ex = best.x.clone().index_copy_(0, nets, xm)
+                    eov = best.ov[:, :rows].clone().index_copy_(0, nets, ov)
+                    filled = best.filled.clone().index_fill_(0, nets, True)
+                    entry = _OverlapEntry(w, ex, eov, filled)
                 else:
                     ex = xm.new_zeros(G, xm.shape[-1]).index_copy_(0, nets, xm)
                     eov = ov.new_zeros(G, ov.shape[1]).index_copy_(0, nets, ov)

@@ -37,6 +37,19 @@ from .fusion_art_rows import gather_rows
 #: read every network afresh where more than this fraction must be (the subset readout's
 #: fixed cost then outweighs the rows saved).
 STALE_FRACTION = 0.5
+#: the size (networks × rows read) from which the readout is patched: below it the patch's
+#: fixed cost (the candidates' values, the reset networks' subset readout) outweighs the
+#: readout it saves. The Figs. 12-14 all-bearing team, 80 networks, end to end
+#: (``benchmarks/bench_large_team.py``, repeats): 0.93x at 2,138 nodes per agent, 0.94-1.02x
+#: at 4,339, 1.00-1.06x at 6,477, 1.04x at 8,600, 1.11-1.19x at 10,738; the rule takes it
+#: from 6,000.
+PATCHED_ABOVE = 480_000
+
+
+def in_use(net) -> bool:
+    """Whether ``net`` patches its readouts now: :attr:`FusionART.patch_readout` on, and at
+    least :data:`PATCHED_ABOVE` networks × rows."""
+    return net.patch_readout and net.num_networks * net._rows() >= PATCHED_ABOVE
 
 
 def weights_state(net) -> tuple:
@@ -51,7 +64,7 @@ def applies(net, x: torch.Tensor | None, nets: torch.Tensor | None, num_actions:
     keeps its winners' values): one query per network over every network, and none of the
     tests that make a row's answer depend on more than its own value (part tests,
     preferences, vigilance at readout, the node cap's skip rule)."""
-    return (net.patch_readout and x is not None and x.ndim == 2 and nets is None
+    return (x is not None and x.ndim == 2 and nets is None and in_use(net)
             and not (net.part_vigilance or net.readout_prefer or net.readout_vigilance
                      or net.readout_action_vigilance)
             and not (net.max_nodes is not None and net.on_full == "skip")
