@@ -27,6 +27,16 @@ def make(beta: float, overwrite: bool, tracking: bool, rho_a: float, G: int) -> 
     return net
 
 
+def grown(seed: int, G: int, learns: int) -> tuple[FusionART, torch.Generator]:
+    """A network of ``G`` that learned ``learns`` random states (one-hot actions, Q 0.5)."""
+    gen = torch.Generator().manual_seed(seed)
+    net = make(1.0, False, False, 0.0, G)
+    for _ in range(learns):
+        a = torch.nn.functional.one_hot(torch.randint(0, A, (G,), generator=gen), A).float()
+        net.learn([few_states(gen, G), a, torch.tensor([[0.5, 0.5]]).expand(G, 2)])
+    return net, gen
+
+
 def td_stream(fast: FusionART, slow: FusionART, gen: torch.Generator, G: int, steps: int, fraction: float) -> None:
     """Act on ``s``, read ``s'`` for a target, learn ``(s, a, q)`` under a random mask, read
     ``s'`` again to act: ``s'`` keeps most networks' ``s`` or is new (a reset), sometimes
@@ -150,12 +160,8 @@ def test_a_subset_query_keeps_one_entry_of_every_network(monkeypatch):
     """Under ``patch_readout`` a state query of networks 1 and 3 that partly matches the kept
     query of every network leaves one entry of every network, its overlaps those of a fresh
     computation, and a query of every network on it computes nothing."""
-    gen = torch.Generator().manual_seed(4)
     G = 5
-    net = make(1.0, False, False, 0.0, G)
-    for _ in range(6):
-        a = torch.nn.functional.one_hot(torch.randint(0, A, (G,), generator=gen), A).float()
-        net.learn([few_states(gen, G), a, torch.tensor([[0.5, 0.5]]).expand(G, 2)])
+    net, gen = grown(4, G, 6)
     rows = int(net.num_committed.max()) + 1
     x = few_states(gen, G)
     net._state_overlap(x[:, None], rows)
@@ -175,12 +181,8 @@ def test_a_subset_query_keeps_one_entry_of_every_network(monkeypatch):
 def test_below_the_size_the_readout_is_read(monkeypatch):
     """Below ``PATCHED_ABOVE`` networks × rows nothing is patched and no winner values are kept;
     at it, they are."""
-    gen = torch.Generator().manual_seed(3)
     G = 4
-    net = make(1.0, False, False, 0.0, G)
-    for _ in range(5):
-        a = torch.nn.functional.one_hot(torch.randint(0, A, (G,), generator=gen), A).float()
-        net.learn([few_states(gen, G), a, torch.tensor([[0.5, 0.5]]).expand(G, 2)])
+    net, gen = grown(3, G, 5)
     x = few_states(gen, G)
     monkeypatch.setattr(since, "PATCHED_ABOVE", G * net._rows() + 1)
     net.q_values([x, None, None])
