@@ -13,6 +13,8 @@ picks some, by name; ``this`` is always first):
 * ``rewritten``: the patched readout, but reading afresh every network whose winner for some action is
   the node the learn rewrote (session 34's first rule), instead of only those whose rewritten
   winner's value fell: the readout's kept winner values are replaced by ``+inf``;
+* ``outofplace``: each channel's choice term and its sum into ``T`` as new tensors
+  (``γ * o / (α + |w|)``, ``T + term``) instead of divided and added in place;
 * ``summed``: without the grouped readout (``FusionART.grouped_readout = False``: the
   ``[G, A, N]`` sum);
 * ``rows``: with the previous row mask and match: a ``[G, N]`` mask built and applied by ``where`` on
@@ -98,6 +100,22 @@ def every_rewritten(net) -> None:
     net._action_winners = winners
 
 
+def out_of_place_add_channel(self, T, matches, k, overlap, norm_w, x):
+    """``_add_channel`` before its division and sum were made in place."""
+    if self.gamma[k] > 0:
+        term = self.gamma[k] * overlap / (self.alpha[k] + norm_w)
+        T = term if T is None else T + term
+    if matches is not None:
+        norm_x = x.sum(-1, keepdim=True)
+        ratio = overlap / norm_x.clamp_min(1e-30)
+        matches.append(ratio if bool((norm_x > 0).all()) else torch.where(norm_x > 0, ratio, 1.0))
+    return T
+
+
+def out_of_place(net) -> None:
+    net._add_channel = types.MethodType(out_of_place_add_channel, net)
+
+
 def summed(net) -> None:
     net.grouped_readout = False
 
@@ -111,6 +129,7 @@ def previous_rows(net) -> None:
 SIDES = {"this": ("this code", None),
          "unpatched": ("each acting readout computed afresh (`patch_readout=False`)", unpatched),
          "rewritten": ("every rewritten winner read afresh (its value not compared)", every_rewritten),
+         "outofplace": ("each choice term and its sum as new tensors", out_of_place),
          "summed": ("without the grouped readout (summed `[G, A, N]`)", summed),
          "rows": ("with the previous row mask and match `where`", previous_rows)}
 

@@ -858,8 +858,10 @@ class FusionART(nn.Module):
         ``overlap`` and node norms ``norm_w``; appends its match ``|x ∧ w| / |x|`` (eq. 4; 1 where
         ``|x| = 0``) to ``matches`` unless None (then ``x`` may be None)."""
         if self.gamma[k] > 0:
-            term = self.gamma[k] * overlap / (self.alpha[k] + norm_w)
-            T = term if T is None else T + term
+            # in place on the new product (the same values as ``γ * o / (α + |w|)`` and ``T + term``):
+            # each fresh [G, N] tensor costs about as much as a pass over it
+            term = (self.gamma[k] * overlap).div_(self.alpha[k] + norm_w)
+            T = term if T is None else T.add_(term) if T.shape == term.shape else T + term
         if matches is not None:
             norm_x = x.sum(-1, keepdim=True)
             ratio = overlap / norm_x.clamp_min(1e-30)
