@@ -137,29 +137,16 @@ def write_table(args: Args, states, summaries, results: Path) -> None:
 
 def write_curves(args: Args, states, results: Path) -> dict[str, dict[str, list[float]]]:
     """Write ``figs12_14_curves.csv`` (each state's logged windows) and return its columns per state."""
-    from torchrl_falcon.trainers.plots import read_metrics
+    from torchrl_falcon.trainers.plots import write_curves as write
 
-    curves = {s: read_metrics(run_dir(args, s)) for s in states}
-    cols = list(next(iter(curves.values()))) if curves else []
-    with open(results / "figs12_14_curves.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["state", *cols])
-        for s, d in curves.items():
-            for i in range(len(d["trial"])):
-                w.writerow([s, *[d[c][i] for c in cols]])
-    return curves
+    return write(results / "figs12_14_curves.csv", {s: run_dir(args, s) for s in states}, key="state")
 
 
 def read_curves(results: Path) -> dict[str, dict[str, list[float]]]:
-    """The columns of ``results/figs12_14_curves.csv`` per state, as :func:`write_curves` returned them."""
-    with open(Path(results) / "figs12_14_curves.csv", newline="") as f:
-        rows = list(csv.DictReader(f))
-    curves: dict[str, dict[str, list[float]]] = {}
-    for r in rows:
-        d = curves.setdefault(r.pop("state"), {})
-        for k, v in r.items():
-            d.setdefault(k, []).append(float(v))
-    return curves
+    """The columns per state of ``results/figs12_14_curves.csv``, as :func:`write_curves` returned them."""
+    from torchrl_falcon.trainers.plots import read_curves as read
+
+    return read(Path(results) / "figs12_14_curves.csv", key="state")
 
 
 def write_figures(args: Args, curves: dict[str, dict[str, list[float]]], results: Path) -> None:

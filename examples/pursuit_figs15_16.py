@@ -7,8 +7,11 @@ parallel over ``--jobs``, resumed when interrupted), then under ``docs/results/p
 
 * ``figs15_16_summary.csv`` / ``figs15_16.md``: the last 100-trial window of each learner
   (mean ± std over seeds) beside the paper's figures;
+* ``figs15_16_curves.csv``: every logged window of each learner (the runs' ``metrics.csv``
+  rows, a ``learner`` column first), so the curves outlive the run folders;
 * ``fig15_success.png``, ``fig16_steps.png``: success rate and steps to capture against
-  trials, both learners overlaid, the spread over seeds shaded.
+  trials, both learners overlaid, the spread over seeds shaded, drawn from
+  ``figs15_16_curves.csv``.
 
 "The same setting" (Section VI-D) for RPROP: the same env, state and hybrid reward, and the
 paper's pursuit exploration and discount (ε = 0.6 decaying by 0.0004 per trial, γ = 0.01:
@@ -83,7 +86,10 @@ def main(args: Args) -> None:
     results = Path(args.results)
     results.mkdir(parents=True, exist_ok=True)
     write_table(args, learners, summaries, results)
-    write_figures(args, learners, results)
+    from torchrl_falcon.trainers.plots import write_curves
+
+    curves = write_curves(results / "figs15_16_curves.csv", {x: run_dir(args, x) for x in learners}, key="learner")
+    write_figures(args, curves, results)
 
 
 def fmt(mean, std, digits: int) -> str:
@@ -115,7 +121,7 @@ def write_table(args: Args, learners, summaries, results: Path) -> None:
     print("\n".join(lines))
 
 
-def write_figures(args: Args, learners, results: Path) -> None:
+def write_figures(args: Args, curves: dict[str, dict[str, list[float]]], results: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -125,8 +131,8 @@ def write_figures(args: Args, learners, results: Path) -> None:
 
     for name, metric in (("fig15_success", "success"), ("fig16_steps", "steps")):
         fig, ax = plt.subplots(figsize=(6, 4))
-        for x in learners:
-            draw_curve(ax, run_dir(args, x), metric, {"td_falcon": "TD-FALCON", "rprop": "RPROP"}[x])
+        for x, d in curves.items():
+            draw_curve(ax, d, metric, {"td_falcon": "TD-FALCON", "rprop": "RPROP"}[x])
         ax.set_title(f"CAT, 8 predators, 16×16, {args.seeds} seeds", fontsize=10)
         if ax.lines:
             ax.legend(fontsize=8)

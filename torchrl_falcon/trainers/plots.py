@@ -24,6 +24,50 @@ def read_metrics(run: str | Path) -> dict[str, list[float]]:
     return {k: [float(r[k]) for r in rows] for k in rows[0]}
 
 
+
+def write_curves(path: str | Path, runs: dict[str, str | Path], key: str = "run") -> dict[str, dict[str, list[float]]]:
+    r"""Write every logged window of each run folder of ``runs`` (label -> folder) to the CSV
+    ``path``, the label in a first column ``key``; return the columns per label (as
+    :func:`read_metrics` gives them), so a figure can be drawn from them. The columns are
+    those of every run, in the order first seen; a run without one (RPROP logs no nodes) has
+    empty cells there.
+
+    Example::
+
+        >>> import tempfile, pathlib
+        >>> d = pathlib.Path(tempfile.mkdtemp())
+        >>> _ = (d / "a").mkdir(), (d / "a" / "metrics.csv").write_text("trial,success\n100,0.5\n200,0.75\n")
+        >>> write_curves(d / "curves.csv", {"cat": d / "a"}, key="state")["cat"]["success"]
+        [0.5, 0.75]
+        >>> read_curves(d / "curves.csv", key="state") == {"cat": {"trial": [100.0, 200.0], "success": [0.5, 0.75]}}
+        True
+    """
+    curves = {label: read_metrics(run) for label, run in runs.items()}
+    cols = list(dict.fromkeys(c for d in curves.values() for c in d))
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow([key, *cols])
+        for label, d in curves.items():
+            for i in range(len(d["trial"])):
+                w.writerow([label, *["" if c not in d else d[c][i] for c in cols]])
+    return curves
+
+
+def read_curves(path: str | Path, key: str = "run") -> dict[str, dict[str, list[float]]]:
+    """The columns per label of a CSV that :func:`write_curves` wrote (a label's empty cells:
+    a column it did not log, left out)."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if rows and key not in rows[0]:
+        raise ValueError(f"{path!s} has no {key!r} column (columns {list(rows[0])})")
+    curves: dict[str, dict[str, list[float]]] = {}
+    for r in rows:
+        d = curves.setdefault(r.pop(key), {})
+        for k, v in r.items():
+            if v != "":
+                d.setdefault(k, []).append(float(v))
+    return curves
+
 def draw_curve(ax, run: str | Path | dict, metric: str, label: str, color: str | None = None) -> None:
     """Draw one run's ``metric`` against trials on ``ax``: the mean, and ±1 std over seeds shaded.
 
