@@ -71,11 +71,17 @@ def previous_mask(self, T, rows, nets=None):
     return _kept(T, self._valid_rows(rows, T.ndim, nets=nets))
 
 
-def previous_add_channel(self, T, matches, k, overlap, norm_w, x):
-    """``_add_channel`` before the match's ``where`` was skipped where no ``|x|`` is 0."""
+def out_of_place_term(self, T, k, overlap, norm_w):
+    """``T`` plus channel ``k``'s choice term, both as new tensors (before they were made in place)."""
     if self.gamma[k] > 0:
         term = self.gamma[k] * overlap / (self.alpha[k] + norm_w)
         T = term if T is None else T + term
+    return T
+
+
+def previous_add_channel(self, T, matches, k, overlap, norm_w, x):
+    """``_add_channel`` before the match's ``where`` was skipped where no ``|x|`` is 0."""
+    T = out_of_place_term(self, T, k, overlap, norm_w)
     if matches is not None:
         norm_x = x.sum(-1, keepdim=True)
         matches.append(torch.where(norm_x > 0, overlap / norm_x.clamp_min(1e-30), 1.0))
@@ -102,9 +108,7 @@ def every_rewritten(net) -> None:
 
 def out_of_place_add_channel(self, T, matches, k, overlap, norm_w, x):
     """``_add_channel`` before its division and sum were made in place."""
-    if self.gamma[k] > 0:
-        term = self.gamma[k] * overlap / (self.alpha[k] + norm_w)
-        T = term if T is None else T + term
+    T = out_of_place_term(self, T, k, overlap, norm_w)
     if matches is not None:
         norm_x = x.sum(-1, keepdim=True)
         ratio = overlap / norm_x.clamp_min(1e-30)
