@@ -89,7 +89,9 @@ def main(args: Args) -> None:
     results = Path(args.results)
     results.mkdir(parents=True, exist_ok=True)
     write_table(args, states, summaries, results)
-    curves = write_curves(args, states, results)
+    from torchrl_falcon.trainers.plots import write_curves
+
+    curves = write_curves(results / "figs12_14_curves.csv", {s: run_dir(args, s) for s in states}, key="state")
     write_figures(args, curves, results)
 
 
@@ -133,20 +135,6 @@ def write_table(args: Args, states, summaries, results: Path) -> None:
                      + (f"stopped at trial {summ['partial']} |" if "partial" in summ else "|"))
     (results / "figs12_14.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-
-
-def write_curves(args: Args, states, results: Path) -> dict[str, dict[str, list[float]]]:
-    """Write ``figs12_14_curves.csv`` (each state's logged windows) and return its columns per state."""
-    from torchrl_falcon.trainers.plots import write_curves as write
-
-    return write(results / "figs12_14_curves.csv", {s: run_dir(args, s) for s in states}, key="state")
-
-
-def read_curves(results: Path) -> dict[str, dict[str, list[float]]]:
-    """The columns per state of ``results/figs12_14_curves.csv``, as :func:`write_curves` returned them."""
-    from torchrl_falcon.trainers.plots import read_curves as read
-
-    return read(Path(results) / "figs12_14_curves.csv", key="state")
 
 
 def write_figures(args: Args, curves: dict[str, dict[str, list[float]]], results: Path) -> None:

@@ -415,7 +415,7 @@ def test_figs12_14_writes_every_window_of_every_state(tmp_path, monkeypatch):
     import csv
     import shutil
 
-    from torchrl_falcon.trainers.plots import read_metrics
+    from torchrl_falcon.trainers.plots import read_curves, read_metrics
 
     figs = load_example("pursuit_figs12_14", monkeypatch)
     args = figs.Args(trials=2, seeds=2, window=1, runs=str(tmp_path / "runs"), results=str(tmp_path / "results"),
@@ -431,5 +431,6 @@ def test_figs12_14_writes_every_window_of_every_state(tmp_path, monkeypatch):
     shutil.rmtree(tmp_path / "runs")
     for png in ("fig12_success.png", "fig14_nodes.png"):
         (tmp_path / "results" / png).unlink()
-    figs.write_figures(args, figs.read_curves(tmp_path / "results"), tmp_path / "results")
+    figs.write_figures(args, read_curves(tmp_path / "results" / "figs12_14_curves.csv", key="state"),
+                       tmp_path / "results")
     assert (tmp_path / "results" / "fig14_nodes.png").stat().st_size > 0

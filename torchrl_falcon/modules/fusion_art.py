@@ -496,7 +496,8 @@ class FusionART(nn.Module):
         self._action_term_cache = None  # (action channel, settings, key of its weights, [G, A, capacity] terms)
         self._groups: ActionGroups | None = None  # the nodes of each action, for the grouped readout
         self._part_cache: list[tuple] = []  # (w, version, rows, nets, x [S, D], matches [[S, rows], ...])
-        self._winners_cache = None  # (settings and weight versions, nets, x, (J, rows), winner values or None) of the last readout
+        # the last readout: (settings and weight versions, nets, x, (J, rows), winner values or None)
+        self._winners_cache = None
         # the last learn: (weights_state before, after, nets, rows written, found, new), for patch_readout
         self._learned: tuple | None = None
         self._scratch_buf: torch.Tensor | None = None  # see _scratch

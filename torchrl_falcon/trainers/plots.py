@@ -24,7 +24,6 @@ def read_metrics(run: str | Path) -> dict[str, list[float]]:
     return {k: [float(r[k]) for r in rows] for k in rows[0]}
 
 
-
 def write_curves(path: str | Path, runs: dict[str, str | Path], key: str = "run") -> dict[str, dict[str, list[float]]]:
     r"""Write every logged window of each run folder of ``runs`` (label -> folder) to the CSV
     ``path``, the label in a first column ``key``; return the columns per label (as
@@ -67,6 +66,7 @@ def read_curves(path: str | Path, key: str = "run") -> dict[str, dict[str, list[
             if v != "":
                 d.setdefault(k, []).append(float(v))
     return curves
+
 
 def draw_curve(ax, run: str | Path | dict, metric: str, label: str, color: str | None = None) -> None:
     """Draw one run's ``metric`` against trials on ``ax``: the mean, and ±1 std over seeds shaded.
