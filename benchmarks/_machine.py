@@ -62,3 +62,20 @@ def write_markdown(text: str, out: str | None, title: str) -> None:
     if out:
         with open(out, "w") as f:
             f.write(f"# {title}\n\n{text}\n")
+
+
+def time_calls(spent: dict, part, obj, name: str) -> None:
+    """Wrap ``obj.name`` (as an instance attribute, so only this object is timed) to add its wall
+    time to ``spent[part]``; ``part`` is a key, or a callable giving the key at each call (the
+    phase the caller is in)."""
+    orig = getattr(obj, name)
+
+    def timed(*args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return orig(*args, **kwargs)
+        finally:
+            key = part() if callable(part) else part
+            spent[key] = spent.get(key, 0.0) + time.perf_counter() - start
+
+    setattr(obj, name, timed)

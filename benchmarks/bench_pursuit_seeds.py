@@ -29,7 +29,7 @@ from collections import defaultdict
 
 import torch
 
-from _machine import cpu_name, write_markdown  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from _machine import cpu_name, time_calls, write_markdown  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 from torchrl_falcon.trainers.config import apply_overrides, load_config
 from torchrl_falcon.trainers.trial_loop import Trainer
@@ -45,20 +45,6 @@ COMMAND = [
 ]
 STATES = {"non_cooperative": ("pursuit_non_cooperative", []), "cat": ("pursuit_cat", ["env.cat_position=mean"])}
 PARTS = ("forward", "update", "env step")
-
-
-def time_calls(spent: dict, part: str, obj, name: str) -> None:
-    """Wrap ``obj.name`` (as an instance attribute, so only this object is timed) to add its wall time to ``spent[part]``."""
-    orig = getattr(obj, name)
-
-    def timed(*args, **kwargs):
-        start = time.perf_counter()
-        try:
-            return orig(*args, **kwargs)
-        finally:
-            spent[part] += time.perf_counter() - start
-
-    setattr(obj, name, timed)
 
 
 def run(state: str, seeds: int, trials: int, out: str) -> dict:

@@ -26,28 +26,13 @@ from pathlib import Path
 
 import torch
 
-from _machine import cpu_name, emit, load_average  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from _machine import cpu_name, emit, load_average, time_calls  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 from bench_large_team import inflate  # noqa: E402
 
 from torchrl_falcon.trainers.trial_loop import Trainer
 
 PIECES = ("acting readout", "env, collector and TorchRL", "target readouts", "resonance search and learn",
           "update, the rest")
-
-
-def timed(net, name: str, clock: dict, where: dict) -> None:
-    """Wrap ``net.name`` so that its wall time adds to ``clock[where['now'] + ' ' + name]``."""
-    orig = getattr(net, name)
-
-    def call(*args, **kwargs):
-        start = time.perf_counter()
-        try:
-            return orig(*args, **kwargs)
-        finally:
-            key = f"{where['now']} {name}"
-            clock[key] = clock.get(key, 0.0) + time.perf_counter() - start
-
-    setattr(net, name, call)
 
 
 def profile(run: Path, copies: int, steps: int, patch: bool = True) -> tuple[float, dict[str, float]]:
@@ -66,8 +51,8 @@ def profile(run: Path, copies: int, steps: int, patch: bool = True) -> tuple[flo
             trainer.learner.update(next(it))
         clock: dict[str, float] = {}
         where = {"now": "collect"}
-        timed(net, "q_values", clock, where)
-        timed(net, "learn", clock, where)
+        time_calls(clock, lambda: f"{where['now']} q_values", net, "q_values")
+        time_calls(clock, lambda: f"{where['now']} learn", net, "learn")
         collect = update = 0.0
         for _ in range(steps):
             where["now"] = "collect"
