@@ -24,9 +24,23 @@ channel, ε = 0.6 decaying by 0.0004 per trial, α_Q = 0.5, γ_Q = 0.01), ``lear
 Extra ``key=value`` arguments are applied to every run (e.g. ``env.move_order=predators_first``);
 a run with overrides gets its own folder, so the paper-parameter runs are never overwritten.
 
+Variant ``--variant turns``: the named deviations under which a learned team does capture
+(``docs/results/pursuit/README.md``, "Recommendation for the 10,000-trial reproduction",
+revised), run for the same three strategies into ``runs/pursuit_figs12_14_turns/`` and written
+to ``figs12_14_turns.md`` (beside the paper-parameter rows of ``figs12_14_summary.csv`` when
+those are on disk), ``figs12_14_turns_summary.csv``, ``figs12_14_turns_curves.csv`` and
+``fig12_turns_success.png`` / ``fig13_turns_steps.png`` / ``fig14_turns_nodes.png``. Each
+deviation is a switch of the trainer (:data:`TURNS`): predators take turns and sense after the
+one before moved, the prey stays put (the escape prey caps a team with full knowledge at
+9-18%), the state vigilance is 0.95, the sonar and the prey's bearing and distance bin are
+parts of their own that a move's readout keeps, a node stores its new Q and learns it as a
+sample mean, and the cooperative states' hybrid reward uses the exact team centre. The paper's
+ε schedule, α, β and γ are kept.
+
 Usage::
 
     python examples/pursuit_figs12_14.py --jobs 2          # the three strategies
+    python examples/pursuit_figs12_14.py --variant turns --trials 1800   # the named deviations
     python examples/pursuit_figs12_14.py --states cat      # one strategy
     python examples/pursuit_figs12_14.py --report-only     # tabulate what is on disk
     python examples/pursuit_figs12_14.py --tiny            # smoke run in a temporary folder
@@ -63,6 +77,7 @@ class Args:
     window: int = 100
     extra: list[str] = field(default_factory=list)
     report_only: bool = False
+    variant: str = "paper"      # or "turns": the named deviations (TURNS)
 
 
 def run_dir(args: Args, state: str) -> Path:
@@ -70,13 +85,36 @@ def run_dir(args: Args, state: str) -> Path:
     return Path(args.runs) / f"{state}{tag}"
 
 
-#: applied to every run (see the module docstring).
+#: applied to every run of the paper variant (see the module docstring).
 ENV = ["env.move_order=predators_first"]
+
+#: the named deviations of ``--variant turns``, every one a trainer switch (module docstring).
+TURNS = ["env.move_order=turns", "env.prey_policy=stationary", "learner.rho=0.95,0.9,0.9",
+         "learner.value_learning=replace", "learner.td_learning_schedule=visits", "learner.td_learning_rate=0.05",
+         "learner.part_vigilance=sonar[*]:1.0,prey_bearing:1.0,distance_bins:1.0",
+         "learner.readout_action_vigilance=true", "learner.readout_part_fallback=true",
+         "learner.readout_fallback_keep=sonar[@?],prey_bearing,distance_bins", "env.distance_bins=4"]
+#: added for the states whose reward is the hybrid one (the non-cooperative reward has no team term).
+TURNS_HYBRID = ["env.cat_position=mean"]
+VARIANTS = ("paper", "turns")
+
+
+def deviations(variant: str, state: str) -> list[str]:
+    """The env and learner overrides of ``variant`` for ``state``."""
+    if variant == "paper":
+        return list(ENV)
+    return [*TURNS, *(TURNS_HYBRID if state != "non_cooperative" else [])]
 
 
 def overrides(args: Args, state: str) -> list[str]:
-    return [f"config=pursuit_{state}", *ENV, f"trials={args.trials}", f"seeds={args.seeds}", f"seed={args.seed}",
-            f"window={args.window}", "threads=1", "progress=false", f"out={run_dir(args, state)}", *args.extra]
+    return [f"config=pursuit_{state}", *deviations(args.variant, state), f"trials={args.trials}",
+            f"seeds={args.seeds}", f"seed={args.seed}", f"window={args.window}", "threads=1", "progress=false",
+            f"out={run_dir(args, state)}", *args.extra]
+
+
+def stem(args: Args) -> str:
+    """``figs12_14`` or ``figs12_14_<variant>``: the prefix of the files written."""
+    return "figs12_14" if args.variant == "paper" else f"figs12_14_{args.variant}"
 
 
 def main(args: Args) -> None:
@@ -91,7 +129,7 @@ def main(args: Args) -> None:
     write_table(args, states, summaries, results)
     from torchrl_falcon.trainers.plots import write_curves
 
-    curves = write_curves(results / "figs12_14_curves.csv", {s: run_dir(args, s) for s in states}, key="state")
+    curves = write_curves(results / f"{stem(args)}_curves.csv", {s: run_dir(args, s) for s in states}, key="state")
     write_figures(args, curves, results)
 
 
@@ -109,31 +147,47 @@ def steps_cell(summ: dict) -> str:
     return "–" if steps is None or steps != steps else f"{steps:.2f} ± {summ['steps_std']:.2f}"
 
 
+SUMMARY_COLS = ["success", "success_std", "steps", "steps_std", "collision", "escape", "timeout", "nodes", "nodes_std",
+                "wall_time_s", "agent_steps_per_s"]
+
+
+def table_row(setting: str, s: str, summ: dict, r) -> str:
+    """One markdown row of the table (``summ`` a run summary or a summary-CSV row)."""
+    f = {k: float(summ[k]) if summ.get(k) not in (None, "") else float("nan") for k in SUMMARY_COLS}
+    partial = summ.get("partial")
+    return (f"| {setting} | {s} | {f['success']:.3f} ± {f['success_std']:.3f} | {steps_cell(f)} | "
+            f"{f['collision']:.3f} | {f['escape']:.3f} | {f['timeout']:.3f} | {f['nodes']:.0f} ± {f['nodes_std']:.0f} | "
+            f"{'never' if r in (None, '') else r} | {f['wall_time_s']:.0f} | {f['agent_steps_per_s']:,.0f} | "
+            f"{PAPER[s]} | " + (f"stopped at trial {partial} |" if partial not in (None, "") else "|"))
+
+
 def write_table(args: Args, states, summaries, results: Path) -> None:
-    cols = ["success", "success_std", "steps", "steps_std", "collision", "escape", "timeout", "nodes", "nodes_std",
-            "wall_time_s", "agent_steps_per_s"]
     reach = [first_trial_at(run_dir(args, s)) for s in states]
-    with open(results / "figs12_14_summary.csv", "w", newline="") as f:
+    with open(results / f"{stem(args)}_summary.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["state", *cols, "first_trial_95"])
+        w.writerow(["state", *SUMMARY_COLS, "first_trial_95", "partial"])
         for s, summ, r in zip(states, summaries, reach):
-            w.writerow([s, *[summ.get(c) for c in cols], r])
+            w.writerow([s, *[summ.get(c) for c in SUMMARY_COLS], r, summ.get("partial")])
+    command = ("python examples/pursuit_figs12_14.py" + ("" if args.variant == "paper" else f" --variant {args.variant}")
+               + (f" {' '.join(args.extra)}" if args.extra else ""))
     lines = [f"# Figs. 12-14: 8 TD-FALCON predators, 16×16 pursuit ({args.trials} trials, {args.seeds} seeds)", "",
              f"Last {args.window}-trial window, mean ± std over seeds; steps are those of captures (– when there were "
-             "none). "
-             "Command: `python examples/pursuit_figs12_14.py`" + (f" {' '.join(args.extra)}" if args.extra else "")
-             + ".", "",
-             "| state | success | steps to capture | collision | escape | time-out | nodes/agent | 95% reached at "
-             "| wall s | agent-steps/s | paper | note |",
-             "|---|---|---|---:|---:|---:|---|---:|---:|---:|---|---|"]
-    for s, summ, r in zip(states, summaries, reach):
-        lines.append(f"| {s} | {summ['success']:.3f} ± {summ['success_std']:.3f} | "
-                     f"{steps_cell(summ)} | {summ['collision']:.3f} | "
-                     f"{summ['escape']:.3f} | {summ['timeout']:.3f} | {summ['nodes']:.0f} ± {summ['nodes_std']:.0f} | "
-                     f"{'never' if r is None else r} | {summ['wall_time_s']:.0f} | "
-                     f"{summ['agent_steps_per_s']:,.0f} | {PAPER[s]} | "
-                     + (f"stopped at trial {summ['partial']} |" if "partial" in summ else "|"))
-    (results / "figs12_14.md").write_text("\n".join(lines) + "\n")
+             f"none). Command: `{command}`.", ""]
+    rows = [table_row(args.variant, s, summ, r) for s, summ, r in zip(states, summaries, reach)]
+    if args.variant != "paper":
+        lines += [f"The `{args.variant}` rows add these switches to each state's config "
+                  f"(`TURNS` in the script; the cooperative states also `{' '.join(TURNS_HYBRID)}`):", "",
+                  "`" + " ".join(TURNS) + "`", ""]
+        paper = results / "figs12_14_summary.csv"
+        if paper.exists():
+            with open(paper, newline="") as f:
+                rows = [table_row("paper", r["state"], r, r.get("first_trial_95")) for r in csv.DictReader(f)] + rows
+            lines += ["The `paper` rows are the paper-parameter runs of `figs12_14_summary.csv` (escape prey, "
+                      "`env.move_order=predators_first`, 10,000 trials).", ""]
+    lines += ["| setting | state | success | steps to capture | collision | escape | time-out | nodes/agent "
+              "| 95% reached at | wall s | agent-steps/s | paper | note |",
+              "|---|---|---|---|---:|---:|---:|---|---:|---:|---:|---|---|", *rows]
+    (results / f"{stem(args)}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 
@@ -145,15 +199,17 @@ def write_figures(args: Args, curves: dict[str, dict[str, list[float]]], results
 
     from torchrl_falcon.trainers.plots import draw_curve
 
-    for name, metric in (("fig12_success", "success"), ("fig13_steps", "steps"), ("fig14_nodes", "nodes")):
+    infix = "" if args.variant == "paper" else f"{args.variant}_"
+    for num, metric in ((12, "success"), (13, "steps"), (14, "nodes")):
         fig, ax = plt.subplots(figsize=(6, 4))
         for s, d in curves.items():
             draw_curve(ax, d, metric, s)
-        ax.set_title(f"8 predators, 16×16, {args.seeds} seeds", fontsize=10)
+        variant = "" if args.variant == "paper" else f", variant {args.variant}"
+        ax.set_title(f"8 predators, 16×16, {args.seeds} seeds{variant}", fontsize=10)
         if ax.lines:
             ax.legend(fontsize=8)
         fig.tight_layout()
-        fig.savefig(results / f"{name}.png", dpi=110)
+        fig.savefig(results / f"fig{num}_{infix}{metric}.png", dpi=110)
         plt.close(fig)
 
 
@@ -163,7 +219,10 @@ def parse() -> Args:
     for name in ("trials", "seeds", "seed", "jobs"):
         parser.add_argument(f"--{name}", type=int, default=getattr(d, name))
     parser.add_argument("--states", default=",".join(d.states), help=f"comma-separated subset of {STATES}")
-    parser.add_argument("--runs", default=d.runs)
+    parser.add_argument("--variant", choices=VARIANTS, default=d.variant,
+                        help="paper: the paper's rules and parameters; turns: the named deviations (TURNS)")
+    parser.add_argument("--runs", default=None, help="folder of the run folders (default runs/pursuit_figs12_14, "
+                        "or runs/pursuit_figs12_14_<variant>)")
     parser.add_argument("--results", default=d.results)
     parser.add_argument("--tiny", action="store_true", help="a smoke run in a temporary folder")
     parser.add_argument("--report-only", action="store_true", help="tabulate what is on disk, run nothing")
@@ -173,12 +232,14 @@ def parse() -> Args:
     bad = sorted(set(states) - set(STATES))
     if bad:
         parser.error(f"--states={a.states!r}: unknown state(s) {bad}; valid are {list(STATES)}")
-    args = Args(trials=a.trials, seeds=a.seeds, seed=a.seed, states=states, jobs=a.jobs, runs=a.runs,
-                results=a.results, extra=a.overrides, report_only=a.report_only)
+    runs = a.runs or (d.runs if a.variant == "paper" else f"{d.runs}_{a.variant}")
+    args = Args(trials=a.trials, seeds=a.seeds, seed=a.seed, states=states, jobs=a.jobs, runs=runs,
+                results=a.results, extra=a.overrides, report_only=a.report_only, variant=a.variant)
     if a.tiny:
         tmp = Path(tempfile.mkdtemp(prefix="pursuit_"))
         args = Args(trials=3, seeds=2, window=1, runs=str(tmp / "runs"), results=str(tmp / "results"),
-                    extra=["logging.figures=false", "env.num_predators=3", *a.overrides])
+                    extra=["logging.figures=false", "env.num_predators=3", *a.overrides],
+                    variant=a.variant)
     return args
 
 

@@ -434,3 +434,37 @@ def test_figs12_14_writes_every_window_of_every_state(tmp_path, monkeypatch):
     figs.write_figures(args, read_curves(tmp_path / "results" / "figs12_14_curves.csv", key="state"),
                        tmp_path / "results")
     assert (tmp_path / "results" / "fig14_nodes.png").stat().st_size > 0
+
+
+def test_figs12_14_turns_variant_runs_its_switches_beside_the_paper_rows(tmp_path, monkeypatch):
+    """``--variant turns`` runs every state with the named deviations (the hybrid-reward states
+    with the exact team centre), writes its own files and keeps the paper rows beside its own."""
+    import csv
+    import json
+
+    figs = load_example("pursuit_figs12_14", monkeypatch)
+    results = tmp_path / "results"
+    common = dict(trials=2, seeds=2, window=1, results=str(results), states=("non_cooperative", "cat"),
+                  extra=["logging.figures=false", "env.num_predators=3"])
+    paper = figs.Args(runs=str(tmp_path / "paper"), **common)
+    figs.main(paper)
+    turns = figs.Args(runs=str(tmp_path / "turns"), variant="turns", **common)
+    figs.main(turns)
+    for state in turns.states:
+        cfg = json.loads((figs.run_dir(turns, state) / "config.json").read_text())
+        assert cfg["env"]["move_order"] == "turns" and cfg["env"]["prey_policy"] == "stationary"
+        assert cfg["learner"]["value_learning"] == "replace" and cfg["learner"]["rho"] == [0.95, 0.9, 0.9]
+        assert cfg["env"]["cat_position"] == ("rounded" if state == "non_cooperative" else "mean")
+        assert json.loads((figs.run_dir(paper, state) / "config.json").read_text())["env"]["move_order"] == \
+            "predators_first"
+    for name in ("figs12_14_turns_summary.csv", "figs12_14_turns_curves.csv", "fig12_turns_success.png",
+                 "fig14_turns_nodes.png", "figs12_14.md", "fig12_success.png"):
+        assert (results / name).exists(), name
+    table = (results / "figs12_14_turns.md").read_text()
+    rows = [line for line in table.splitlines() if line.startswith(("| paper |", "| turns |"))]
+    assert [r.split(" | ")[:2] for r in rows] == [["| paper", s] for s in turns.states] + \
+        [["| turns", s] for s in turns.states]
+    assert "--variant turns" in table and "env.move_order=turns" in table
+    with open(results / "figs12_14_turns_summary.csv", newline="") as f:
+        assert [r["state"] for r in csv.DictReader(f)] == list(turns.states)
+    assert "env.move_order=turns" not in (results / "figs12_14.md").read_text()
