@@ -156,7 +156,8 @@ def table_row(setting: str, s: str, summ: dict, r) -> str:
     f = {k: float(summ[k]) if summ.get(k) not in (None, "") else float("nan") for k in SUMMARY_COLS}
     partial = summ.get("partial")
     return (f"| {setting} | {s} | {f['success']:.3f} ± {f['success_std']:.3f} | {steps_cell(f)} | "
-            f"{f['collision']:.3f} | {f['escape']:.3f} | {f['timeout']:.3f} | {f['nodes']:.0f} ± {f['nodes_std']:.0f} | "
+            f"{f['collision']:.3f} | {f['escape']:.3f} | {f['timeout']:.3f} | "
+            f"{f['nodes']:.0f} ± {f['nodes_std']:.0f} | "
             f"{'never' if r in (None, '') else r} | {f['wall_time_s']:.0f} | {f['agent_steps_per_s']:,.0f} | "
             f"{PAPER[s]} | " + (f"stopped at trial {partial} |" if partial not in (None, "") else "|"))
 
@@ -166,14 +167,14 @@ def write_table(args: Args, states, summaries, results: Path) -> None:
     with open(results / f"{stem(args)}_summary.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["state", *SUMMARY_COLS, "first_trial_95", "partial"])
-        for s, summ, r in zip(states, summaries, reach):
+        for s, summ, r in zip(states, summaries, reach, strict=True):
             w.writerow([s, *[summ.get(c) for c in SUMMARY_COLS], r, summ.get("partial")])
-    command = ("python examples/pursuit_figs12_14.py" + ("" if args.variant == "paper" else f" --variant {args.variant}")
-               + (f" {' '.join(args.extra)}" if args.extra else ""))
+    command = " ".join(["python examples/pursuit_figs12_14.py",
+                        *([] if args.variant == "paper" else [f"--variant {args.variant}"]), *args.extra])
     lines = [f"# Figs. 12-14: 8 TD-FALCON predators, 16×16 pursuit ({args.trials} trials, {args.seeds} seeds)", "",
              f"Last {args.window}-trial window, mean ± std over seeds; steps are those of captures (– when there were "
              f"none). Command: `{command}`.", ""]
-    rows = [table_row(args.variant, s, summ, r) for s, summ, r in zip(states, summaries, reach)]
+    rows = [table_row(args.variant, s, summ, r) for s, summ, r in zip(states, summaries, reach, strict=True)]
     if args.variant != "paper":
         lines += [f"The `{args.variant}` rows add these switches to each state's config "
                   f"(`TURNS` in the script; the cooperative states also `{' '.join(TURNS_HYBRID)}`):", "",
