@@ -81,8 +81,8 @@ class Args:
 
 
 def run_dir(args: Args, state: str) -> Path:
-    tag = "" if not args.extra else "_" + hashlib.sha1(" ".join(args.extra).encode()).hexdigest()[:8]
-    return Path(args.runs) / f"{state}{tag}"
+    extra = "" if not args.extra else "_" + hashlib.sha1(" ".join(args.extra).encode()).hexdigest()[:8]
+    return Path(args.runs) / f"{state}{extra}"
 
 
 #: applied to every run of the paper variant (see the module docstring).
@@ -99,9 +99,17 @@ TURNS_HYBRID = ["env.cat_position=mean"]
 VARIANTS = ("paper", "turns")
 
 
+def tag(variant: str) -> str:
+    """``""`` for the paper variant, else ``"_<variant>"``: what the variant's run folder and
+    files add to the paper variant's names (a ValueError for an unknown variant)."""
+    if variant not in VARIANTS:
+        raise ValueError(f"variant={variant!r} is not one of {list(VARIANTS)}")
+    return "" if variant == "paper" else f"_{variant}"
+
+
 def deviations(variant: str, state: str) -> list[str]:
     """The env and learner overrides of ``variant`` for ``state``."""
-    if variant == "paper":
+    if not tag(variant):
         return list(ENV)
     return [*TURNS, *(TURNS_HYBRID if state != "non_cooperative" else [])]
 
@@ -114,7 +122,7 @@ def overrides(args: Args, state: str) -> list[str]:
 
 def stem(args: Args) -> str:
     """``figs12_14`` or ``figs12_14_<variant>``: the prefix of the files written."""
-    return "figs12_14" if args.variant == "paper" else f"figs12_14_{args.variant}"
+    return f"figs12_14{tag(args.variant)}"
 
 
 def main(args: Args) -> None:
@@ -200,7 +208,6 @@ def write_figures(args: Args, curves: dict[str, dict[str, list[float]]], results
 
     from torchrl_falcon.trainers.plots import draw_curve
 
-    infix = "" if args.variant == "paper" else f"{args.variant}_"
     for num, metric in ((12, "success"), (13, "steps"), (14, "nodes")):
         fig, ax = plt.subplots(figsize=(6, 4))
         for s, d in curves.items():
@@ -210,7 +217,7 @@ def write_figures(args: Args, curves: dict[str, dict[str, list[float]]], results
         if ax.lines:
             ax.legend(fontsize=8)
         fig.tight_layout()
-        fig.savefig(results / f"fig{num}_{infix}{metric}.png", dpi=110)
+        fig.savefig(results / f"fig{num}{tag(args.variant)}_{metric}.png", dpi=110)
         plt.close(fig)
 
 
@@ -233,7 +240,7 @@ def parse() -> Args:
     bad = sorted(set(states) - set(STATES))
     if bad:
         parser.error(f"--states={a.states!r}: unknown state(s) {bad}; valid are {list(STATES)}")
-    runs = a.runs or (d.runs if a.variant == "paper" else f"{d.runs}_{a.variant}")
+    runs = a.runs or f"{d.runs}{tag(a.variant)}"
     args = Args(trials=a.trials, seeds=a.seeds, seed=a.seed, states=states, jobs=a.jobs, runs=runs,
                 results=a.results, extra=a.overrides, report_only=a.report_only, variant=a.variant)
     if a.tiny:

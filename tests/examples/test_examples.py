@@ -468,3 +468,5 @@ def test_figs12_14_turns_variant_runs_its_switches_beside_the_paper_rows(tmp_pat
     with open(results / "figs12_14_turns_summary.csv", newline="") as f:
         assert [r["state"] for r in csv.DictReader(f)] == list(turns.states)
     assert "env.move_order=turns" not in (results / "figs12_14.md").read_text()
+    with pytest.raises(ValueError, match="variant='turn' is not one of"):
+        figs.overrides(figs.Args(variant="turn"), "cat")
