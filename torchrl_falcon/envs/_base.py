@@ -22,6 +22,7 @@ class BatchedGridEnv(EnvBase):
 
     def _init_runtime(self, n_agents: int, n_actions: int) -> None:
         self.n_agents, self.n_actions = n_agents, n_actions
+        self._group_batch = torch.Size((*self.batch_size, n_agents))
         self._pending_layout: dict | None = None
         self._obs_cache: tuple[dict, dict] | None = None
         self._resume = False
@@ -93,24 +94,28 @@ class BatchedGridEnv(EnvBase):
         return self.reset(TensorDict({"_reset": which}, batch_size=self.batch_size, device=self.device))
 
     # ------------------------------------------------------------------ observation
-    def _observe(self, reward: torch.Tensor | None, ids: torch.Tensor | None = None) -> TensorDictBase:
-        """Pack the current state; with ``ids`` only those fields are recomputed.
+    #: whether a partial reset observes only the reset fields and takes the others from the
+    #: previous observation; otherwise every field is observed again (the same values, since
+    #: the other fields' state did not change). Which is cheaper depends on the observation's
+    #: cost against that of merging its tensors.
+    _observe_subset = True
 
-        A partial reset changes only the reset fields, so the others are taken from the
-        tensors of the previous call instead of being observed again (half the cost of a
-        step when trials end often).
-        """
-        if ids is None or self._obs_cache is None:
+    def _observe(self, reward: torch.Tensor | None, ids: torch.Tensor | None = None) -> TensorDictBase:
+        """Pack the current state; with ``ids`` (and :attr:`_observe_subset`) only those fields
+        are recomputed."""
+        if ids is None or self._obs_cache is None or not self._observe_subset:
             agents, root = self._observation(slice(None))
         else:
             sub_agents, sub_root = self._observation(ids)
             agents = {k: v.index_put((ids,), sub_agents[k]) for k, v in self._obs_cache[0].items()}
             root = {k: v.index_put((ids,), sub_root[k]) for k, v in self._obs_cache[1].items()}
-        self._obs_cache = (agents, root)
+        if self._observe_subset:
+            self._obs_cache = (agents, root)
         if reward is not None:
             agents = dict(agents, reward=reward[..., None].float())
-        return TensorDict(agents=TensorDict(agents, batch_size=(*self.batch_size, self.n_agents), device=self.device),
-                          **root, batch_size=self.batch_size, device=self.device)
+        # the shapes are the env's own (check_env_specs holds them to the specs): no per-step validation
+        group = TensorDict._new_unsafe(agents, batch_size=self._group_batch, device=self.device)
+        return TensorDict._new_unsafe(dict(root, agents=group), batch_size=self.batch_size, device=self.device)
 
     # ------------------------------------------------------------------ helpers
     #: appended to the out-of-range action error (e.g. what the last action means).

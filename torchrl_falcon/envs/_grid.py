@@ -93,6 +93,42 @@ def aligned_direction(offset: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]
     return aligned, compass_bearing(offset, "octant")
 
 
+class OffsetTables:
+    """Per-offset lookups for a ``size``×``size`` field, so that an observation reads a table
+    where it would otherwise run a chain of small ops.
+
+    A cell ``(r, c)`` is coded :meth:`code` ``= r·(2·size - 1) + c``; the difference of two
+    codes, plus :attr:`zero`, indexes every offset ``(dr, dc)`` with ``|dr|, |dc| < size`` once.
+    Each table holds exactly what the function it replaces gives for that offset.
+
+    Attributes:
+        bearing: ``{rule: [L]}`` long, :func:`compass_bearing` of each offset.
+        ray: ``[L]`` long, the ray an offset lies on (:func:`aligned_direction`), 8 where none.
+        reach: ``[L]`` float, the Chebyshev length of each offset.
+
+    Examples:
+        >>> t = OffsetTables(4)
+        >>> a, b = torch.tensor([[0, 0]]), torch.tensor([[2, 2]])
+        >>> off = t.zero + t.code(b) - t.code(a)
+        >>> t.bearing["round"][off].item(), t.ray[off].item(), t.reach[off].item()
+        (3, 3, 2.0)
+    """
+
+    def __init__(self, size: int, device=None):
+        span = torch.arange(-(size - 1), size)
+        offset = torch.stack(torch.meshgrid(span, span, indexing="ij"), -1).reshape(-1, 2)
+        self.width = 2 * size - 1
+        self.zero = (size - 1) * self.width + (size - 1)
+        self.bearing = {rule: compass_bearing(offset, rule).to(device) for rule in BEARING_RULES}
+        aligned, direction = aligned_direction(offset)
+        self.ray = torch.where(aligned, direction, 8).to(device)
+        self.reach = offset.abs().amax(-1).float().to(device)
+
+    def code(self, cells: torch.Tensor) -> torch.Tensor:
+        """The code of cells ``[..., 2]`` -> ``[...]``."""
+        return cells[..., 0] * self.width + cells[..., 1]
+
+
 def shift(x: torch.Tensor, dr: int, dc: int) -> torch.Tensor:
     """``out[..., r, c] = x[..., r + dr, c + dc]``, zero where that cell is off the grid."""
     H, W = x.shape[-2:]

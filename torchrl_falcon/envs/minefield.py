@@ -13,7 +13,7 @@ from ._base import BatchedGridEnv
 from ._grid import (
     BEARING_RULES,
     DIRECTIONS,
-    aligned_direction,
+    OffsetTables,
     chebyshev,
     compass_bearing,
     edge_runs,
@@ -230,6 +230,19 @@ class MinefieldEnv(BatchedGridEnv):
         self._dirs = DIRECTIONS.to(self.device)
         self._turns = torch.tensor(TURNS, device=self.device)
         self._eye = torch.eye(num_agents, dtype=torch.bool, device=self.device)
+        self._offsets = OffsetTables(size, self.device)
+        self._rays = (torch.arange(8, device=self.device)[:, None] + self._turns) % 8  # [heading, action]
+        #: 1 / (1 + d) for every free-run length d a sonar can read
+        self._inverse = 1.0 / (1.0 + torch.arange(size + 1, device=self.device).float())
+        # one-hot bearing relative to the heading, at [absolute bearing * 8 + heading]
+        relative = (torch.arange(8)[:, None] - torch.arange(8)) % 8
+        self._bearing_onehot = torch.nn.functional.one_hot(relative.flatten(), 8).float().to(self.device)
+        reach = self._offsets.reach.long()
+        if target_range_cap is not None:
+            reach = reach.clamp(max=target_range_cap)
+        self._range_code = 1.0 / (1.0 + reach.float())  # the target range part, per offset code
+        self._inside = (neighbour_tables(size, self.device)[0] != size * size).T.contiguous()  # [cell, direction]
+        self._terminal = torch.tensor([o not in (ACTIVE, TIMEOUT) for o in range(len(OUTCOMES))], device=self.device)
         self._make_specs()
         self._init_state()
         self.set_seed(int(torch.empty((), dtype=torch.int64).random_().item()) if seed is None else seed)
@@ -486,36 +499,38 @@ class MinefieldEnv(BatchedGridEnv):
         return at_target | on_mine | crash
 
     # ------------------------------------------------------------------ observation
+    _observe_subset = False  # observing every field costs less than merging the reset ones in
+
     def _observation(self, ids) -> tuple[dict, dict]:
-        S = self.size
-        pos, heading, outcome, target = self._pos[ids], self._heading[ids], self._outcome[ids], self._target[ids]
+        # Table lookups (built once in __init__) stand in for the per-step chains of small ops:
+        # at the batch sizes runs use, a step costs its op count, not its arithmetic.
+        S, tab = self.size, self._offsets
+        pos, heading, outcome = self._pos[ids], self._heading[ids], self._outcome[ids]
         n, K = pos.shape[:2]
         active = outcome == ACTIVE
-        rays = (heading[..., None] + self._turns) % 8  # [n, K, 5] absolute ray directions
+        rays = self._rays[heading]  # [n, K, 5] absolute ray directions
         cell = pos[..., 0] * S + pos[..., 1]
-        runs = self._runs[ids].gather(2, cell[:, None, :].expand(n, 8, K)).transpose(1, 2)  # [n, K, 8]
-        parts = dict(mine_sonar=1.0 / (1.0 + runs.gather(2, rays).float()),
-                     vehicle_sonar=self._vehicle_sonar(pos, rays, active))
-        offset = target[:, None] - pos
-        bearing = (compass_bearing(offset, self.bearing_rule) - heading) % 8
-        parts["target_bearing"] = torch.nn.functional.one_hot(bearing, 8).float()
+        runs = self._runs[ids].flatten(1).gather(1, (rays * (S * S) + cell[..., None]).flatten(1)).view(n, K, 5)
+        code = tab.code(pos)
+        to_target = tab.zero + tab.code(self._target[ids])[:, None] - code  # [n, K] offset codes
+        parts = dict(mine_sonar=self._inverse[runs.long()],
+                     vehicle_sonar=self._vehicle_sonar(pos, code, rays, active),
+                     target_bearing=self._bearing_onehot[tab.bearing[self.bearing_rule][to_target] * 8 + heading])
         if self.target_range:
-            r = chebyshev(pos, target[:, None])
-            if self.target_range_cap is not None:
-                r = r.clamp(max=self.target_range_cap)
-            parts["target_range"] = 1.0 / (1.0 + r.float()[..., None])
-        dest = pos[:, :, None] + self._dirs[rays]
-        inside = ((dest >= 0) & (dest < S)).all(-1)  # [n, K, 5]: the moves that stay on the field
+            parts["target_range"] = self._range_code[to_target][..., None]
+        inside = self._inside[cell[..., None], rays]  # [n, K, 5]: the moves that stay on the field
         action_mask = inside | ~inside.any(-1, keepdim=True)
-        terminated = ((outcome != ACTIVE) & (outcome != TIMEOUT))[..., None]
-        truncated = (outcome == TIMEOUT)[..., None]
+        oc = outcome[..., None]
+        terminated, truncated = self._terminal[oc], oc == TIMEOUT
         done = terminated | truncated
-        extra = {"lookahead": self._lookahead(ids, dest, inside)} if self.lookahead else {}
+        extra = {}
+        if self.lookahead:
+            extra["lookahead"] = self._lookahead(ids, pos[:, :, None] + self._dirs[rays], inside)
         agents = dict(
             observation=torch.cat(list(parts.values()), -1), **parts, action_mask=action_mask, **extra,
             # clones: these would otherwise be views of state buffers that change in place.
             mask=self._turn_mask(active, ids) if self.move_order == "turns" else active,
-            success=(outcome == SUCCESS)[..., None], outcome=outcome[..., None].clone(),
+            success=oc == SUCCESS, outcome=oc.clone(),
             shortest_path=self._shortest[ids][..., None].clone(), steps=self._steps[ids][..., None].clone(),
             done=done, terminated=terminated, truncated=truncated,
         )
@@ -536,16 +551,16 @@ class MinefieldEnv(BatchedGridEnv):
         out = torch.full(inside.shape, float("nan"), device=dest.device)
         return out.masked_fill(mine, 0.0).masked_fill(target, 1.0)
 
-    def _vehicle_sonar(self, pos: torch.Tensor, rays: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
-        K = self.num_agents
-        offset = pos[:, None, :, :] - pos[:, :, None, :]  # [n, i, j, 2]: j seen from i
-        aligned, direction = aligned_direction(offset)
-        visible = aligned & active[:, None, :]
-        # float on purpose: int64 min-reductions over a short last dim are ~60x slower on CPU.
-        reach = torch.maximum(offset[..., 0].abs(), offset[..., 1].abs()).float()  # Chebyshev steps to j
-        on_ray = visible[:, :, None, :] & (direction[:, :, None, :] == rays[..., None])  # [n, i, 5, j]
-        nearest = torch.where(on_ray, reach[:, :, None, :], float("inf")).amin(-1)  # [n, K, 5]
+    def _vehicle_sonar(self, pos: torch.Tensor, code: torch.Tensor, rays: torch.Tensor,
+                       active: torch.Tensor) -> torch.Tensor:
+        """``[n, K, 5]`` sonar of each vehicle ``i`` along its rays: the nearest active vehicle ``j``
+        on the ray, from the offset codes ``code`` ``[n, K]`` of their cells."""
+        tab = self._offsets
+        offset = tab.zero + code[:, None, :] - code[:, :, None]  # [n, i, j]: j seen from i
+        on_ray = (tab.ray[offset][:, :, None, :] == rays[..., None]) & active[:, None, None, :]  # [n, i, 5, j]
+        nearest = torch.where(on_ray, tab.reach[offset][:, :, None, :], float("inf")).amin(-1)  # [n, K, 5]
         if self.vehicle_sonar == "vehicles_or_boundary":
+            K = self.num_agents
             edge = edge_runs(pos[:, :, None].expand(-1, K, 5, 2), rays, self.size).float()
             return 1.0 / (1.0 + torch.minimum(nearest - 1.0, edge))
         return 1.0 / nearest  # 1 / (1 + d) with d = nearest - 1 free cells; 0 when none is seen

@@ -29,6 +29,12 @@ from .config import ExperimentConfig, read_config, save_config
 from .metrics import TrialRecorder
 from .registry import ENVS, LEARNERS
 
+#: the ``Collector`` settings of the loop: no learner reads ``("collector", "traj_ids")``, and
+#: each batch is consumed before the next is collected, so no trajectory ids are kept and the
+#: batch is handed over without a copy (two costs per step).
+COLLECTOR_KWARGS = dict(track_traj_ids=False, return_same_td=True)
+
+
 class _Progress:
     """Counters that survive a resume: agent-steps taken and wall time."""
 
@@ -150,7 +156,7 @@ class Trainer:
             Checkpoint(env=self.env).load(ckpt)
         self.collector = Collector(self.env, self.learner.policy,
                                    frames_per_batch=t.seeds * self.learner.steps_per_batch, total_frames=-1,
-                                   auto_register_policy_transforms=False)
+                                   auto_register_policy_transforms=False, **COLLECTOR_KWARGS)
         self.checkpoint = Checkpoint(env=self.env, learner=self.learner, recorder=self.recorder,
                                      progress=self.progress, rng=GlobalRNGState())
         if t.resume:
