@@ -9,7 +9,8 @@ from tensordict import TensorDict
 from torchrl.envs import SerialEnv, check_env_specs
 
 from torchrl_falcon.envs import PRESETS, MinefieldEnv, rollout_gif
-from torchrl_falcon.envs._grid import DIRECTIONS, compass_bearing, free_runs
+from torchrl_falcon.envs._grid import (BEARING_RULES, DIRECTIONS, OffsetTables, aligned_direction, compass_bearing,
+                                      free_runs)
 from torchrl_falcon.envs.minefield import COLLISION, MINE, OUTCOMES, SUCCESS, TIMEOUT
 
 N, NE, E, SE, S, SW, W, NW = range(8)
@@ -98,6 +99,47 @@ def test_free_runs_match_brute_force():
         while 0 <= rr < 9 and 0 <= cc < 9 and not blocked[n, rr, cc]:
             k, rr, cc = k + 1, rr + dr, cc + dc
         assert runs[n, d, r * 9 + c] == k
+
+
+@pytest.mark.parametrize("size", [2, 5, 16])
+def test_offset_tables_equal_the_geometry_functions(size):
+    """Every offset's table entries are what the functions they stand in for give."""
+    t = OffsetTables(size)
+    span = torch.arange(-(size - 1), size)
+    offsets = torch.stack(torch.meshgrid(span, span, indexing="ij"), -1).reshape(-1, 2)
+    code = t.zero + t.code(offsets) - t.code(torch.zeros_like(offsets))
+    assert sorted(code.tolist()) == list(range((2 * size - 1) ** 2))  # one entry per offset
+    for rule in BEARING_RULES:
+        assert torch.equal(t.bearing[rule][code], compass_bearing(offsets, rule))
+    aligned, direction = aligned_direction(offsets)
+    assert torch.equal(t.ray[code], torch.where(aligned, direction, 8))
+    assert torch.equal(t.reach[code], offsets.abs().amax(-1).float())
+
+
+def test_observation_equals_the_geometry_on_random_states():
+    """The observation, read from tables, equals one computed from the geometry directly."""
+    env = MinefieldEnv(num_agents=4, batch_size=[6], seed=3, target_range=True, target_range_cap=3,
+                       vehicle_sonar="vehicles_or_boundary")
+    td = env.rollout(40, break_when_any_done=False)["next", "agents"]  # mid-trial states, some vehicles ended
+    a = env._observation(slice(None))[0]
+    assert (env._outcome != 0).any() and (env._outcome == 0).any()
+    pos, heading, target = env._pos, env._heading, env._target
+    rays = (heading[..., None] + torch.tensor([-2, -1, 0, 1, 2])) % 8
+    bearing = (compass_bearing(target[:, None] - pos, "round") - heading) % 8
+    assert torch.equal(a["target_bearing"], torch.nn.functional.one_hot(bearing, 8).float())
+    r = (target[:, None] - pos).abs().amax(-1).clamp(max=3)
+    assert torch.equal(a["target_range"], 1.0 / (1.0 + r.float()[..., None]))
+    dest = pos[:, :, None] + DIRECTIONS[rays]
+    inside = ((dest >= 0) & (dest < env.size)).all(-1)
+    assert torch.equal(a["action_mask"], inside | ~inside.any(-1, keepdim=True))
+    for b, i, k in itertools.product(range(6), range(4), range(5)):  # the vehicle sonar, one ray at a time
+        d = DIRECTIONS[rays[b, i, k]]
+        cell, steps = pos[b, i] + d, 1
+        while (0 <= cell).all() and (cell < env.size).all() and not (
+                ((pos[b] == cell).all(-1) & (env._outcome[b] == 0)).any()):
+            cell, steps = cell + d, steps + 1
+        assert a["vehicle_sonar"][b, i, k].item() == pytest.approx(1.0 / steps)
+    assert td["vehicle_sonar"].shape == (6, 40, 4, 5)
 
 
 def test_mine_sonar_on_known_layout():
