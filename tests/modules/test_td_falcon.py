@@ -77,7 +77,8 @@ def test_sarsa_uses_next_action_of_the_batch():
     batch = env.rollout(2, policy, break_when_any_done=False)
     captured = []
     learn = policy.net.learn
-    policy.net.learn = lambda inputs, mask=None: (captured.append(inputs[2][:, 0].clone()), learn(inputs, mask))[1]
+    policy.net.learn = lambda inputs, mask=None, **kw: (captured.append(inputs[2][:, 0].clone()),
+                                                        learn(inputs, mask, **kw))[1]
     q = policy.q_values(torch.stack((batch["agents", "observation"][:, 0, 0],
                                      batch["next", "agents", "observation"][:, 0, 0]), 1))
     policy.update(batch)
@@ -219,6 +220,13 @@ def test_bad_inputs():
         policy.update(transition(rand_obs(3, 1), [[0]], 0.1, rand_obs(3, 1)))
     with pytest.raises(ValueError, match=r"outside \[0, 4\]"):
         policy.update(transition(rand_obs(2, 1), [[7]], 0.1, rand_obs(2, 1)))
+    # the policy tests each observation once, naming its key, and the Q targets a reward gives
+    with pytest.raises(ValueError, match=r"\('next', 'agents', 'observation'\) holds values outside"):
+        policy.update(transition(rand_obs(2, 1), [[0]], 0.1, rand_obs(2, 1) * float("nan")))
+    with pytest.raises(ValueError, match=r"\('agents', 'observation'\) holds values outside"):
+        policy.update(transition(rand_obs(2, 1) + 1.5, [[0]], 0.1, rand_obs(2, 1)))
+    with pytest.raises(ValueError, match="reward"):
+        policy.update(transition(rand_obs(2, 1), [[0]], float("nan"), rand_obs(2, 1)))
     with pytest.raises(ValueError, match="observation_dim=20"):
         TDFalconPolicy(20, A, 1)
 

@@ -61,6 +61,11 @@ class ComplementCoder(nn.Module):
         self.output_dim = observation_dim + len(dims)
         self.register_buffer("complement_idx", torch.tensor(dims, dtype=torch.long), persistent=False)
         self.register_buffer("rest_idx", torch.tensor(rest, dtype=torch.long), persistent=False)
+        # the code in one gather: the complemented dims, again (to be complemented), then the rest
+        self.register_buffer("code_idx", torch.tensor(dims + dims + rest, dtype=torch.long), persistent=False)
+        flip = torch.zeros(self.output_dim, dtype=torch.bool)
+        flip[len(dims):2 * len(dims)] = True
+        self.register_buffer("flip", flip, persistent=False)
 
     def encoded_dims(self, dims: Sequence[int]) -> tuple[int, ...]:
         """Where observation ``dims`` land in the code: each dim, and its complement if it has one.
@@ -79,5 +84,5 @@ class ComplementCoder(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.shape[-1] != self.observation_dim:
             raise ValueError(f"observation has {x.shape[-1]} dims; ComplementCoder expects {self.observation_dim}")
-        c = x.index_select(-1, self.complement_idx)
-        return torch.cat((c, 1.0 - c, x.index_select(-1, self.rest_idx)), -1)
+        v = x.index_select(-1, self.code_idx)
+        return torch.where(self.flip, 1.0 - v, v)  # the same values as cat((c, 1 - c, rest))

@@ -1519,7 +1519,7 @@ class FusionART(nn.Module):
 
     @torch.no_grad()
     def learn(self, inputs: Inputs, mask: torch.Tensor | None = None,
-              networks: torch.Tensor | None = None) -> torch.Tensor:
+              networks: torch.Tensor | None = None, check: bool = True) -> torch.Tensor:
         """Present one input per network and learn it (resonance search + eq. 5).
 
         Args:
@@ -1529,14 +1529,19 @@ class FusionART(nn.Module):
                 ``inputs`` ``[S, D_k]`` (and ``mask`` ``[S]``); every other network is left
                 unchanged and costs nothing. Each learns exactly what it would learn in a
                 call over all networks.
+            check: test ``inputs`` and ``networks`` (shapes, ``[0, 1]`` range); a caller that
+                built them itself, like :class:`~torchrl_falcon.modules.TDFalconPolicy`, skips it.
 
         Returns:
             ``[G]`` (``[S]`` with ``networks``) long: the node each network learned into
             (``-1`` where masked, or skipped at the cap with ``on_full="skip"``). A winner
             equal to the old ``num_committed[g]`` is a new node.
         """
-        nets = self._check_networks(networks)
-        inputs, _ = self._check(inputs, allow_none=False, networks=nets)
+        if check:
+            nets = self._check_networks(networks)
+            inputs, _ = self._check(inputs, allow_none=False, networks=nets)
+        else:
+            nets, inputs = networks, [x.to(self.weights_0.dtype) for x in inputs]
         G, dev = (self.num_networks if nets is None else nets.numel()), self.num_committed.device
         if mask is None:
             mask = torch.ones(G, dtype=torch.bool, device=dev)
@@ -1564,9 +1569,12 @@ class FusionART(nn.Module):
             version_before = w._version
             old = w.gather(1, idx[:, None, None].expand(-1, 1, w.shape[-1]))[:, 0] if nets is None else w[nets, idx]
             fuzzy = torch.minimum(x, old) if self.learning_rule[k] == "fuzzy_and" else x
-            beta = torch.where(new, torch.ones((), dtype=w.dtype, device=w.device),
-                               torch.tensor(self.beta[k], dtype=w.dtype, device=w.device))[:, None]
-            upd = (1 - beta) * old + beta * fuzzy
+            if self.beta[k] == 1.0:  # eq. (5) with β = 1: (1 - 1)·old + 1·fuzzy is fuzzy, exactly
+                upd = fuzzy
+            else:  # a new node learns with β = 1 (fast commit)
+                beta = torch.where(new, torch.ones((), dtype=w.dtype, device=w.device),
+                                   torch.tensor(self.beta[k], dtype=w.dtype, device=w.device))[:, None]
+                upd = (1 - beta) * old + beta * fuzzy
             upd = torch.where(overwrite[:, None], x, upd)
             upd = torch.where(found[:, None], upd, old)
             norms, row_norms = self._norms(k), upd.sum(-1)  # [S]: the written rows' norms, once

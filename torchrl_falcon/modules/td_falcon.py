@@ -320,13 +320,27 @@ class TDFalconPolicy(TensorDictModuleBase):
         return value.reshape(self.num_networks, *value.shape[value.ndim - trailing:])
 
     def q_values(self, observation: torch.Tensor, upper: bool = False, networks: torch.Tensor | None = None,
-                 winners: bool = False):
+                 winners: bool = False, checked: bool = False):
         """``Q(s, ·)`` ``[G, (M,) A]`` for raw observations ``[G, (M,) D]``; with ``upper`` also
         the upper ends of the winners' value intervals, with ``winners`` also the nodes read
         (:meth:`FusionART.q_values`). With ``networks`` ``[S]``, of those networks only, from
-        observations ``[S, (M,) D]``."""
-        return self.net.q_values([self.encoder(observation), None, None], action_channel=1, value_channel=2,
+        observations ``[S, (M,) D]``. ``checked``: the observation already passed
+        :meth:`_state` (the policy's own calls), so the core does not test it again."""
+        x = observation if checked else self._state(observation)
+        return self.net.q_values([x, None, None], action_channel=1, value_channel=2, check=not checked,
                                  upper=upper, networks=networks, winners=winners)
+
+    def _state(self, observation: torch.Tensor, key="observation") -> torch.Tensor:
+        """The state code of ``observation`` in the core's dtype, tested once: a value outside
+        [0, 1] (or NaN) raises, naming ``key``."""
+        if not observation.is_floating_point():
+            raise ValueError(f"{key!r} must be a floating tensor; got {observation.dtype}")
+        if observation.numel():
+            low, high = torch.aminmax(observation)  # NaN if any value is NaN, which fails both tests
+            if not (low.item() >= 0 and high.item() <= 1):
+                raise ValueError(f"{key!r} holds values outside [0, 1] or NaN; TD-FALCON's inputs must lie in "
+                                 f"[0, 1]")
+        return self.encoder(observation).to(self.net.weights_0.dtype)
 
     def _active_subset(self, active: torch.Tensor | None) -> torch.Tensor | None:
         """The indices of the networks in ``active`` ``[G]`` when reading only them pays (at
@@ -363,7 +377,8 @@ class TDFalconPolicy(TensorDictModuleBase):
         active = tensordict.get((g, "mask"), None)
         nets = self._active_subset(None if active is None else self._flat(active, (g, "mask"), 0).bool())
         want_upper = self.config.tie_break == "upper"
-        out = self.q_values(flat if nets is None else flat[nets], upper=want_upper, networks=nets)
+        x = self._state(flat if nets is None else flat[nets], (g, "observation"))
+        out = self.q_values(x, upper=want_upper, networks=nets, checked=True)
         q, upper = out if want_upper else (out, None)
         if nets is not None:  # the inactive agents' values are not read: NaN, and 0 to choose from
             full = flat.new_full((self.num_networks, self.num_actions), float("nan"))
@@ -443,6 +458,7 @@ class TDFalconPolicy(TensorDictModuleBase):
         if nets is not None:  # learn only the active networks (the others are masked anyway)
             obs, nobs, action, reward, no_boot = obs[nets], nobs[nets], action[nets], reward[nets], no_boot[nets]
             nmask = None if nmask is None else nmask[nets]
+        obs, nobs = self._state(obs, (g, "observation")), self._state(nobs, ("next", g, "observation"))
         visits = cfg.td_learning_schedule == "visits"
         # Q-learning reads Q(s', ·) only for γ·max Q(s', ·): under reward_as_target (Q_new = r) and
         # with γ = 0 it plays no part, and Q(s, ·) is the acting step's query, whose winners FusionART
@@ -451,29 +467,29 @@ class TDFalconPolicy(TensorDictModuleBase):
                          and (cfg.reward_as_target or cfg.td_discount == 0))
         q_new, td_err, q_sa = self._td_target(obs, nobs, action, reward, no_boot, nmask, nets, step, following,
                                               read_next)
-        if cfg.reward_as_target:  # the target is the reward, and TD_err is measured against it
-            q_new = reward.clamp(0.0, 1.0)
-            td_err = q_new - q_sa
         before = self.net.num_committed.clone()
-        inputs = [self.encoder(obs), F.one_hot(action, self.num_actions).to(q_new.dtype),
-                  torch.stack((q_new, 1.0 - q_new), -1)]
+        if not bool(((q_new >= 0) & (q_new <= 1)).all()):  # NaN fails both comparisons
+            raise ValueError(f"{('next', g, 'reward')!r} gives Q targets outside [0, 1] or NaN: rewards must be "
+                             f"finite (TD-FALCON's values lie in [0, 1])")
+        inputs = [obs, F.one_hot(action, self.num_actions).to(q_new.dtype), torch.stack((q_new, 1.0 - q_new), -1)]
         if nets is None:
-            won = self.net.learn(inputs, mask=active)
+            won = self.net.learn(inputs, mask=active, check=False)
         else:
-            won = self.net.learn(inputs, networks=nets)
+            won = self.net.learn(inputs, networks=nets, check=False)
         if visits:
             rows = torch.arange(G, device=won.device) if nets is None else nets
             ok = won >= 0
             self._node_learns().index_put_((rows[ok], won[ok]), torch.ones_like(won[ok]), accumulate=True)
         root_done = step.get(("next", "done"), None)
-        if root_done is not None:
+        if root_done is not None and bool(root_done.any()):  # most steps end no trial
             self.decay_epsilon(self._expand_fields(root_done))
         n_act = int(active.sum())
         abs_td = td_err.abs()[active] if nets is None else td_err.abs()
         return (float(abs_td.sum()), n_act, int((self.net.num_committed - before).sum()))
 
     def _td_target(self, obs, nobs, action, reward, no_boot, nmask, nets, step, following, read_next=True):
-        """``(Q_new, TD_err, Q(s, a))``, eqs. (7)-(9), of one step of the networks ``nets`` (None: all).
+        """``(Q_new, TD_err, Q(s, a))``, eqs. (7)-(9) (``Q_new = r`` under ``reward_as_target``), of one
+        step of the networks ``nets`` (None: all).
         ``read_next=False`` (Q-learning only) takes ``max Q(s', ·)`` as 0 without reading it."""
         g, cfg = self.group, self.config
         visits = cfg.td_learning_schedule == "visits"
@@ -481,7 +497,8 @@ class TDFalconPolicy(TensorDictModuleBase):
         # [G, A] (as [G, 1, A]), Q(s', ·) unread and taken as 0. s and s' are read one at a
         # time: s is the acting step's query, whose winners FusionART kept (the weights have not
         # changed since), so only s' is computed.
-        outs = [self.q_values(o, networks=nets, winners=visits) for o in ((obs, nobs) if read_next else (obs,))]
+        outs = [self.q_values(o, networks=nets, winners=visits, checked=True)
+                for o in ((obs, nobs) if read_next else (obs,))]
         q = torch.stack([o[0] if visits else o for o in outs], 1)
         answered = torch.stack([o[1] for o in outs], 1) if visits else None
         q_sa = q[:, 0].gather(1, action[:, None])[:, 0]
@@ -497,6 +514,9 @@ class TDFalconPolicy(TensorDictModuleBase):
                 same_trial = ~self._expand_fields(root_done)
                 a_next = torch.where(same_trial, self._flat(following.get((g, "action")), (g, "action"), 0), a_next)
             q_next = q[:, 1].gather(1, a_next[:, None].long())[:, 0]
+        if cfg.reward_as_target:  # the target is the reward, and TD_err is measured against it
+            q_new = reward.clamp(0.0, 1.0)
+            return q_new, q_new - q_sa, q_sa
         rate = cfg.td_learning_rate
         if visits:  # α = max(floor, 1 / (n + 1)) of the node that answered Q(s, a)
             answered = answered[:, 0].gather(1, action[:, None])
