@@ -2,9 +2,16 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
 import os
 import platform
+import shutil
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 
 def cpu_name() -> str:
@@ -79,3 +86,52 @@ def time_calls(spent: dict, part, obj, name: str) -> None:
             spent[key] = spent.get(key, 0.0) + time.perf_counter() - start
 
     setattr(obj, name, timed)
+
+
+def short_revision(rev: str) -> str:
+    """The short hash of git revision ``rev`` of this repository; ``ValueError`` if git does not know it."""
+    root = Path(__file__).resolve().parents[1]
+    short = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", rev], capture_output=True, text=True,
+                           check=False)
+    if short.returncode != 0:
+        raise ValueError(f"--base {rev!r} is not a revision of {root}: {short.stderr.strip()}")
+    return short.stdout.strip()
+
+
+@contextlib.contextmanager
+def revision_worktree(rev: str):
+    """Check out git revision ``rev`` of this repository into a temporary worktree; yields its
+    path and removes it afterwards."""
+    root = Path(__file__).resolve().parents[1]
+    tmp = Path(tempfile.mkdtemp())
+    path = tmp / "base"
+    subprocess.run(["git", "-C", str(root), "worktree", "add", "--detach", "-q", str(path), rev], check=True)
+    try:
+        yield path
+    finally:
+        subprocess.run(["git", "-C", str(root), "worktree", "remove", "--force", str(path)], check=False)
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def head_label() -> str:
+    """This checkout's short revision, with a note when it has uncommitted changes."""
+    root = Path(__file__).resolve().parents[1]
+    head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                          check=True).stdout.strip()
+    dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                           capture_output=True, text=True, check=True).stdout.strip()
+    return f"`{head}`{' with uncommitted changes' if dirty else ''}"
+
+
+def run_side(root: Path, script: str, args: list[str]) -> dict:
+    """Run benchmark ``script`` with ``args`` in a subprocess with ``root``'s ``torchrl_falcon`` first
+    on the path; its last stdout line is JSON holding ``"package"`` (the package it imported,
+    checked to be ``root``'s), returned parsed."""
+    env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    res = subprocess.run([sys.executable, script, *args], env=env, capture_output=True, text=True, check=False)
+    if res.returncode != 0:
+        raise RuntimeError(f"the {root} side of {args} failed (exit {res.returncode}):\n{res.stderr[-3000:]}")
+    got = json.loads(res.stdout.strip().splitlines()[-1])
+    if Path(got["package"]).resolve() != (root / "torchrl_falcon").resolve():
+        raise RuntimeError(f"the {root} side imported torchrl_falcon from {got['package']}")
+    return got

@@ -8,15 +8,21 @@ alike (:func:`bench_turns.alternate`). It prints the faster of the two wall time
 side, the speed-up, and the largest difference of any logged metric but the timings between
 the four trainings (0: identical).
 
-Cases (the trainers of :mod:`bench_turns`):
+Cases, each ``--trials`` trials from trial 0 on 10 seeds (``--cases`` picks them, default
+``fresh``):
 
-* ``fresh``: its pursuit turns command (8 CAT predators, stationary prey), ``--trials``
-  trials from trial 0 on 10 seeds; few nodes.
+* ``fresh``: the pursuit turns command of :mod:`bench_turns` (8 CAT predators, stationary
+  prey); few nodes.
+* ``lab``, ``paper``, ``best``: 4 vehicles on the 16×16 minefield, immediate reward, with the
+  authors' lab set, the paper's set and the best set (``rays_near``,
+  :data:`~torchrl_falcon.trainers.sweep.MINEFIELD_VARIANTS`); ``best8``: the best set with 8.
+* ``pursuit``: the paper-rule pursuit, 8 CAT predators (``config=pursuit_cat``).
+* ``bp``, ``rprop``: the BP and RPROP Q-learners on the lab-set minefield task.
 * ``--extend RUN ...``: a copy of each finished run folder is extended by ``--trials``
   trials from its checkpoint (e.g. a pursuit turns run at 1,800 trials, about 1,700 nodes
   per agent, where the readout dominates).
 
-Run: ``python benchmarks/bench_revision.py --base REV [--trials 10] [--extend RUN ...] [--out FILE]``.
+Run: ``python benchmarks/bench_revision.py --base REV [--cases lab,best] [--trials 10] [--extend RUN ...] [--out FILE]``.
 """
 from __future__ import annotations
 
@@ -24,14 +30,32 @@ import argparse
 import json
 import os
 import shutil
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
-from _machine import cpu_name, emit, load_average, trials_parser  # noqa: E402  (benchmarks/ on sys.path)
+from _machine import (cpu_name, emit, head_label, load_average, revision_worktree, run_side,  # noqa: E402
+                      short_revision, trials_parser)
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def _minefield(params: str, agents: int = 4) -> tuple[str, list[str]]:
+    from torchrl_falcon.trainers.sweep import minefield_params
+
+    return "minefield_immediate", minefield_params(params, "immediate") + [f"agents={agents}"]
+
+
+#: case -> (label, function giving (named config, overrides)); "fresh" is bench_turns' pursuit turns case
+CASES = {
+    "lab": ("minefield 16×16, 4 AV, immediate, lab set", lambda: _minefield("lab")),
+    "paper": ("minefield 16×16, 4 AV, immediate, paper set", lambda: _minefield("paper")),
+    "best": ("minefield 16×16, 4 AV, immediate, best set (rays_near)", lambda: _minefield("rays_near")),
+    "best8": ("minefield 16×16, 8 AV, immediate, best set (rays_near)", lambda: _minefield("rays_near", 8)),
+    "pursuit": ("pursuit 16×16, 8 CAT predators, paper rules", lambda: ("pursuit_cat", [])),
+    "bp": ("minefield 16×16, 4 AV, immediate, BP", lambda: ("minefield_immediate", ["learner=bp"])),
+    "rprop": ("minefield 16×16, 4 AV, immediate, RPROP", lambda: ("minefield_immediate", ["learner=rprop"])),
+}
 
 
 def child(case: str, trials: int) -> None:
@@ -41,14 +65,17 @@ def child(case: str, trials: int) -> None:
     import torch
 
     import torchrl_falcon
-    from bench_turns import CASES, extended, fresh, train_timed
+    from bench_turns import CASES as TURNS_CASES, extended, fresh, train_timed
 
     torch.set_num_threads(1)
     tmp = Path(tempfile.mkdtemp())
     out = str(tmp / "run")
     try:
         if case == "fresh":
-            _, config, overrides, _, _ = next(c for c in CASES if c[1] == "pursuit_cat")
+            _, config, overrides, _, _ = next(c for c in TURNS_CASES if c[1] == "pursuit_cat")
+            trainer = fresh(config, overrides, trials, out)
+        elif case in CASES:
+            config, overrides = CASES[case][1]()
             trainer = fresh(config, overrides, trials, out)
         else:
             trainer = extended(case, trials, out)
@@ -63,14 +90,7 @@ def child(case: str, trials: int) -> None:
 def side(root: Path, case: str, trials: int) -> tuple[float, dict, list]:
     """Run :func:`child` in a subprocess with ``root``'s package first on the path:
     ``(wall s, summary, metrics rows)``, as :func:`bench_turns.train_timed` gives."""
-    env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    res = subprocess.run([sys.executable, __file__, "--child", case, "--trials", str(trials)], env=env,
-                         capture_output=True, text=True, check=False)
-    if res.returncode != 0:
-        raise RuntimeError(f"the {root} side of {case!r} failed (exit {res.returncode}):\n{res.stderr[-3000:]}")
-    got = json.loads(res.stdout.strip().splitlines()[-1])
-    if Path(got["package"]).resolve() != (root / "torchrl_falcon").resolve():
-        raise RuntimeError(f"the {root} side imported torchrl_falcon from {got['package']}")
+    got = run_side(root, __file__, ["--child", case, "--trials", str(trials)])
     return got["wall"], got["summary"], got["rows"]
 
 
@@ -78,46 +98,39 @@ def main() -> None:
     ap = trials_parser(__doc__, 10)
     ap.add_argument("--base", help="the git revision to compare against (e.g. HEAD~3)")
     ap.add_argument("--extend", nargs="*", default=[], help="finished run folders to extend by --trials")
-    ap.add_argument("--no-fresh", action="store_true", help="skip the fresh case")
+    ap.add_argument("--cases", default="fresh", help=f"comma-separated cases from trial 0: fresh, {', '.join(CASES)}, "
+                    "or none (default fresh)")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child is not None:
         return child(args.child, args.trials)
     if not args.base:
         ap.error("--base REV is required")
+    names = [] if args.cases == "none" else args.cases.split(",")
+    unknown = [c for c in names if c != "fresh" and c not in CASES]
+    if unknown:
+        ap.error(f"--cases names {unknown}; valid cases: fresh, {', '.join(CASES)}, none")
     for run in args.extend:
         if not (Path(run) / "checkpoint").is_dir():
             ap.error(f"--extend {run!r} is not a run folder with a checkpoint")
     from bench_turns import alternate
 
-    rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", args.base], capture_output=True,
-                         text=True, check=False)
-    if rev.returncode != 0:
-        ap.error(f"--base {args.base!r} is not a revision of {ROOT}: {rev.stderr.strip()}")
-    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
-                          text=True, check=True).stdout.strip()
-    dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
-                           capture_output=True, text=True, check=True).stdout.strip()
-    tmp = Path(tempfile.mkdtemp())
-    base_root = tmp / "base"
-    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-q", str(base_root), args.base],
-                   check=True)
-    cases = ([] if args.no_fresh else [("fresh", "pursuit 16×16, 8 CAT predators, turns, from trial 0")]) + [
-        (os.path.abspath(r), f"extend `{Path(r).name}`") for r in args.extend]
+    labels = dict(fresh="pursuit 16×16, 8 CAT predators, turns, stationary prey", **{k: v[0] for k, v in CASES.items()})
+    cases = [(c, labels[c]) for c in names] + [(os.path.abspath(r), f"extend `{Path(r).name}`") for r in args.extend]
     load = load_average()
-    lines = [f"Machine: {cpu_name()}, torch threads 1; {load}. Base `{rev.stdout.strip()}` against this checkout "
-             f"(`{head}`{' with uncommitted changes' if dirty else ''}); {args.trials} trials, 10 seeds; "
-             f"best of 2 each, alternated base / head / head / base.", "",
-             "| case | base s | this checkout s | speed-up | metrics identical (largest difference) |",
-             "|---|---:|---:|---:|---|"]
     try:
+        rev = short_revision(args.base)
+    except ValueError as e:
+        ap.error(str(e))
+    lines = [f"Machine: {cpu_name()}, torch threads 1; {load}. Base `{rev}` against this checkout "
+             f"({head_label()}); {args.trials} trials, 10 seeds; best of 2 each, alternated base / head / head / base.",
+             "", "| case | base s | this checkout s | speed-up | metrics identical (largest difference) |",
+             "|---|---:|---:|---:|---|"]
+    with revision_worktree(args.base) as base_root:
         for case, label in cases:
             b, _, h, _, diff = alternate(lambda root, tag: side(root, case, args.trials), base_root, ROOT)
             lines.append(f"| {label} | {b:.1f} | {h:.1f} | {b / h:.2f}x | {'yes' if diff == 0 else 'NO'} ({diff:.3g}) |")
             print(lines[-1], flush=True)
-    finally:
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base_root)], check=False)
-        shutil.rmtree(tmp, ignore_errors=True)
     emit("`python benchmarks/bench_revision.py " + " ".join(sys.argv[1:]) + "`\n\n" + "\n".join(lines), args.out,
          "This checkout against an earlier revision")
 
