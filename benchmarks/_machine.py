@@ -135,3 +135,18 @@ def run_side(root: Path, script: str, args: list[str]) -> dict:
     if Path(got["package"]).resolve() != (root / "torchrl_falcon").resolve():
         raise RuntimeError(f"the {root} side imported torchrl_falcon from {got['package']}")
     return got
+
+
+def base_and_head(ap: argparse.ArgumentParser, rev: str, run, pick) -> tuple[dict, dict, str]:
+    """``run(root)`` for git revision ``rev`` (in a temporary worktree) and for this checkout, in the
+    order base / head / head / base so that a change of load hits both sides alike:
+    ``(base, head, short rev)``, each side's two results merged by ``pick(a, b)``. A revision
+    git does not know ends the benchmark with ``ap.error``."""
+    try:
+        short = short_revision(rev)
+    except ValueError as e:
+        ap.error(str(e))
+    root = Path(__file__).resolve().parents[1]
+    with revision_worktree(rev) as base_root:
+        b1, h1, h2, b2 = (run(r) for r in (base_root, root, root, base_root))
+    return pick(b1, b2), pick(h1, h2), short

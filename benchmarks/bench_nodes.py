@@ -22,8 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _machine import (cpu_name, emit, head_label, load_average, revision_worktree, run_side,  # noqa: E402
-                      short_revision)
+from _machine import base_and_head, cpu_name, emit, head_label, load_average, run_side  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -109,19 +108,8 @@ def main() -> None:
                                                  "--steps", str(args.steps)])["rows"]
     base = None
     if args.base:
-        try:
-            rev = short_revision(args.base)
-        except ValueError as e:
-            ap.error(str(e))
-        with revision_worktree(args.base) as base_root:
-            res = [(side, run(root)) for side, root in (("b", base_root), ("h", ROOT), ("h", ROOT), ("b", base_root))]
-        best = {}
-        for side, rows in res:  # the faster of each side's two runs
-            for key, row in rows.items():
-                if (side, key) not in best or row["ms"] < best[side, key]["ms"]:
-                    best[side, key] = row
-        head = {key: best["h", key] for key in res[1][1]}
-        base = {key: best["b", key] for key in res[0][1]}
+        faster = lambda a, b: {k: min(a[k], b[k], key=lambda r: r["ms"]) for k in a}  # noqa: E731
+        base, head, rev = base_and_head(ap, args.base, run, faster)
         against = f"base `{rev}` against this checkout ({head_label()}), alternated base / head / head / base"
     else:
         head = run(ROOT)

@@ -28,8 +28,7 @@ import sys
 import time
 from pathlib import Path
 
-from _machine import (cpu_name, emit, head_label, load_average, revision_worktree, run_side,  # noqa: E402
-                      short_revision)
+from _machine import base_and_head, cpu_name, emit, head_label, load_average, run_side  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 #: (fields B, vehicles K) of the table's rows
@@ -151,18 +150,9 @@ def main() -> None:
     load = load_average()
     run = lambda root: run_side(root, __file__, ["--child", "--steps", str(args.steps)])["rows"]  # noqa: E731
     if args.base:
-        try:
-            rev = short_revision(args.base)
-        except ValueError as e:
-            ap.error(str(e))
-        with revision_worktree(args.base) as base_root:
-            order = [("base", base_root), ("head", ROOT), ("head", ROOT), ("base", base_root)]
-            results = [(side, run(root)) for side, root in order]
-        sides = {"base": None, "head": None}
-        for side, rows in results:  # the faster of each side's two runs, per size and measure
-            sides[side] = rows if sides[side] is None else {
-                size: {k: min(v, sides[side][size][k]) for k, v in row.items()} for size, row in rows.items()}
-        base, head = sides["base"], sides["head"]
+        fastest = lambda a, b: {size: {k: min(v, b[size][k]) for k, v in row.items()}  # noqa: E731
+                                for size, row in a.items()}  # each measure of each side: the faster run
+        base, head, rev = base_and_head(ap, args.base, run, fastest)
         against = f"base `{rev}` against this checkout ({head_label()}), alternated base / head / head / base"
     else:
         base, head = None, run(ROOT)
