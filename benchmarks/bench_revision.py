@@ -22,7 +22,11 @@ Cases, each ``--trials`` trials from trial 0 on 10 seeds (``--cases`` picks them
   trials from its checkpoint (e.g. a pursuit turns run at 1,800 trials, about 1,700 nodes
   per agent, where the readout dominates).
 
-Run: ``python benchmarks/bench_revision.py --base REV [--cases lab,best] [--trials 10] [--extend RUN ...] [--out FILE]``.
+``--together`` runs each case's two sides at the same time, one process per core, once (for
+trainings too long to run four times), and adds the number of collector steps taken.
+
+Run: ``python benchmarks/bench_revision.py --base REV [--cases lab,best] [--trials 10] [--together] [--extend RUN ...]
+[--out FILE]``.
 """
 from __future__ import annotations
 
@@ -80,8 +84,10 @@ def child(case: str, trials: int) -> None:
         else:
             trainer = extended(case, trials, out)
             trainer.cfg.trainer.progress = False
+        steps = []
+        trainer.callbacks.append(lambda trainer, rows: steps.append(1))  # one call per collector step
         wall, summary, rows = train_timed(trainer)
-        print(json.dumps({"wall": wall, "summary": summary, "rows": rows,
+        print(json.dumps({"wall": wall, "summary": summary, "rows": rows, "collector_steps": len(steps),
                           "package": os.path.dirname(torchrl_falcon.__file__)}))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -94,12 +100,27 @@ def side(root: Path, case: str, trials: int) -> tuple[float, dict, list]:
     return got["wall"], got["summary"], got["rows"]
 
 
+def together(base_root: Path, case: str, trials: int) -> tuple[float, float, float, int]:
+    """Both sides of ``case`` at once, one process each (one per core): ``(base s, head s, largest
+    metric difference, collector steps)``."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from bench_turns import largest_difference
+
+    with ThreadPoolExecutor(2) as pool:
+        runs = list(pool.map(lambda root: run_side(root, __file__, ["--child", case, "--trials", str(trials)]),
+                             (base_root, ROOT)))
+    return runs[0]["wall"], runs[1]["wall"], largest_difference([r["rows"] for r in runs]), runs[1]["collector_steps"]
+
+
 def main() -> None:
     ap = trials_parser(__doc__, 10)
     ap.add_argument("--base", help="the git revision to compare against (e.g. HEAD~3)")
     ap.add_argument("--extend", nargs="*", default=[], help="finished run folders to extend by --trials")
     ap.add_argument("--cases", default="fresh", help=f"comma-separated cases from trial 0: fresh, {', '.join(CASES)}, "
                     "or none (default fresh)")
+    ap.add_argument("--together", action="store_true", help="run each case's two sides at once, one process "
+                    "each (one per core), once: for trainings too long to run four times")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child is not None:
@@ -122,14 +143,20 @@ def main() -> None:
         rev = short_revision(args.base)
     except ValueError as e:
         ap.error(str(e))
+    how = ("both at once, one process each" if args.together
+           else "best of 2 each, alternated base / head / head / base")
     lines = [f"Machine: {cpu_name()}, torch threads 1; {load}. Base `{rev}` against this checkout "
-             f"({head_label()}); {args.trials} trials, 10 seeds; best of 2 each, alternated base / head / head / base.",
-             "", "| case | base s | this checkout s | speed-up | metrics identical (largest difference) |",
-             "|---|---:|---:|---:|---|"]
+             f"({head_label()}); {args.trials} trials, 10 seeds; {how}.", "",
+             "| case | base s | this checkout s | speed-up | metrics identical (largest difference) |"
+             + (" collector steps |" if args.together else ""), "|---|---:|---:|---:|---|" + ("---:|" * args.together)]
     with revision_worktree(args.base) as base_root:
         for case, label in cases:
-            b, _, h, _, diff = alternate(lambda root, tag: side(root, case, args.trials), base_root, ROOT)
-            lines.append(f"| {label} | {b:.1f} | {h:.1f} | {b / h:.2f}x | {'yes' if diff == 0 else 'NO'} ({diff:.3g}) |")
+            if args.together:
+                b, h, diff, steps = together(base_root, case, args.trials)
+            else:
+                b, _, h, _, diff = alternate(lambda root, tag: side(root, case, args.trials), base_root, ROOT)
+            lines.append(f"| {label} | {b:.1f} | {h:.1f} | {b / h:.2f}x | {'yes' if diff == 0 else 'NO'} ({diff:.3g}) |"
+                         + (f" {steps:,} |" if args.together else ""))
             print(lines[-1], flush=True)
     emit("`python benchmarks/bench_revision.py " + " ".join(sys.argv[1:]) + "`\n\n" + "\n".join(lines), args.out,
          "This checkout against an earlier revision")
