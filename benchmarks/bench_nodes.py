@@ -5,7 +5,9 @@ or :data:`~torchrl_falcon.trainers.sweep.MINEFIELD_VARIANTS` name, the best set 
 is built for 1 and for 10 seeds; its networks are then filled to ``N`` committed nodes each
 with templates drawn from the task (states of a random rollout, complement-coded as the
 policy codes them; random actions; random values), and ``--steps`` collector steps, each with
-its update, are timed. Growing a real network to 15,000 nodes takes hours, and the time of a
+its update, are timed, and apart from the whole the policy's ``forward`` (act), the env's
+``step_and_maybe_reset`` (env) and the learner's update (learn); the rest is the collector's
+bookkeeping. Growing a real network to 15,000 nodes takes hours, and the time of a
 step depends on the node count, not on what the nodes hold, so the table shows how the cost
 grows with the networks. With ``--base REV`` the same is timed for an earlier revision (in a
 temporary git worktree), alternated base / head / head / base, the faster of each side tabled.
@@ -22,9 +24,11 @@ import tempfile
 import time
 from pathlib import Path
 
-from _machine import base_and_head, cpu_name, emit, head_label, load_average, run_side  # noqa: E402
+from _machine import base_and_head, cpu_name, emit, head_label, load_average, run_side, time_calls  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+#: the parts of a step timed apart: the policy's forward, the env's step_and_maybe_reset, the update
+PARTS = ("act", "env", "learn")
 
 
 def fill(policy, env, nodes: int, seed: int) -> None:
@@ -33,7 +37,8 @@ def fill(policy, env, nodes: int, seed: int) -> None:
 
     net, G = policy.net, policy.num_networks
     gen = torch.Generator().manual_seed(seed)
-    obs = env.rollout(max(1, -(-nodes // env.batch_size[0])), break_when_any_done=False)["next", "agents", "observation"]
+    steps = max(1, -(-nodes // env.batch_size[0]))
+    obs = env.rollout(steps, break_when_any_done=False)["next", "agents", "observation"]
     obs = obs.reshape(-1, obs.shape[-1])
     pick = torch.randint(0, obs.shape[0], (G, nodes), generator=gen)
     state = policy.encoder(obs[pick])  # [G, N, D]
@@ -66,21 +71,28 @@ def child(params: str, nodes: list[int], steps: int) -> None:
             trainer = Trainer(cfg)
             trainer._build()
             fill(trainer.learner.policy, trainer.env, n, seed=n)
+            spent = {}
+            time_calls(spent, "act", trainer.learner.policy, "forward")
+            time_calls(spent, "env", trainer.env, "step_and_maybe_reset")
             it = iter(trainer.collector)
 
             def step():
                 batch = next(it)
+                start = time.perf_counter()
                 trainer.learner.update(batch)
+                spent["learn"] = spent.get("learn", 0.0) + time.perf_counter() - start
                 return int(batch["agents", "mask"].sum())
 
             for _ in range(10):
                 step()
+            spent.clear()
             start, agent_steps = time.perf_counter(), 0
             for _ in range(steps):
                 agent_steps += step()
             wall = time.perf_counter() - start
             trainer.collector.shutdown()
-            rows[f"{seeds}x{n}"] = {"ms": wall / steps * 1e3, "rate": agent_steps / wall}
+            rows[f"{seeds}x{n}"] = {"ms": wall / steps * 1e3, "rate": agent_steps / wall,
+                                    **{k: v / steps * 1e3 for k, v in spent.items()}}
     print(json.dumps({"rows": rows, "package": os.path.dirname(torchrl_falcon.__file__)}))
 
 
@@ -118,8 +130,9 @@ def main() -> None:
              f"reward, `{args.params}`; networks filled to N nodes each; {args.steps} collector steps with their "
              "updates.", "",
              "| seeds | nodes per agent | " + ("base ms per step | base agent-steps/s | " if base else "")
-             + "ms per step | agent-steps/s |" + (" speed-up |" if base else ""),
-             "|---:|---:|" + "---:|" * (5 if base else 2)]
+             + "ms per step | agent-steps/s |" + (" speed-up |" if base else "")
+             + " act ms | env ms | learn ms |" + (" base act / env / learn ms |" if base else ""),
+             "|---:|---:|" + "---:|" * (9 if base else 5)]
     for key, row in head.items():
         seeds, n = key.split("x")
         cells = [seeds, f"{int(n):,}"]
@@ -128,6 +141,9 @@ def main() -> None:
         cells += [f"{row['ms']:.2f}", f"{row['rate']:,.0f}"]
         if base:
             cells.append(f"{base[key]['ms'] / row['ms']:.2f}x")
+        cells += [f"{row[k]:.2f}" for k in PARTS]
+        if base:
+            cells.append(" / ".join(f"{base[key][k]:.2f}" for k in PARTS))
         lines.append("| " + " | ".join(cells) + " |")
     emit(f"`python benchmarks/bench_nodes.py {' '.join(sys.argv[1:])}`\n\n" + "\n".join(lines), args.out,
          "TD-FALCON throughput against network size")

@@ -136,7 +136,7 @@ def main() -> None:
             ap.error(f"--extend {run!r} is not a run folder with a checkpoint")
     from bench_turns import alternate
 
-    labels = dict(fresh="pursuit 16×16, 8 CAT predators, turns, stationary prey", **{k: v[0] for k, v in CASES.items()})
+    labels = {"fresh": "pursuit 16×16, 8 CAT predators, turns, stationary prey", **{k: v[0] for k, v in CASES.items()}}
     cases = [(c, labels[c]) for c in names] + [(os.path.abspath(r), f"extend `{Path(r).name}`") for r in args.extend]
     load = load_average()
     try:

@@ -135,8 +135,8 @@ class LearnWatch:
         self.net, self.orig, self.won = net, net.learn, None
         net.learn = self
 
-    def __call__(self, inputs, mask=None, networks=None):
-        won = self.orig(inputs, mask=mask, networks=networks)  # -1 where masked
+    def __call__(self, inputs, mask=None, networks=None, **kwargs):
+        won = self.orig(inputs, mask=mask, networks=networks, **kwargs)  # -1 where masked
         if networks is None:
             self.won = won.clone()
         else:
