@@ -1,4 +1,5 @@
-"""The CPU model name, for the machine line every benchmark table states."""
+"""What the benchmarks share: the machine line every table states, timing helpers, and the
+running of an earlier git revision beside this checkout."""
 from __future__ import annotations
 
 import argparse
@@ -12,6 +13,9 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+#: the repository root
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def cpu_name() -> str:
@@ -90,11 +94,10 @@ def time_calls(spent: dict, part, obj, name: str) -> None:
 
 def short_revision(rev: str) -> str:
     """The short hash of git revision ``rev`` of this repository; ``ValueError`` if git does not know it."""
-    root = Path(__file__).resolve().parents[1]
-    short = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", rev], capture_output=True, text=True,
+    short = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev], capture_output=True, text=True,
                            check=False)
     if short.returncode != 0:
-        raise ValueError(f"--base {rev!r} is not a revision of {root}: {short.stderr.strip()}")
+        raise ValueError(f"--base {rev!r} is not a revision of {ROOT}: {short.stderr.strip()}")
     return short.stdout.strip()
 
 
@@ -102,23 +105,21 @@ def short_revision(rev: str) -> str:
 def revision_worktree(rev: str):
     """Check out git revision ``rev`` of this repository into a temporary worktree; yields its
     path and removes it afterwards."""
-    root = Path(__file__).resolve().parents[1]
     tmp = Path(tempfile.mkdtemp())
     path = tmp / "base"
-    subprocess.run(["git", "-C", str(root), "worktree", "add", "--detach", "-q", str(path), rev], check=True)
+    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-q", str(path), rev], check=True)
     try:
         yield path
     finally:
-        subprocess.run(["git", "-C", str(root), "worktree", "remove", "--force", str(path)], check=False)
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(path)], check=False)
         shutil.rmtree(tmp, ignore_errors=True)
 
 
 def head_label() -> str:
     """This checkout's short revision, with a note when it has uncommitted changes."""
-    root = Path(__file__).resolve().parents[1]
-    head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                           check=True).stdout.strip()
-    dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+    dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
                            capture_output=True, text=True, check=True).stdout.strip()
     return f"`{head}`{' with uncommitted changes' if dirty else ''}"
 
@@ -146,7 +147,6 @@ def base_and_head(ap: argparse.ArgumentParser, rev: str, run, pick) -> tuple[dic
         short = short_revision(rev)
     except ValueError as e:
         ap.error(str(e))
-    root = Path(__file__).resolve().parents[1]
     with revision_worktree(rev) as base_root:
-        b1, h1, h2, b2 = (run(r) for r in (base_root, root, root, base_root))
+        b1, h1, h2, b2 = (run(r) for r in (base_root, ROOT, ROOT, base_root))
     return pick(b1, b2), pick(h1, h2), short

@@ -22,11 +22,10 @@ import os
 import sys
 import tempfile
 import time
-from pathlib import Path
 
-from _machine import base_and_head, cpu_name, emit, head_label, load_average, run_side, time_calls  # noqa: E402
+from _machine import (ROOT, base_and_head, cpu_name, emit, head_label, load_average, run_side,  # noqa: E402
+                      time_calls)
 
-ROOT = Path(__file__).resolve().parents[1]
 #: the parts of a step timed apart: the policy's forward, the env's step_and_maybe_reset, the update
 PARTS = ("act", "env", "learn")
 

@@ -25,12 +25,10 @@ import argparse
 import json
 import os
 import sys
-import time
-from pathlib import Path
 
-from _machine import base_and_head, cpu_name, emit, head_label, load_average, run_side  # noqa: E402
+from _machine import (ROOT, base_and_head, best_ms, cpu_name, emit, head_label, load_average,  # noqa: E402
+                      run_side)
 
-ROOT = Path(__file__).resolve().parents[1]
 #: (fields B, vehicles K) of the table's rows
 SIZES = ((1, 1), (10, 1), (10, 4), (10, 8), (64, 4))
 
@@ -48,15 +46,8 @@ def _collector(env, seed: int = 0):
 
 
 def _per_step_ms(step, steps: int, repeats: int = 3) -> float:
-    for _ in range(min(200, steps)):
-        step()
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        for _ in range(steps):
-            step()
-        best = min(best, (time.perf_counter() - start) / steps * 1e3)
-    return best
+    """ms per call of ``step``: the fastest of ``repeats`` timed loops of ``steps`` calls (after one untimed loop)."""
+    return best_ms(lambda: [step() for _ in range(steps)], repeats) / steps
 
 
 def child(steps: int) -> None:
