@@ -40,13 +40,13 @@ def random_state(G: int, gen: torch.Generator) -> torch.Tensor:
     return torch.cat((s, 1 - s, b), -1)
 
 
-def filled_net(G: int, N: int, device: str, compile: bool = False, params: dict = PARAMS, **switches) -> FusionART:
+def filled_net(G: int, N: int, device: str, params: dict = PARAMS, **switches) -> FusionART:
     """G networks of N random committed nodes (FusionART ``params`` and ``switches``)."""
     gen = torch.Generator().manual_seed(0)
     # capped at N with on_full="skip": learn still runs the whole search, but the node count
     # stays N while timing (random inputs would otherwise add a node almost every step).
     net = FusionART(DIMS, **params, **switches, num_networks=G, initial_capacity=N + 1, max_nodes=N,
-                    on_full="skip", device=device, compile=compile)
+                    on_full="skip", device=device)
     lo, hi = torch.rand(G, N, 10, generator=gen).sort(-1).values, torch.rand(G, N, 10, generator=gen)
     lo, hi = torch.minimum(lo, hi), torch.maximum(lo, hi)
     bearing = torch.nn.functional.one_hot(torch.randint(0, 8, (G, N), generator=gen), 8).float()
@@ -88,8 +88,8 @@ def agent_step(net: FusionART, G: int, device: str):
     return step
 
 
-def bench_ours(G: int, N: int, device: str, compile: bool = False) -> tuple[float, float]:
-    net = filled_net(G, N, device, compile)
+def bench_ours(G: int, N: int, device: str) -> tuple[float, float]:
+    net = filled_net(G, N, device)
     t = timeit(agent_step(net, G, device))
     rows = int(net.num_committed.max()) + 1
     ws = [w[:, :rows] for w in net.weights]
@@ -156,20 +156,18 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     nodes = (100, 1000) if args.quick else (100, 1000, 5000)
     lines = [f"Machine: {machine(args.device)}", "",
-             "| G | nodes | ours µs/agent-step (eager) | ours, `compile=True` | roofline µs (1 read of the weights) "
-             "| % of roofline (best) | artlib µs/agent-step | ours (best) faster by |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| G | nodes | ours µs/agent-step | roofline µs (1 read of the weights) "
+             "| % of roofline | artlib µs/agent-step | ours faster by |",
+             "|---|---|---|---|---|---|---|"]
     art, res = {}, {}
     for N in nodes:
         art[N] = bench_artlib(N, reps=3 if N <= 1000 else 1)
     for G in (1, 64):
         for N in nodes:
-            eager, roof = bench_ours(G, N, args.device)
-            fused, _ = bench_ours(G, N, args.device, compile=True)
-            ours = min(eager, fused)
+            ours, roof = bench_ours(G, N, args.device)
             res[G, N] = ours, roof
             a = art[N]
-            lines.append(f"| {G} | {N} | {eager:.1f} | {fused:.1f} | {roof:.2f} | {100 * roof / ours:.0f}% | "
+            lines.append(f"| {G} | {N} | {ours:.1f} | {roof:.2f} | {100 * roof / ours:.0f}% | "
                          f"{'n/a (artlib not installed)' if a is None else f'{a:.0f}'} | "
                          f"{'n/a' if a is None else f'{a / ours:.0f}x'} |")
             print(lines[-1], flush=True)

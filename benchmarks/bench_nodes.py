@@ -1,7 +1,8 @@
 """End-to-end TD-FALCON throughput against network size: agent-steps/s at 100 to 15,000 nodes per agent.
 
 A trainer of the minefield task (4 vehicles, immediate reward, ``--params``: a parameter set
-or :data:`~torchrl_falcon.trainers.sweep.MINEFIELD_VARIANTS` name, the best set by default)
+or :data:`~torchrl_falcon.trainers.sweep.MINEFIELD_VARIANTS` name, the best set by default; or
+``--config`` a pursuit config, as named)
 is built for 1 and for 10 seeds; its networks are then filled to ``N`` committed nodes each
 with templates drawn from the task (states of a random rollout, complement-coded as the
 policy codes them; random actions; random values), and ``--steps`` collector steps, each with
@@ -12,7 +13,7 @@ step depends on the node count, not on what the nodes hold, so the table shows h
 grows with the networks. With ``--base REV`` the same is timed for an earlier revision (in a
 temporary git worktree), alternated base / head / head / base, the faster of each side tabled.
 
-Run: ``python benchmarks/bench_nodes.py [--base REV] [--nodes 100,1000,5000,15000] [--steps 100] [--out FILE]``.
+Run: ``python benchmarks/bench_nodes.py [--config NAME] [--params SET] [--base REV] [--nodes 100,1000,5000,15000] [--steps 100] [--out FILE]``.
 """
 from __future__ import annotations
 
@@ -51,13 +52,19 @@ def fill(policy, env, nodes: int, seed: int) -> None:
         net.num_committed.fill_(nodes)
 
 
-def child(params: str, nodes: list[int], steps: int) -> None:
+def overrides(config: str, params: str) -> list[str]:
+    """The overrides of a minefield ``config`` (4 vehicles, parameter set ``params``); a pursuit config runs as named."""
+    from torchrl_falcon.trainers.sweep import minefield_params
+
+    return minefield_params(params, "immediate") + ["agents=4"] if config.startswith("minefield") else []
+
+
+def child(config: str, params: str, nodes: list[int], steps: int) -> None:
     """Time every (seeds, nodes) with the ``torchrl_falcon`` on ``sys.path``; print one JSON line."""
     import torch
 
     import torchrl_falcon
     from torchrl_falcon.trainers.config import apply_overrides, load_config
-    from torchrl_falcon.trainers.sweep import minefield_params
     from torchrl_falcon.trainers.trial_loop import Trainer
 
     torch.set_num_threads(1)
@@ -65,8 +72,8 @@ def child(params: str, nodes: list[int], steps: int) -> None:
     for seeds in (1, 10):
         for n in nodes:
             out = tempfile.mkdtemp()
-            cfg = apply_overrides(load_config("minefield_immediate"), minefield_params(params, "immediate") + [
-                "agents=4", f"seeds={seeds}", "trials=1000000", "progress=false", f"out={out}"])
+            cfg = apply_overrides(load_config(config), overrides(config, params) + [
+                f"seeds={seeds}", "trials=1000000", "progress=false", f"out={out}"])
             trainer = Trainer(cfg)
             trainer._build()
             fill(trainer.learner.policy, trainer.env, n, seed=n)
@@ -97,6 +104,8 @@ def child(params: str, nodes: list[int], steps: int) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--config", default="minefield_immediate",
+                    help="the named config (default minefield_immediate; a pursuit config runs as named)")
     ap.add_argument("--params", default="rays_near", help="the minefield parameter set (default rays_near)")
     ap.add_argument("--nodes", default="100,1000,5000,15000", help="comma-separated nodes per agent")
     ap.add_argument("--steps", type=int, default=100, help="timed collector steps per size (default 100)")
@@ -113,9 +122,9 @@ def main() -> None:
     if args.steps < 1:
         ap.error(f"--steps={args.steps} must be >= 1")
     if args.child:
-        return child(args.params, nodes, args.steps)
+        return child(args.config, args.params, nodes, args.steps)
     load = load_average()
-    run = lambda root: run_side(root, __file__, ["--child", "--params", args.params, "--nodes", args.nodes,  # noqa
+    run = lambda root: run_side(root, __file__, ["--child", "--config", args.config, "--params", args.params, "--nodes", args.nodes,  # noqa
                                                  "--steps", str(args.steps)])["rows"]
     base = None
     if args.base:
@@ -125,9 +134,10 @@ def main() -> None:
     else:
         head = run(ROOT)
         against = f"this checkout ({head_label()})"
-    lines = [f"Machine: {cpu_name()}, torch threads 1; {load}. {against}. Minefield 16×16, 4 vehicles, immediate "
-             f"reward, `{args.params}`; networks filled to N nodes each; {args.steps} collector steps with their "
-             "updates.", "",
+    task = (f"Minefield 16×16, 4 vehicles, immediate reward, `{args.params}`" if args.config.startswith("minefield")
+            else f"`config={args.config}`")
+    lines = [f"Machine: {cpu_name()}, torch threads 1; {load}. {against}. {task}; networks filled to N nodes each; "
+             f"{args.steps} collector steps with their updates.", "",
              "| seeds | nodes per agent | " + ("base ms per step | base agent-steps/s | " if base else "")
              + "ms per step | agent-steps/s |" + (" speed-up |" if base else "")
              + " act ms | env ms | learn ms |" + (" base act / env / learn ms |" if base else ""),

@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from torchrl_falcon.modules import FusionART
+from torchrl_falcon.modules import fusion_art_readout as readouts
 
 T = torch.tensor
 
@@ -140,7 +141,7 @@ def test_part_matches_equal_a_separate_min_and_sum_per_part(layout):
         rows = int(net.num_committed.max()) + 1
         for nets in (None, T([1, 4, 5])):
             xs = x1 if nets is None else x1[nets]
-            got, want = net._part_matches(xs, rows, nets), net._part_matches_fresh(xs[:, None], rows, nets)
+            got, want = readouts.part_matches(net, xs, rows, nets), readouts._fresh_matches(net, xs[:, None], rows, nets)
             assert all(torch.equal(g, w[:, 0]) for g, w in zip(got, want))
         q = torch.rand(G, 1)
         net.learn([x1 if step else torch.rand(G, D), torch.nn.functional.one_hot(torch.randint(5, (G,)), 5).float(),
@@ -151,7 +152,7 @@ def test_part_matches_equal_a_separate_min_and_sum_per_part(layout):
             xs = x if nets is None else x[nets]
             w = net.weights_0[:, :rows] if nets is None else net.weights_0[nets, :rows]
             xv = xs if xs.ndim == 3 else xs[:, None]
-            for (dims, _), got in zip(parts, net._part_matches(xs, rows, nets)):
+            for (dims, _), got in zip(parts, readouts.part_matches(net, xs, rows, nets)):
                 idx = T(dims)
                 xp, wp = xv[..., idx], w[..., idx]
                 want = torch.minimum(xp[:, :, None], wp[:, None]).sum(-1) / xp.sum(-1, keepdim=True)
@@ -161,11 +162,9 @@ def test_part_matches_equal_a_separate_min_and_sum_per_part(layout):
 def test_part_matches_of_one_hot_parts_are_gathered_with_the_same_values():
     """Where every part of a query holds at most one 1 and zeros elsewhere (the pursuit
     state's sonar pairs, bearing and distance), the matches come from one gather of the
-    templates (``onehot_part_gather``). They equal the ``min``-then-``sum`` of eq. (4) bit
-    for bit, on fractional templates too (β < 1), for one or several queries, all networks
+    templates. They equal the ``min``-then-``sum`` of eq. (4) on each part bit for bit, on fractional templates too (β < 1), for one or several queries, all networks
     or a subset, empty parts included. A query with two 1s in a part, or a fraction, is
     computed the ordinary way."""
-    from torchrl_falcon.modules.fusion_art import _onehot_parts
 
     gen = torch.Generator().manual_seed(0)
     G, D = 6, 21
@@ -196,18 +195,22 @@ def test_part_matches_of_one_hot_parts_are_gathered_with_the_same_values():
         xv[0, 0, :16] = 0.0  # every sonar part of one query empty
         for nets in (None, T([0, 2, 5])):
             xs = xv if nets is None else xv[nets]
-            assert _onehot_parts(xs.index_select(-1, union), slices) is not None
-            net.onehot_part_gather = True
-            fast = net._part_matches_fresh(xs, rows, nets)
-            net.onehot_part_gather = False
-            slow = net._part_matches_fresh(xs, rows, nets)
+            assert readouts.onehot_parts(xs.index_select(-1, union), slices) is not None
+            fast = readouts._fresh_matches(net, xs, rows, nets)
+            w = net.weights_0[:, :rows] if nets is None else net.weights_0[nets, :rows]
+            slow = []
+            for dims, _ in parts:
+                xp, wp = xs[..., T(dims)], w[..., T(dims)]
+                norm = xp.sum(-1, keepdim=True)
+                ov = torch.minimum(xp[:, :, None], wp[:, None]).sum(-1)
+                slow.append(torch.where(norm > 0, ov / norm.clamp_min(1e-30), 1.0))
             assert len(fast) == len(slow) == len(parts)
             assert all(torch.equal(f, s) for f, s in zip(fast, slow))
     twice, fraction = query(G, 1), query(G, 1)
     twice[..., 16:18] = 1.0
     fraction[..., 3] = 0.5
     for x in (twice, fraction):
-        assert _onehot_parts(x.index_select(-1, union), slices) is None
+        assert readouts.onehot_parts(x.index_select(-1, union), slices) is None
 
 
 def test_part_vigilance_reads_the_best_node_that_passes_the_parts():
@@ -622,21 +625,3 @@ def test_full_network_keeps_its_buffers():
     for _ in range(3):
         net.learn([T([[0.25, 0.75]])])
     assert net.weights_0.data_ptr() == ptr and net.capacity == 2
-
-
-def test_compiled_overlap_matches_eager():
-    gen = torch.Generator().manual_seed(3)
-    nets = [FusionART((6, 3, 2), alpha=0.001, beta=1.0, gamma=(0.5, 0.5, 0.0), rho=(0.7, 0.5, 0.5),
-                      num_networks=4, compile=c) for c in (False, True)]
-    for _ in range(25):
-        x = [torch.rand(4, 6, generator=gen), torch.nn.functional.one_hot(
-            torch.randint(0, 3, (4,), generator=gen), 3).float(), torch.rand(4, 2, generator=gen)]
-        T = [n.activation([x[0], None, None]) for n in nets]
-        torch.testing.assert_close(T[0], T[1])
-        winners = [n.learn(x) for n in nets]
-        assert torch.equal(winners[0], winners[1])
-    assert torch.equal(nets[0].num_committed, nets[1].num_committed)
-    for w0, w1 in zip(nets[0].weights, nets[1].weights):
-        torch.testing.assert_close(w0, w1)
-    with pytest.raises(ValueError, match="compile"):
-        FusionART((2,), alpha=0.1, beta=1.0, gamma=(1.0,), rho=0.5, compile="yes")

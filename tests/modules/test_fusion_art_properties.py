@@ -20,6 +20,23 @@ params = st.fixed_dictionaries(dict(
 ))
 
 
+def uncached(net: FusionART) -> FusionART:
+    """``net`` with every cache emptied before each read or learn, and a search that sorts all candidates."""
+    net.search_steps = 0
+
+    def fresh(method):
+        def call(*args, **kwargs):
+            net._norm_cache, net._binary, net._winners, net._part_cache, net._learned = {}, {}, None, [], None
+            net._overlaps.entries, net._overlaps.dims_first = [], None
+            net._part_w = net._terms_a = None
+            return method(*args, **kwargs)
+        return call
+
+    for name in ("q_values", "learn", "activation", "action_winners"):
+        setattr(net, name, fresh(getattr(net, name)))
+    return net
+
+
 def make(p, G=None, beta=None):
     return FusionART((6, 3, 2), p["alpha"], p["beta"] if beta is None else beta, (0.5, 0.5, 0.0), p["rho"],
                      num_networks=p["G"] if G is None else G, initial_capacity=2,
@@ -89,28 +106,14 @@ def test_batched_networks_equal_separate_networks(p):
             assert torch.equal(wb_k[g, :n], ws_k[0, :n])
 
 
-def test_stable_topk_is_the_head_of_a_stable_sort():
-    from torchrl_falcon.modules.fusion_art import _stable_topk
-    gen = torch.Generator().manual_seed(0)
-    for _ in range(200):
-        G, N = int(torch.randint(1, 6, (1,), generator=gen)), int(torch.randint(2, 40, (1,), generator=gen))
-        T = (torch.rand(G, N, generator=gen) * 4).round() / 4  # many ties
-        T = T.masked_fill(torch.rand(G, N, generator=gen) < 0.3, float("-inf"))
-        k = int(torch.randint(1, N + 1, (1,), generator=gen))
-        Ts, order = _stable_topk(T, k)
-        full_T, full_order = T.sort(dim=-1, descending=True, stable=True)
-        assert torch.equal(order, full_order[:, :k]) and torch.equal(Ts, full_T[:, :k])
-
-
 @settings(max_examples=40, deadline=None)
 @given(params)
-def test_overlap_cache_and_search_prefix_change_nothing(p):
-    """The state-overlap, part-match and readout caches, the gathered one-hot part matches
-    and the ranked prefix of the match-tracking search are pure speed-ups: a network without
-    them (no cache, full sort, ``min``-then-``sum`` parts) computes bit-identical values."""
-    fast, slow = make(p), make(p)
-    fast.search_prefix = 2  # most searches fall back to the full sort: both paths run
-    slow.overlap_cache_size, slow.search_prefix, slow.onehot_part_gather = 0, 10**9, False
+def test_caches_and_stepwise_search_change_nothing(p):
+    """The state-overlap, part-match and readout caches and the stepwise match-tracking search
+    are pure speed-ups: a network whose caches are emptied before every call and whose search
+    sorts every candidate computes bit-identical values."""
+    fast, slow = make(p), uncached(make(p))
+    fast.search_steps, fast.sort_rows = 1, 0  # searches that go on past one candidate are sorted: both paths run
     gen = torch.Generator().manual_seed(p["seed"] + 1)
     previous = None
     for t, (x, mask) in enumerate(stream(p)):

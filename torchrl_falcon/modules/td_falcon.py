@@ -169,7 +169,6 @@ class TDFalconPolicy(TensorDictModuleBase):
             their ``n`` complements (the env's ``complemented_parts``, which :meth:`for_env`
             reads): their ``"name[i]"`` is input ``i`` with its complement.
         initial_capacity: node rows allocated per network at first (grows by doubling).
-        compile: fuse FusionART's fuzzy-AND with ``torch.compile`` (see :class:`FusionART`).
         seed: seed of the policy's own random generator (None: drawn at random).
         dtype, device: of the weights.
 
@@ -219,7 +218,6 @@ class TDFalconPolicy(TensorDictModuleBase):
         observation_parts: Mapping[str, int] | None = None,
         complemented_parts: Sequence[str] = (),
         initial_capacity: int = 64,
-        compile: bool = False,
         seed: int | None = None,
         dtype: torch.dtype = torch.float32,
         device: str | torch.device | None = None,
@@ -245,7 +243,7 @@ class TDFalconPolicy(TensorDictModuleBase):
             on_full=cfg.on_full, match_tracking=cfg.match_tracking, match_tracking_step=cfg.match_tracking_step,
             overwrite_on_state_match=cfg.overwrite_on_state_match,
             overwrite_channels=(0,) if cfg.overwrite_match == "state" else (0, 1),
-            uncommitted_value=cfg.initial_q, compile=compile,
+            uncommitted_value=cfg.initial_q,
             learning_rule=("fuzzy_and", "fuzzy_and", cfg.value_learning), value_readout=cfg.value_readout,
             readout_vigilance=cfg.readout_vigilance, part_vigilance=parts,
             readout_action_vigilance=cfg.readout_action_vigilance, readout_prefer=prefer,

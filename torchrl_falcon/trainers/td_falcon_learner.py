@@ -32,7 +32,6 @@ class TDFalconLearnerConfig:
     group: str = "agents"
     complement_dims: str = "minefield"
     initial_capacity: int = 64
-    compile: bool = False
     alpha: Triple | None = None
     beta: Triple | None = None
     gamma: Triple | None = None
@@ -123,7 +122,6 @@ class TDFalconLearner:
                 v.strip() for v in value.split(","))
         self._policy = TDFalconPolicy.for_env(
             env, config.params, group=config.group, seed=seed, initial_capacity=config.initial_capacity,
-            compile=config.compile,
             complement_dims=_complement_dims(config.complement_dims), device=env.device, **overrides)
         self._shape = env.full_observation_spec[config.group, "observation"].shape[:-1]
 
