@@ -57,6 +57,7 @@ def assert_same_on_stream(fast, slow, query, gen, G: int, A: int, cfg, steps: in
         assert torch.equal(*learned), cfg
         assert torch.equal(fast.num_committed, slow.num_committed) and torch.equal(fast.overwrites, slow.overwrites)
         assert all(torch.equal(wf, ws) for wf, ws in zip(fast.weights, slow.weights)), cfg
+        nxt = torch.where(torch.rand(G, 1, generator=gen) < 0.25, query(gen, G), nxt)  # some networks reset
         got = [net.q_values([nxt, None, None], upper=True, winners=True) for net in (fast, slow)]  # s' after the learn
         assert all(torch.equal(f, s) for f, s in zip(*got)), cfg
         x = nxt

@@ -144,7 +144,7 @@ class FusionART(nn.Module):
                 overlap = norm_w = norm_w[:, None] if queries else norm_w
             else:
                 xv = x if x.ndim == 3 else x[:, None]
-                exact01 = binary(xv) and binary_weights(self, k)
+                exact01 = binary_weights(self, k) and binary(xv)
                 overlap = self._state_overlap(xv, rows, nets, exact01) if k == self.state_channel else \
                     _overlap(xv, getattr(self, f"weights_{k}")[:, :rows], nets, exact01)
                 overlap, norm_w = (overlap[:, 0], norm_w) if x.ndim == 2 else (overlap, norm_w[:, None])
@@ -165,7 +165,7 @@ class FusionART(nn.Module):
                        exact01: bool | None = None) -> torch.Tensor:
         """``|x_m ∧ w_j|`` ``[S, M, rows]`` on the state channel (:mod:`~.fusion_art_overlaps`)."""
         s = self.state_channel
-        exact01 = binary(x) and binary_weights(self, s) if exact01 is None else exact01
+        exact01 = binary_weights(self, s) and binary(x) if exact01 is None else exact01
         return self._overlaps.read(self.weights[s], x, rows, nets, exact01)
 
     def _valid_rows(self, rows: int, ndim: int, include_uncommitted: bool = True,

@@ -223,12 +223,12 @@ def cached_winners(net, inputs: list, k: int, value_channel: int, num_actions: i
                 net.readout_part_fallback, net.readout_fallback_keep, net.readout_action_vigilance,
                 net.readout_vigilance, net.max_nodes, net.on_full)
     hit, now = net._winners, state(net)
-    same = (hit is not None and x is not None and hit[0] == settings and (hit[2] is None) == (nets is None)
-            and (nets is None or torch.equal(hit[2], nets)) and hit[3].shape == x.shape and torch.equal(hit[3], x)
-            and all(v is None for i, v in enumerate(inputs) if i != net.state_channel))
-    if same and hit[1] == now:
+    alike = (hit is not None and x is not None and hit[0] == settings and (hit[2] is None) == (nets is None)
+             and (nets is None or torch.equal(hit[2], nets)) and hit[3].shape == x.shape
+             and all(v is None for i, v in enumerate(inputs) if i != net.state_channel))
+    if alike and hit[1] == now and torch.equal(hit[3], x):
         return hit[4].clone(), hit[5]
-    out = _patched(net, inputs, k, num_actions, nets, hit, now) if same else None
+    out = _patched(net, inputs, k, num_actions, nets, hit, now) if alike else None
     J, rows, vals = winners(net, inputs, k, num_actions, nets) if out is None else out
     if x is not None:
         net._winners = (settings, now, None if nets is None else nets.clone(), x.clone(), J.clone(), rows, vals)
@@ -238,12 +238,17 @@ def cached_winners(net, inputs: list, k: int, value_channel: int, num_actions: i
 def _patched(net, inputs: list, k: int, num_actions: int | None, nets: torch.Tensor | None, hit: tuple,
              now: tuple) -> tuple | None:
     """The stored readout ``hit`` after the last learn, or None where it cannot be brought up to
-    date (the readout's extensions, or any other change). A learn writes one committed row per
+    date (the readout's extensions, any other change, or another query in most networks; the
+    networks with another query, as after a reset, are read afresh). A learn writes one committed row per
     network (and a new node moves the uncommitted one a row on), so each action's winner is the
     first largest of its old winner (its runner-up, where the winner is the written row) and the
     written rows, each value computed as the full readout computes it."""
     L = net._learned
     if hit[6] is None or L is None or (L[0], L[1]) != (hit[1], now):
+        return None
+    x = inputs[net.state_channel]
+    other = ~(hit[3] == x).reshape(x.shape[0], -1).all(-1)  # [S]: networks with another query (a reset)
+    if 2 * int(other.sum()) > x.shape[0]:
         return None
     _, _, g, idx, new, n_old = L
     J, (v1, J2, v2) = hit[4], hit[6]
@@ -252,7 +257,6 @@ def _patched(net, inputs: list, k: int, num_actions: int | None, nets: torch.Ten
     none = torch.full((G,), -1, dtype=torch.long, device=dev)
     at = torch.stack((none.index_put((g,), idx)[ids], none.index_put((g,), torch.where(new, n_old + 1, -1))[ids]), -1)
     rows = net._rows(nets=nets)
-    x = inputs[net.state_channel]
     xv = x if x.ndim == 3 else x[:, None]
     rc = at.clamp(min=0)
     T = None
@@ -283,6 +287,9 @@ def _patched(net, inputs: list, k: int, num_actions: int | None, nets: torch.Ten
     Jn = torch.where(cand_v == best, cand_i, torch.iinfo(torch.long).max).amin(-1)
     if bool((best == NEG).any()):  # every row masked: read afresh
         return None
+    if bool(other.any()):  # the networks with another query: read afresh
+        r = other.nonzero()[:, 0]
+        Jn = Jn.index_put((r,), winners(net, [None if v is None else v[r] for v in inputs], k, num_actions, ids[r])[0])
     return Jn, rows, None
 
 
