@@ -26,7 +26,7 @@ def uncached(net: FusionART) -> FusionART:
 
     def fresh(method):
         def call(*args, **kwargs):
-            net._norm_cache, net._binary, net._winners, net._part_cache, net._learned = {}, {}, None, [], None
+            net._norm_cache, net._binary, net._winners, net._part_cache = {}, {}, None, []
             net._overlaps.entries, net._overlaps.dims_first = [], None
             net._part_w = net._terms_a = None
             return method(*args, **kwargs)

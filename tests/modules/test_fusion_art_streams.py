@@ -7,7 +7,6 @@ import pytest
 import torch
 
 from torchrl_falcon.modules import FusionART
-from torchrl_falcon.modules import fusion_art_readout as readout
 
 from ._streams import assert_same_on_stream, uncached
 
@@ -49,17 +48,12 @@ def make(cfg: dict, G: int) -> FusionART:
 
 
 @pytest.mark.parametrize("name", list(CONFIGS))
-def test_caches_change_nothing_on_random_streams(name, monkeypatch):
+def test_caches_change_nothing_on_random_streams(name):
     G = 6
     gen = torch.Generator().manual_seed(7)
     fast, slow = make(CONFIGS[name], G), uncached(make(CONFIGS[name], G))
     fast.search_steps, fast.sort_rows = 2, 0  # searches past two candidates go to the sort: both paths run
-    patched, real = [], readout._patched
-    monkeypatch.setattr(readout, "PATCHED", 0)  # patched from any size
-    monkeypatch.setattr(readout, "_patched", lambda *a: patched.append(real(*a)) or patched[-1])
     assert_same_on_stream(fast, slow, query, gen, G, A, name, steps=25)
-    if name in ("paper", "lab"):  # the plain readout: s' read after the learn is patched
-        assert sum(p is not None for p in patched) > 5
     assert int(fast.num_committed.max()) > 2  # grown past the initial capacity
     resumed = make(CONFIGS[name], G)  # a resume: the same weights in a network with no caches
     resumed.load_state_dict(fast.state_dict())

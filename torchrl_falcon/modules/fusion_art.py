@@ -94,7 +94,6 @@ class FusionART(nn.Module):
         self._overlaps, self._winners = StateOverlaps(), None  # the last readout: (key, nets, x, J, rows)
         self._part_w = self._terms_a = self._scratch = None  # the readout's caches (fusion_art_readout)
         self._part_cache: list = []
-        self._learned = None  # the last learn: (state before, after, networks, rows written, new, old counts)
 
     # ------------------------------------------------------------------ storage
     weights = property(lambda self: [getattr(self, f"weights_{k}") for k in range(self.num_channels)],
@@ -375,7 +374,7 @@ class FusionART(nn.Module):
             raise RuntimeError(f"a network reached max_nodes={self.max_nodes} committed nodes and needs another; "
                                f"raise max_nodes or use on_full='skip'")
         idx = J.clamp(max=self.capacity - 1)
-        g, before_learn = (torch.arange(G, device=dev) if nets is None else nets), readout.state(self)
+        g = torch.arange(G, device=dev) if nets is None else nets
         for k, (x, w) in enumerate(zip(inputs, self.weights)):
             before = weights_key(w)
             old = w[g, idx]
@@ -398,5 +397,4 @@ class FusionART(nn.Module):
                 self._overlaps.patch(before, weights_key(w), g, idx, upd, nets)
         self.num_committed.index_add_(0, g, new.long())
         self.overwrites.index_add_(0, g, (overwrite & found).long())
-        self._learned = (before_learn, readout.state(self), g, idx, new, self.num_committed[g] - new.long())
         return torch.where(found, J, -1)

@@ -201,96 +201,24 @@ def _keep_pass(net, matches: list, num_actions: int) -> torch.Tensor:
     return torch.stack(out, -2)
 
 
-#: the size of a readout (winners × rows) from which :func:`_patched` brings it up to date
-#: rather than computing it again: below it the patch's fixed cost is the larger.
-PATCHED = 1 << 20
-
-
-def state(net) -> tuple:
-    """What a readout's winners depend on besides the query and the settings: every weight
-    tensor's key and the committed counts' version."""
-    return tuple(weights_key(w) for w in net.weights), net.num_committed._version
-
-
 def cached_winners(net, inputs: list, k: int, value_channel: int, num_actions: int | None,
                    nets: torch.Tensor | None) -> tuple[torch.Tensor, int]:
-    """:func:`winners`, or those of the last readout where the query, the networks and every
-    setting read are the same: as they were if the weights have not changed since (TD-FALCON
-    reads ``Q(s, a)`` of the state it acted on), or brought up to date (:func:`_patched`) if the
-    only change since is one learn (it acts on the state whose TD target it read before learning)."""
+    """:func:`winners`, or those of the last readout where the query, the networks, the weights,
+    the committed counts and every setting read are the same (TD-FALCON reads ``Q(s, a)`` of the
+    state it acted on)."""
     x = inputs[net.state_channel]
-    settings = (k, value_channel, num_actions, net.alpha, net.gamma, net.rho, net.part_vigilance, net.readout_prefer,
-                net.readout_part_fallback, net.readout_fallback_keep, net.readout_action_vigilance,
-                net.readout_vigilance, net.max_nodes, net.on_full)
-    hit, now = net._winners, state(net)
-    alike = (hit is not None and x is not None and hit[0] == settings and (hit[2] is None) == (nets is None)
-             and (nets is None or torch.equal(hit[2], nets)) and hit[3].shape == x.shape
-             and all(v is None for i, v in enumerate(inputs) if i != net.state_channel))
-    if alike and hit[1] == now and torch.equal(hit[3], x):
-        return hit[4].clone(), hit[5]
-    out = _patched(net, inputs, k, num_actions, nets, hit, now) if alike else None
-    J, rows, vals = winners(net, inputs, k, num_actions, nets) if out is None else out
+    key = (k, value_channel, num_actions, tuple(weights_key(w) for w in net.weights), net.num_committed._version,
+           net.alpha, net.gamma, net.rho, net.part_vigilance, net.readout_prefer, net.readout_part_fallback,
+           net.readout_fallback_keep, net.readout_action_vigilance, net.readout_vigilance, net.max_nodes, net.on_full)
+    hit = net._winners
+    if (hit is not None and x is not None and hit[0] == key and (hit[1] is None) == (nets is None)
+            and (nets is None or torch.equal(hit[1], nets)) and hit[2].shape == x.shape and torch.equal(hit[2], x)
+            and all(v is None for i, v in enumerate(inputs) if i != net.state_channel)):
+        return hit[3].clone(), hit[4]
+    J, rows = winners(net, inputs, k, num_actions, nets)
     if x is not None:
-        net._winners = (settings, now, None if nets is None else nets.clone(), x.clone(), J.clone(), rows, vals)
+        net._winners = (key, None if nets is None else nets.clone(), x.clone(), J.clone(), rows)
     return J, rows
-
-
-def _patched(net, inputs: list, k: int, num_actions: int | None, nets: torch.Tensor | None, hit: tuple,
-             now: tuple) -> tuple | None:
-    """The stored readout ``hit`` after the last learn, or None where it cannot be brought up to
-    date (the readout's extensions, any other change, or another query in most networks; the
-    networks with another query, as after a reset, are read afresh). A learn writes one committed row per
-    network (and a new node moves the uncommitted one a row on), so each action's winner is the
-    first largest of its old winner (its runner-up, where the winner is the written row) and the
-    written rows, each value computed as the full readout computes it."""
-    L = net._learned
-    if hit[6] is None or L is None or (L[0], L[1]) != (hit[1], now):
-        return None
-    x = inputs[net.state_channel]
-    other = ~(hit[3] == x).reshape(x.shape[0], -1).all(-1)  # [S]: networks with another query (a reset)
-    if 2 * int(other.sum()) > x.shape[0]:
-        return None
-    _, _, g, idx, new, n_old = L
-    J, (v1, J2, v2) = hit[4], hit[6]
-    S, dev, G = J.shape[0], J.device, net.num_networks
-    ids = torch.arange(S, device=dev) if nets is None else nets
-    none = torch.full((G,), -1, dtype=torch.long, device=dev)
-    at = torch.stack((none.index_put((g,), idx)[ids], none.index_put((g,), torch.where(new, n_old + 1, -1))[ids]), -1)
-    rows = net._rows(nets=nets)
-    xv = x if x.ndim == 3 else x[:, None]
-    rc = at.clamp(min=0)
-    T = None
-    for c, xc in enumerate(inputs):  # eq. (1) at the written rows, as _terms computes it there
-        if c == k or (xc is None and net.gamma[c] == 0):
-            continue
-        norm = net._norms(c)[ids[:, None], rc][:, None]  # [S, 1, 2]
-        ov = net._state_overlap(xv, rows, nets).gather(-1, rc[:, None].expand(-1, xv.shape[1], -1)) \
-            if c == net.state_channel else norm
-        term = (net.gamma[c] * ov).div_(net.alpha[c] + norm)
-        T = term if T is None else T.add_(term) if T.shape == term.shape else T + term
-    n = net.num_committed[ids][:, None, None]
-    valid = (at[:, None] >= 0) & (at[:, None] <= n)
-    if net.max_nodes is not None and net.on_full == "skip":
-        valid = valid & ~((at[:, None] == n) & (n >= net.max_nodes))
-    T = torch.where(valid, T, NEG)  # [S, M, 2]
-    A = net.channel_dims[k]
-    ta = action_terms(net, k)[ids[:, None, None], torch.arange(A, device=dev)[None, :, None], rc[:, None, :]]
-    Ta = T[..., None, :] + ta[:, None]  # [S, M, A, 2]
-    Ta = Ta if x.ndim == 3 else Ta[:, 0]
-    rows_at = rc.view(S, *([1] * (J.ndim - 1)), 2).expand(*J.shape, 2)
-    # a winner on a written row may have lost value: the runner-up (on an unwritten row, since the
-    # learn wrote one committed row) stands in for the unwritten rows
-    on = (J[..., None] == torch.where(at >= 0, at, -2).view(rows_at.shape[0], *([1] * (J.ndim - 1)), 2)).any(-1)
-    cand_v = torch.cat((torch.where(on, v2, v1)[..., None], Ta), -1)
-    cand_i = torch.cat((torch.where(on, J2, J)[..., None], rows_at), -1)
-    best = cand_v.amax(-1, keepdim=True)
-    Jn = torch.where(cand_v == best, cand_i, torch.iinfo(torch.long).max).amin(-1)
-    if bool((best == NEG).any()):  # every row masked: read afresh
-        return None
-    if bool(other.any()):  # the networks with another query: read afresh
-        r = other.nonzero()[:, 0]
-        Jn = Jn.index_put((r,), winners(net, [None if v is None else v[r] for v in inputs], k, num_actions, ids[r])[0])
-    return Jn, rows, None
 
 
 def _scratch(net, shape: tuple, like: torch.Tensor) -> torch.Tensor:
@@ -301,9 +229,8 @@ def _scratch(net, shape: tuple, like: torch.Tensor) -> torch.Tensor:
     return buf[:n].view(shape)
 
 
-def winners(net, inputs: list, k: int, num_actions: int | None, nets: torch.Tensor | None) -> tuple:
-    """``(J, rows, values)``: the node that answers each action (``[G, (M,) A]``), the rows read,
-    and for the plain readout (none of the extensions) the winners' choice values, else None."""
+def winners(net, inputs: list, k: int, num_actions: int | None, nets: torch.Tensor | None) -> tuple[torch.Tensor, int]:
+    """``(J, rows)``: the node that answers each action (``[G, (M,) A]``) and the rows read."""
     A = net.channel_dims[k]
     if num_actions is not None and num_actions != A:
         raise ValueError(f"num_actions={num_actions} differs from the action channel's {A} dims")
@@ -321,14 +248,7 @@ def winners(net, inputs: list, k: int, num_actions: int | None, nets: torch.Tens
         base = kept(base, passes(parts[:P], net.part_vigilance))
     term = term[:, None] if base.ndim == 3 else term
     Ta = torch.add(base[..., None, :], term, out=_scratch(net, base.shape[:-1] + term.shape[-2:], base))
-    best = Ta.max(-1)  # the first largest: [G, (M,) A]
-    J = best.indices
-    plain = not (net.part_vigilance or net.readout_prefer or net.readout_vigilance)
-    if plain and J.numel() * rows >= PATCHED:  # the runner-up of each action too, for _patched
-        second = Ta.scatter_(-1, J[..., None], NEG).max(-1)
-        patch = (best.values, second.indices, second.values)
-    else:
-        patch = None
+    J = first_max(Ta)  # [G, (M,) A]
     n = net.num_committed if nets is None else net.num_committed.index_select(0, nets)
     n = n.view(-1, *([1] * (J.ndim - 1)))
     if net.readout_prefer and parts is not None:
@@ -348,7 +268,7 @@ def winners(net, inputs: list, k: int, num_actions: int | None, nets: torch.Tens
         overlap = overlap if x.ndim == 3 else overlap[:, 0]
         fails = overlap.gather(-1, J) / x.sum(-1, keepdim=True).clamp_min(1e-30) < net.rho[net.state_channel] - 1e-6
         J = torch.where(fails, n.expand_as(J), J)
-    return J, rows, patch
+    return J, rows
 
 
 def lacks_action(net, winners: torch.Tensor, k: int, networks: torch.Tensor | None) -> torch.Tensor:
