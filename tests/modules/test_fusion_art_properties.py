@@ -7,6 +7,8 @@ from hypothesis import strategies as st
 
 from torchrl_falcon.modules import FusionART
 
+from ._streams import uncached
+
 params = st.fixed_dictionaries(dict(
     seed=st.integers(0, 2**31 - 1),
     G=st.integers(1, 4),
@@ -18,23 +20,6 @@ params = st.fixed_dictionaries(dict(
     overwrite=st.booleans(),
     overwrite_action=st.booleans(),
 ))
-
-
-def uncached(net: FusionART) -> FusionART:
-    """``net`` with every cache emptied before each read or learn, and a search that sorts all candidates."""
-    net.search_steps = 0
-
-    def fresh(method):
-        def call(*args, **kwargs):
-            net._norm_cache, net._binary, net._winners, net._part_cache = {}, {}, None, []
-            net._overlaps.entries, net._overlaps.dims_first = [], None
-            net._part_w = net._terms_a = None
-            return method(*args, **kwargs)
-        return call
-
-    for name in ("q_values", "learn", "activation", "action_winners"):
-        setattr(net, name, fresh(getattr(net, name)))
-    return net
 
 
 def make(p, G=None, beta=None):
