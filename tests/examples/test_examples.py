@@ -307,8 +307,10 @@ def test_pursuit_value_targets_reads_what_the_forward_read(monkeypatch):
     policy = TDFalconPolicy.for_env(env, "pursuit", seed=0, complement_dims=(), td_learning_schedule="visits")
     G, net = policy.num_networks, policy.net
     fresh_calls = []
-    orig = net._action_winners_fresh
-    monkeypatch.setattr(net, "_action_winners_fresh", lambda *a: fresh_calls.append(1) or orig(*a))
+    import torchrl_falcon.modules.fusion_art_readout as readout
+
+    orig = readout.winners
+    monkeypatch.setattr(readout, "winners", lambda *a: fresh_calls.append(1) or orig(*a))
     td, subsets = env.reset(), 0
     for step in range(16):
         policy.subset_min_skipped = 0 if step % 2 else 2048  # odd steps read the movers' networks only
