@@ -9,8 +9,8 @@ from torch import nn
 
 from . import fusion_art_checks as checks, fusion_art_readout as readout
 from .fusion_art_checks import Inputs
-from .fusion_art_overlaps import StateOverlaps, binary, binary_weights, overlap as _overlap, pick as _pick
-from .fusion_art_readout import NEG, first_max, kept, weights_key
+from .fusion_art_overlaps import StateOverlaps, binary, binary_weights, overlap as _overlap
+from .fusion_art_readout import NEG, first_max, kept, pick as _pick, weights_key
 
 
 class FusionART(nn.Module):

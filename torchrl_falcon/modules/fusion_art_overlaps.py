@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import torch
 
-from .fusion_art_readout import weights_key
+from .fusion_art_readout import pick, weights_key
 
 
 #: the most elements of the ``[S, M, n, D]`` minimum (or ``[S, n, D]`` copy of a subset's
@@ -64,12 +64,6 @@ def binary_weights(net, k: int) -> bool:
     if hit is None or hit[0] != weights_key(w):
         hit = net._binary[k] = (weights_key(w), binary(w))
     return hit[1]
-
-
-def pick(t: torch.Tensor, nets: torch.Tensor | None, rows: int | None = None) -> torch.Tensor:
-    """Networks ``nets`` (None: all) of ``t`` ``[G, ...]``, and its first ``rows`` nodes if given."""
-    t = t if rows is None else t[:, :rows]
-    return t if nets is None else t.index_select(0, nets)
 
 
 class StateOverlaps:

@@ -28,10 +28,15 @@ import torch
 NEG = float("-inf")
 
 
-def weights_key(w: torch.Tensor, version: int | None = None) -> tuple:
-    """What a cache derived from weight tensor ``w`` is valid for: its storage, shape and
-    in-place version (``version`` instead of the current one, if given)."""
-    return w.data_ptr(), w._version if version is None else version, tuple(w.shape), w.device
+def weights_key(w: torch.Tensor) -> tuple:
+    """What a cache derived from weight tensor ``w`` is valid for: its storage, shape and in-place version."""
+    return w.data_ptr(), w._version, tuple(w.shape), w.device
+
+
+def pick(t: torch.Tensor, nets: torch.Tensor | None, rows: int | None = None) -> torch.Tensor:
+    """Networks ``nets`` (None: all) of ``t`` ``[G, ...]``, and its first ``rows`` nodes if given."""
+    t = t if rows is None else t[:, :rows]
+    return t if nets is None else t.index_select(0, nets)
 
 
 def kept(t: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
@@ -156,8 +161,7 @@ def _fresh_matches(net, xv: torch.Tensor, rows: int, nets: torch.Tensor | None) 
     ``min(1, w) = w`` and the other dims add exact zeros); otherwise each part's
     ``min``-then-``sum``, in its own dim order."""
     union, slices = net._part_layout
-    wp = part_weights(net)[:, :rows]
-    wp = wp if nets is None else wp.index_select(0, nets)  # [G, rows, U]
+    wp = pick(part_weights(net), nets, rows)  # [G, rows, U]
     xp = xv.index_select(-1, union.to(xv.device))  # [G, M, U]
     hit = onehot_parts(xp, slices)
     if hit is not None:
@@ -237,8 +241,7 @@ def winners(net, inputs: list, k: int, num_actions: int | None, nets: torch.Tens
     rows = net._rows(nets=nets)
     base, _ = net._terms(inputs, rows, need_match=False, skip=k, nets=nets)
     base = net._mask_rows(base, rows, nets)  # -inf + a finite term stays -inf
-    term = action_terms(net, k)[:, :, :rows]
-    term = term if nets is None else term.index_select(0, nets)  # [G, A, N]
+    term = pick(action_terms(net, k)[:, :, :rows], nets)  # [G, A, N]
     x = inputs[net.state_channel]
     parts = part_matches(net, x, rows, nets) if (net.part_vigilance or net.readout_prefer) and x is not None \
         else None
@@ -249,7 +252,7 @@ def winners(net, inputs: list, k: int, num_actions: int | None, nets: torch.Tens
     term = term[:, None] if base.ndim == 3 else term
     Ta = torch.add(base[..., None, :], term, out=_scratch(net, base.shape[:-1] + term.shape[-2:], base))
     J = first_max(Ta)  # [G, (M,) A]
-    n = net.num_committed if nets is None else net.num_committed.index_select(0, nets)
+    n = pick(net.num_committed, nets)
     n = n.view(-1, *([1] * (J.ndim - 1)))
     if net.readout_prefer and parts is not None:
         prefer = passes(parts[P:], net.readout_prefer)
@@ -281,9 +284,9 @@ def lacks_action(net, winners: torch.Tensor, k: int, networks: torch.Tensor | No
     >>> net.lacks_action(torch.tensor([[0, 0]])).tolist()  # node 0 holds action 0 only
     [[False, True]]
     """
-    wa = net.weights[k] if networks is None else net.weights[k].index_select(0, networks)
+    wa = pick(net.weights[k], networks)
     idx = winners.reshape(winners.shape[0], -1, winners.shape[-1])  # [G, M, A]
     held = wa.gather(1, idx.flatten(1)[..., None].expand(-1, -1, wa.shape[-1]))  # [G, M*A, A]
     held = held.view(*idx.shape, wa.shape[-1]).diagonal(dim1=-2, dim2=-1)  # w_{J(a)}[a]
-    n = net.num_committed if networks is None else net.num_committed.index_select(0, networks)
+    n = pick(net.num_committed, networks)
     return ((held < net.rho[k]) & (idx < n.view(-1, 1, 1))).view_as(winners)
