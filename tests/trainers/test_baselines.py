@@ -72,6 +72,74 @@ def test_q_network_is_separate_mlps(architecture):
             torch.testing.assert_close(q[:, b, k], expected)
 
 
+@pytest.mark.parametrize("share", [False, True], ids=["own", "shared"])
+@pytest.mark.parametrize("architecture", ["state_action", "state"])
+def test_stacked_forward_is_the_multi_agent_mlp(architecture, share):
+    """QNetwork's one-bmm-per-layer pass gives MultiAgentMLP's own (vmapped) values, bit for bit
+    for one network per agent with no leading dims (acting), and its gradients to float
+    rounding (the vmap reduces the bias gradients, and with leading dims or agents folded into a
+    shared network batches its matmul per row, in other orders)."""
+    B, K, D, A = 3, 2, 18, 5
+    for lead in ((), (7,)):
+        torch.manual_seed(1)
+        net = QNetwork(D, A, B, K, architecture=architecture, hidden=11, share_params=share)
+        obs = torch.rand(*lead, B, K, D, generator=torch.Generator().manual_seed(2))
+        if architecture == "state_action":  # MultiAgentMLP wants the networks at dim -2: [..., A, (K,) G, D + A]
+            x = torch.cat((obs.unsqueeze(-2).expand(*lead, B, K, A, D), torch.eye(A).expand(*lead, B, K, A, A)), -1)
+            if share:
+                q_ref = net.mlp(x.permute(*range(len(lead)), -2, -3, -4, -1))[..., 0]
+                q_ref = q_ref.permute(*range(len(lead)), -1, -2, -3)
+            else:
+                q_ref = net.mlp(x.reshape(*lead, B * K, A, D + A).transpose(-2, -3))[..., 0]
+                q_ref = q_ref.transpose(-1, -2).reshape(*lead, B, K, A)
+        elif share:
+            q_ref = net.mlp(obs.transpose(-2, -3)).transpose(-2, -3)
+        else:
+            q_ref = net.mlp(obs.reshape(*lead, B * K, D)).reshape(*lead, B, K, A)
+        grads_ref = torch.autograd.grad(q_ref.square().sum(), list(net.parameters()))
+        q = net(obs)
+        grads = torch.autograd.grad(q.square().sum(), list(net.parameters()))
+        assert q.shape == (*lead, B, K, A)
+        exact = not lead and not share
+        assert torch.equal(q, q_ref) if exact else torch.allclose(q, q_ref, rtol=1e-6, atol=1e-7)
+        for grad, ref in zip(grads, grads_ref):
+            torch.testing.assert_close(grad, ref, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("options", [dict(discount=0.0), dict(discount=0.9),
+                                     dict(discount=0.9, target_network=True, target_update_interval=2),
+                                     dict(discount=0.9, bootstrap_truncated=True)],
+                         ids=["immediate", "delayed", "target", "bootstrap"])
+def test_squared_errors_are_dqn_loss(options):
+    """QLearner's TD errors equal TorchRL's DQNLoss (l2, TD0, the loss mask, HardUpdate's target),
+    bit for bit, on memories of steps where some agents have ended and some fields reset."""
+    from torchrl.objectives import DQNLoss, HardUpdate, ValueEstimators
+
+    env = MinefieldEnv(num_agents=3, size=8, num_mines=6, batch_size=[4], seed=2)
+    learner = QLearner(env, RPROPConfig(replay_size=60, steps_per_update=7, **options), seed=0)
+    g = "agents"
+    loss = DQNLoss(learner.value_network, loss_function="l2", delay_value=learner.target_qnet is not None,
+                   action_space="categorical", reduction="none")
+    loss.set_keys(action_value=(g, "action_value"), action=(g, "action"), value=(g, "chosen_action_value"),
+                  reward=(g, "reward"), done=(g, "done"),
+                  terminated=(g, "terminated" if options.get("bootstrap_truncated") else "done"))
+    loss.loss_mask_key = (g, "mask")
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=learner.discount)
+    updater = HardUpdate(loss, value_network_update_interval=2) if learner.target_qnet is not None else None
+    td, steps = env.reset(), []
+    for t in range(40):
+        step, td = env.step_and_maybe_reset(learner.policy(td))
+        steps.append(step.select(*learner._keys))
+        learner.update(step)
+        if updater is not None and (t + 1) % 7 == 0:
+            updater.step()
+        memory = torch.stack(steps[-10:])
+        assert torch.equal(learner._squared_errors(memory), loss(memory.clone())["loss"]), t
+        one = steps[-1].unsqueeze(0)
+        assert torch.equal(learner._squared_errors(one), loss(one.clone())["loss"]), t
+    assert not memory["agents", "mask"].all() and memory["next", "done"].any()
+
+
 def test_shared_parameters_one_network_per_field():
     net = QNetwork(18, 5, num_fields=2, num_agents=3, share_params=True)
     assert net.mlp.params["0", "weight"].shape[0] == 2

@@ -28,10 +28,11 @@ class QNetwork(nn.Module):
     network per agent per field, as the paper has one per vehicle), or ``G = B`` with
     ``share_params=True`` (one network shared by a field's team; the agents then fold
     into a leading dimension). ``MultiAgentMLP`` stacks the ``G`` MLPs' parameters into
-    ``[G, ...]`` tensors and runs them with ``torch.vmap``, so nothing loops over networks
-    in Python, and an element-wise optimizer (SGD, Rprop) on those tensors is ``G``
-    independent optimizers. The ``B`` seeds are simply more "agents" of it: ``MultiAgentMLP``
-    covers them as it is, with no wrapper of its own.
+    ``[G, ...]`` tensors; :meth:`forward` runs them as one batched matmul per layer
+    (:meth:`stacked_mlp`, the ops ``MultiAgentMLP``'s ``vmap`` issues, without its per-call
+    setup), so nothing loops over networks in Python, and an element-wise optimizer (SGD,
+    Rprop) on those tensors is ``G`` independent optimizers. The ``B`` seeds are simply more
+    "agents" of it.
 
     Args:
         observation_dim: ``D``.
@@ -92,19 +93,28 @@ class QNetwork(nn.Module):
             raise ValueError(f"observation has shape {tuple(observation.shape)}; expected [..., B={B}, K={K}, "
                              f"D={D}]")
         lead = observation.shape[:-3]
-        if self.architecture == "state_action":
-            x = torch.cat((observation.unsqueeze(-2).expand(*lead, B, K, A, D),
-                           self.action_codes.to(observation.dtype).expand(*lead, B, K, A, A)), -1)
-            # MultiAgentMLP wants the networks at dim -2: [..., A, (K,) G, D + A]
-            if self.share_params:
-                x = x.permute(*range(len(lead)), -2, -3, -4, -1)         # [..., A, K, B, D+A]
-                q = self.mlp(x)[..., 0]                                 # [..., A, K, B]
-                return q.permute(*range(len(lead)), -1, -2, -3)          # [..., B, K, A]
-            x = x.reshape(*lead, B * K, A, D + A).transpose(-2, -3)      # [..., A, B*K, D+A]
-            return self.mlp(x)[..., 0].transpose(-1, -2).reshape(*lead, B, K, A)
-        if self.share_params:
-            return self.mlp(observation.transpose(-2, -3)).transpose(-2, -3)  # via [..., K, B, D]
-        return self.mlp(observation.reshape(*lead, B * K, D)).reshape(*lead, B, K, A)
+        # the networks first: [G, ..., D] (a shared network serves every agent of its field)
+        x = observation.movedim(-3, 0) if self.share_params else \
+            observation.reshape(*lead, B * K, D).movedim(-2, 0)
+        inner = x.shape[1:-1]
+        if self.architecture == "state_action":  # each state with every one-hot action: [G, ..., A, D + A]
+            x = torch.cat((x.unsqueeze(-2).expand(*x.shape[:-1], A, D),
+                           self.action_codes.to(x.dtype).expand(*x.shape[:-1], A, A)), -1)
+        q = self.stacked_mlp(x.reshape(x.shape[0], -1, x.shape[-1]))  # [G, rows, 1 or A]
+        q = q.view(q.shape[0], *inner, A)  # [G, ..., (K,) A]
+        return q.movedim(0, -3) if self.share_params else q.movedim(0, -2).reshape(*lead, B, K, A)
+
+    def stacked_mlp(self, x: torch.Tensor) -> torch.Tensor:
+        """The ``G`` MLPs on their own rows, ``x`` ``[G, R, in] -> [G, R, out]``: each linear layer
+        one ``bmm`` and one add over ``MultiAgentMLP``'s stacked parameters (the ops its ``vmap``
+        runs, so the same values bit for bit, without its per-call setup)."""
+        for i, layer in enumerate(self.mlp._empty_net):
+            if isinstance(layer, nn.Linear):
+                p = self.mlp.params[str(i)]
+                x = torch.bmm(x, p["weight"].mT) + p["bias"].unsqueeze(1)
+            else:
+                x = layer(x)
+        return x
 
 
 def q_value_network(qnet: QNetwork, group: str = "agents") -> TensorDictSequential:

@@ -1,8 +1,7 @@
 """The paper's gradient baselines: Q-learning with an MLP trained by BP (SGD) or RPROP (Section V-D/E).
 
 Built from TorchRL's DQN pieces: a :func:`~torchrl_falcon.modules.q_network.q_value_network`
-(``MultiAgentMLP`` + ``QValueModule``), TorchRL's ``DQNLoss`` with the ``TD0`` value
-estimator, ``HardUpdate`` for an optional target network and ``ReplayBuffer`` for optional
+(``MultiAgentMLP`` + ``QValueModule``) acts, and ``ReplayBuffer`` holds the optional
 experience replay. Exploration is TD-FALCON's decayed ε-greedy module
 (:class:`~torchrl_falcon.modules.exploration.TrialEpsilonGreedy`).
 
@@ -15,11 +14,12 @@ so that SGD's learning rate is the BP learning rate); agents no longer active at
 (``("agents", "mask")`` False) contribute nothing. The networks' losses are summed, so
 each network's gradient is its own.
 
-``DQNLoss`` fits the paper's (state, action) → Q architecture because the Q-network
-returns ``Q(s, ·)`` for every action in one pass, as a DQN head does; it is used with
-``reduction="none"`` so that the per-network averaging above can be done here, with
-``loss_mask_key = ("agents", "mask")``, and with ``terminated`` pointed at
-``("agents", "done")`` for the time-out rule.
+The loss (:meth:`QLearner._squared_errors`) is TorchRL's ``DQNLoss`` with the ``TD0``
+estimator, ``l2`` distance, ``reduction="none"``, ``loss_mask_key = ("agents", "mask")``
+and ``terminated`` pointed at ``("agents", "done")`` for the time-out rule, written as its
+ops on the stacked networks: the same values, bit for bit (a test holds them equal), without
+the per-call module swaps that made it most of an update. The target network is refreshed as
+TorchRL's ``HardUpdate`` refreshes it.
 
 **Batches** (``steps_per_update``, ``replay_size``, ``replay_batch``). Without a memory
 (``replay_size=0``) each transition is learned once: ``steps_per_update=1`` updates after
@@ -55,6 +55,7 @@ checks the equivalence against separate modules and optimizers.
 """
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import torch
@@ -62,7 +63,6 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictSequential
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import EnvBase
-from torchrl.objectives import DQNLoss, HardUpdate, ValueEstimators
 
 from ..modules.exploration import TrialEpsilonGreedy
 from ..modules.lookahead import LookaheadOverride
@@ -254,17 +254,12 @@ class QLearner(Learner):
         self._policy = TensorDictSequential(self.value_network[0], LookaheadOverride(g), self.value_network[1],
                                             self.explorer)
 
-        self.loss = DQNLoss(self.value_network, loss_function="l2", delay_value=config.target_network,
-                            action_space="categorical", reduction="none")
-        self.loss.set_keys(action_value=(g, "action_value"), action=(g, "action"), value=(g, "chosen_action_value"),
-                           reward=(g, "reward"), done=(g, "done"),
-                           terminated=(g, "terminated" if config.bootstrap_truncated else "done"))
-        self.loss.loss_mask_key = (g, "mask")
         self.discount = config.discount if config.discount is not None else \
             (0.0 if getattr(env, "reward_scheme", None) == "immediate" else 0.9)
-        self.loss.make_value_estimator(ValueEstimators.TD0, gamma=self.discount)
-        self.target_updater = (HardUpdate(self.loss, value_network_update_interval=config.target_update_interval)
-                               if config.target_network else None)
+        self._gamma = torch.tensor(self.discount, device=env.device)  # as TorchRL's TD0 holds it
+        # the target network: a frozen copy, refreshed as TorchRL's HardUpdate refreshes it
+        self.target_qnet = copy.deepcopy(self.qnet).requires_grad_(False) if config.target_network else None
+        self.target_counter = 0
 
         self.params = list(self.qnet.parameters())
         if config.optimizer == "sgd":
@@ -338,7 +333,7 @@ class QLearner(Learner):
         """Add the gradient of ``data``'s loss (``[M, B]`` steps) to every network's; count it as pending."""
         G = self.qnet.num_networks
         data = self._active_rows(data)
-        err = self.loss(data)["loss"]                                   # [M, B, K] squared TD errors, 0 if inactive
+        err = self._squared_errors(data)                                # [M, B, K] squared TD errors, 0 if inactive
         active = data.get((self.config.group, "mask")).bool()
         index = self.network_of.expand_as(err).reshape(-1)
         total = torch.zeros(G, device=err.device).index_add(0, index, err.reshape(-1))
@@ -346,6 +341,30 @@ class QLearner(Learner):
         (0.5 * (total / count.clamp(min=1))).sum().backward()           # mean per network, summed over networks
         self.pending += (count > 0).long()
         return float(total.detach().sum()), int(count.sum())
+
+    def _squared_errors(self, data: TensorDictBase) -> torch.Tensor:
+        """``(Q(s, a) - y)²`` ``[M, B, K]`` of ``data`` ``[M, B]``, 0 where the agent is inactive.
+
+        TorchRL's ``DQNLoss`` (``l2``, ``TD0``, ``reduction="none"``, the loss mask) computes the
+        same values in the same ops: ``Q`` with the disallowed actions at the dtype's lowest
+        value (``QValueModule``'s masking), ``y = r + γ·(1 - terminated)·max_a' Q(s', a')`` from
+        the target network if there is one; ``y = r`` when ``γ = 0``, where the bootstrap adds
+        an exact zero. ``tests/trainers/test_baselines.py`` holds the two equal.
+        """
+        g = self.config.group
+        q = self.qnet(data.get((g, "observation")))                     # [M, B, K, A]
+        low = torch.finfo(q.dtype).min
+        q = torch.where(data.get((g, "action_mask")), q, low)
+        pred = q.gather(-1, data.get((g, "action")).unsqueeze(-1)).squeeze(-1)
+        target = data.get(("next", g, "reward"))                       # [M, B, K, 1]
+        if self.discount:
+            with torch.no_grad():
+                nxt = (self.target_qnet or self.qnet)(data.get(("next", g, "observation")))
+                nxt = torch.where(data.get(("next", g, "action_mask")), nxt, low).max(-1, keepdim=True).values
+                stop = data.get(("next", g, "terminated" if self.config.bootstrap_truncated else "done"))
+                target = target + self._gamma * (~stop).int() * nxt
+        err = torch.nn.functional.mse_loss(pred, target.squeeze(-1).detach(), reduction="none")
+        return torch.where(data.get((g, "mask")), err, torch.zeros_like(err))
 
     #: pack the active rows when at most this share of the memory's rows would be kept
     pack_fraction = 0.75
@@ -392,31 +411,36 @@ class QLearner(Learner):
         for p in self.params:
             p.grad[due] = 0.0
         self.pending[due] = 0
-        if self.target_updater is not None:
-            self.target_updater.step()
+        if self.target_qnet is not None:  # HardUpdate's count: refresh on the step after `interval` steps
+            if self.target_counter == self.config.target_update_interval:
+                self.target_qnet.load_state_dict(self.qnet.state_dict())
+                self.target_counter = 0
+            else:
+                self.target_counter += 1
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
-        state = {"loss": self.loss.state_dict(), "explorer": self.explorer.state_dict(),
+        state = {"qnet": self.qnet.state_dict(), "explorer": self.explorer.state_dict(),
                  "optimizer": self.optimizer.state_dict(), "grads": [p.grad.clone() for p in self.params],
                  "pending": self.pending.clone(), "env_steps": self.env_steps}
-        if self.target_updater is not None:
-            state["target_counter"] = self.target_updater.counter
+        if self.target_qnet is not None:
+            state["target"], state["target_counter"] = self.target_qnet.state_dict(), self.target_counter
         if self.replay is not None:
             state["replay"] = self.replay.state_dict()
             state["replay_generator"] = self._replay_generator.get_state()
         return state
 
     def load_state_dict(self, state: dict) -> None:
-        self.loss.load_state_dict(state["loss"])
+        self.qnet.load_state_dict(state["qnet"])
         self.explorer.load_state_dict(state["explorer"])
         self.optimizer.load_state_dict(state["optimizer"])
         for p, grad in zip(self.params, state["grads"]):
             p.grad.copy_(grad)
         self.pending.copy_(state["pending"])
         self.env_steps = int(state["env_steps"])
-        if self.target_updater is not None:
-            self.target_updater.counter = int(state["target_counter"])
+        if self.target_qnet is not None:
+            self.target_qnet.load_state_dict(state["target"])
+            self.target_counter = int(state["target_counter"])
         if self.replay is not None:
             self.replay.load_state_dict(state["replay"])
             self._replay_generator.set_state(state["replay_generator"])
