@@ -73,7 +73,7 @@ def main() -> None:
         from torchrl_falcon.trainers.sweep import run_one
 
         tmp = Path(tempfile.mkdtemp(prefix="node_census_"))
-        run_one(["learner.params=lab", "agents=2", "trials=4", "seeds=2", "window=2", "progress=false",
+        run_one(["config=minefield_immediate", "learner.params=lab", "agents=2", "trials=4", "seeds=2", "window=2", "progress=false",
                  "logging.figures=false", f"out={tmp / 'run'}"], verbose=False)
         a.runs, a.out = [str(tmp / "run")], str(tmp / "node_census.md")
     if not a.runs:

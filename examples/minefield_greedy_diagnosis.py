@@ -259,7 +259,7 @@ def main() -> None:
         from torchrl_falcon.trainers.sweep import run_one
 
         a.run = str(Path(tempfile.mkdtemp(prefix="diagnosis_")) / "run")
-        run_one(["learner.params=lab", "agents=2", "trials=3", "seeds=2", "window=1", "progress=false",
+        run_one(["config=minefield_immediate", "learner.params=lab", "agents=2", "trials=3", "seeds=2", "window=1", "progress=false",
                  "logging.figures=false", f"out={a.run}"], verbose=False)
         a.trials = 2
     if not a.run:

@@ -1,7 +1,8 @@
 """The ``torchrl-falcon`` command line.
 
-* ``torchrl-falcon train [config=NAME|PATH] key=value ...`` runs an experiment (see
-  ``torchrl-falcon train --help`` for every option);
+* ``torchrl-falcon train [config=NAME|PATH] key=value ...`` runs an experiment: without
+  ``config=``, the env's default (the minefield's best set, ``configs/minefield.toml``; see
+  ``torchrl-falcon train --help`` for every option and named config);
 * ``torchrl-falcon plot RUN [RUN ...]`` overlays the learning curves of run folders;
 * ``torchrl-falcon rollout`` plays masked random trials on the minefield and prints what
   happened to every vehicle: a quick check of an install.
@@ -58,11 +59,13 @@ def _rollout(args: argparse.Namespace) -> int:
 def _options_help() -> str:
     import dataclasses
 
-    from .trainers.config import ALIASES, LoggingConfig, TrainerConfig
+    from .trainers.config import ALIASES, DEFAULT_CONFIGS, LoggingConfig, TrainerConfig
     from .trainers.registry import ENVS, LEARNERS
 
     lines = ["options (key=value; a bare name works when it is unique):", "",
-             "  config=NAME|PATH   a TOML experiment (named ones: " + ", ".join(_named_configs()) + ")",
+             "  config=NAME|PATH   a TOML experiment (named ones: " + ", ".join(_named_configs()) + "); without it",
+             "                     the env's default: " + ", ".join(f"{e} -> {c}" for e, c in DEFAULT_CONFIGS.items())
+             + " (the minefield's best set)",
              "  env=NAME           one of " + ", ".join(sorted(ENVS)),
              "  learner=NAME       one of " + ", ".join(sorted(LEARNERS)), ""]
     lines.append("  aliases: " + ", ".join(f"{k} -> {v}" for k, v in ALIASES.items()))
@@ -84,26 +87,23 @@ def _named_configs() -> list[str]:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from .trainers import Trainer, apply_overrides, load_config
+    from .trainers import ExperimentConfig, Trainer, apply_overrides
+    from .trainers.config import experiment_config
 
     overrides = list(args.overrides)
-    named = [o for o in overrides if o.startswith("config=")]
-    if len(named) > 1:
-        raise ValueError("config= given more than once")
-    cfg = load_config(named[0].split("=", 1)[1] if named else None)
-    rest = [o for o in overrides if not o.startswith("config=")]
-    resume = [o for o in rest if o.split("=", 1)[0] == "resume"]
+    resume = [o for o in overrides if o.split("=", 1)[0] == "resume"]
     trials = None
     if resume:
-        extra = [o for o in rest if o.split("=", 1)[0] not in ("resume", "trials", "trainer.trials")]
-        if extra or named:
+        extra = [o for o in overrides if o.split("=", 1)[0] not in ("resume", "trials", "trainer.trials")]
+        if extra:
             raise ValueError("resume= continues a run with its saved config; beside it give only trials=N (to "
-                             f"extend the run to N trials), not {(named + extra)}")
-        length = [o for o in rest if o not in resume]
+                             f"extend the run to N trials), not {extra}")
+        length = [o for o in overrides if o not in resume]
         if length:
-            trials = apply_overrides(cfg, length).trainer.trials
-            rest = resume
-    cfg = apply_overrides(cfg, rest)
+            trials = apply_overrides(ExperimentConfig(), length).trainer.trials
+        cfg = apply_overrides(ExperimentConfig(), resume)
+    else:
+        cfg = experiment_config(overrides)
     summary = Trainer(cfg, trials=trials).train()
     width = max(len(k) for k in summary)
     for key, value in summary.items():

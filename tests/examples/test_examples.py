@@ -127,7 +127,7 @@ def test_minefield_diagnosis_counts_partition(tmp_path, monkeypatch):
 
     diag = load_example("minefield_greedy_diagnosis", monkeypatch)
     run = tmp_path / "run"
-    run_one(["learner.params=lab", "agents=2", "trials=20", "seeds=2", "window=10", "progress=false",
+    run_one(["config=minefield_immediate", "learner.params=lab", "agents=2", "trials=20", "seeds=2", "window=10", "progress=false",
              "logging.figures=false", f"out={run}"], verbose=False)
     c = diag.diagnose(run, 5)
     closer = "steps with a move closer and no mine on its sonar ray"
@@ -145,21 +145,21 @@ def test_minefield_diagnosis_counts_partition(tmp_path, monkeypatch):
     assert c["mine hits"] + c["collisions"] + c["time-outs"] + c["successes"] <= c["trials"] * 2
     # a value channel that stores Q (value_learning=replace) keeps point templates: no interval is wider than 0
     run = tmp_path / "replace"
-    run_one(["learner.params=lab", "learner.value_learning=replace", "agents=2", "trials=20", "seeds=2",
+    run_one(["config=minefield_immediate", "learner.params=lab", "learner.value_learning=replace", "agents=2", "trials=20", "seeds=2",
              "window=10", "progress=false", "logging.figures=false", f"out={run}"], verbose=False)
     c = diag.diagnose(run, 5)
     assert c[f"{closer}: another move's Q above every such move"] > 0
     assert c[f"{closer}: outranked, the best such move's node's value interval wider than 0.25"] == 0
     # with the lookahead aid the diagnosis acts on it as the policy does, and counts the marked mine hits
     run = tmp_path / "lookahead"
-    run_one(["learner.params=lab", "env.lookahead=true", "agents=2", "trials=20", "seeds=2", "window=10",
+    run_one(["config=minefield_immediate", "learner.params=lab", "env.lookahead=true", "agents=2", "trials=20", "seeds=2", "window=10",
              "progress=false", "logging.figures=false", f"out={run}"], verbose=False)
     c = diag.diagnose(run, 5)
     marked = c["mine hits: the lookahead aid had marked the move (injected Q 0)"]
     assert "mine hits: the lookahead aid had marked the move (injected Q 0)" in c and 0 <= marked <= c["mine hits"]
     # with readout_part_fallback it counts the moves read through the fallback, apart from the uncommitted reads
     run = tmp_path / "fallback"
-    run_one(["learner.params=lab", "learner.part_vigilance=mine_sonar[*]:0.6,target_bearing:1.0",
+    run_one(["config=minefield_immediate", "learner.params=lab", "learner.part_vigilance=mine_sonar[*]:0.6,target_bearing:1.0",
              "learner.readout_action_vigilance=true", "learner.readout_part_fallback=true", "agents=2", "trials=20",
              "seeds=2", "window=10", "progress=false", "logging.figures=false", f"out={run}"], verbose=False)
     c = diag.diagnose(run, 5)

@@ -323,16 +323,48 @@ def test_named_minefield_variants_run_and_carry_their_switches(tmp_path, reward)
         cfg = config_of(items)
         assert cfg.env_options.move_order == "turns"
         assert Trainer(cfg).train()["trials"] == 4
-    cfg = config_of([f"config=minefield_{reward}", *minefield_params("rays_mean", reward)])
-    learner = cfg.learner_options
-    assert learner.readout_part_fallback is True and learner.value_learning == "replace"
-    assert learner.td_discount == (0.9 if reward == "delayed" else 0.0) and learner.reward_as_target is False
-    keep = config_of([f"config=minefield_{reward}", *minefield_params("rays_keep", reward)]).learner_options
-    assert keep.readout_fallback_keep == "mine_sonar[@],vehicle_sonar[@]"
-    assert dataclasses.replace(keep, readout_fallback_keep=None) == learner  # rays_mean plus the kept rays
-    ranged = config_of([f"config=minefield_{reward}", *minefield_params("rays_range", reward)])
-    assert ranged.env_options.target_range is True and ranged.learner_options.part_vigilance.endswith(",target_range:0.9")
-    assert dataclasses.replace(ranged.learner_options, part_vigilance=keep.part_vigilance) == keep
-    near = config_of([f"config=minefield_{reward}", *minefield_params("rays_near", reward)])
-    assert near.env_options.target_range_cap == 2 and near.learner_options == ranged.learner_options
-    assert dataclasses.replace(near.env_options, target_range_cap=None) == ranged.env_options
+
+    def resolved(name):  # the env options and the TD-FALCON parameters the learner is built with
+        cfg = config_of([f"config=minefield_{reward}", *minefield_params(name, reward), "agents=1", "seeds=1"])
+        env = ENVS["minefield"].make(cfg.env_options, batch_size=1, seed=0, device="cpu")
+        return cfg.env_options, LEARNERS["td_falcon"].cls(env, cfg.learner_options, seed=0).policy.config
+
+    _, mean = resolved("rays_mean")
+    assert mean.readout_part_fallback is True and mean.value_learning == "replace"
+    assert mean.td_discount == (0.9 if reward == "delayed" else 0.0) and mean.reward_as_target is False
+    _, keep = resolved("rays_keep")
+    assert keep.readout_fallback_keep == ("mine_sonar[@]", "vehicle_sonar[@]")
+    assert dataclasses.replace(keep, readout_fallback_keep=()) == mean  # rays_mean plus the kept rays
+    ranged_env, ranged = resolved("rays_range")
+    assert ranged_env.target_range is True and ranged.part_vigilance[-1] == ("target_range", 0.9)
+    assert dataclasses.replace(ranged, part_vigilance=keep.part_vigilance) == keep
+    near_env, near = resolved("rays_near")  # the best set: the named config `minefield`
+    assert near_env.target_range_cap == 2 and near == ranged
+    assert dataclasses.replace(near_env, target_range_cap=None) == ranged_env
+
+
+@pytest.mark.parametrize("reward", ["immediate", "delayed"])
+def test_the_default_experiment_is_the_best_set(reward):
+    """``torchrl-falcon train`` without ``config=`` runs the best set (``rays_near``) on the
+    minefield, under either reward, with its delayed-reward γ unless one is given; the paper's
+    reading stays the env constructor's default and the named ``minefield_*`` configs'."""
+    from torchrl_falcon.trainers.config import experiment_config
+    from torchrl_falcon.trainers.sweep import config_of, minefield_params
+
+    def built(cfg):
+        env = ENVS[cfg.env].make(cfg.env_options, batch_size=1, seed=0, device="cpu")
+        return cfg.env_options, LEARNERS[cfg.learner].cls(env, cfg.learner_options, seed=0).policy.config
+
+    default = built(experiment_config([f"reward={reward}", "agents=1", "seeds=1"]))
+    variant = built(config_of([f"config=minefield_{reward}", *minefield_params("rays_near", reward), "agents=1"]))
+    assert default == variant
+    assert default[1].td_discount == (0.9 if reward == "delayed" else 0.0)
+    given = built(experiment_config([f"reward={reward}", "agents=1", "learner.td_discount=0.5"]))
+    assert given[1].td_discount == 0.5  # a value given explicitly is kept
+    assert experiment_config(["env=minefield", "learner=td_falcon"]).learner_options.params == "best"
+    assert experiment_config(["env=pursuit"]) == load_config("pursuit_cat")
+    paper = experiment_config([f"config=minefield_{reward}"])
+    env_defaults = {k: v.default for k, v in inspect.signature(ENVS["minefield"].cls.__init__).parameters.items()}
+    assert all(getattr(paper.env_options, k) == env_defaults[k] for k in ("move_order", "initial_heading",
+                                                                          "target_range", "target_range_cap"))
+    assert paper.learner_options.params == "paper"

@@ -243,6 +243,31 @@ def _coerce(value: Any, hint: Any, name: str) -> Any:
     return value
 
 
+#: the named config an experiment starts from when none is given, per env: the best set found
+DEFAULT_CONFIGS = {"minefield": "minefield", "pursuit": "pursuit_cat"}
+
+
+def experiment_config(overrides: list[str]) -> ExperimentConfig:
+    """The experiment of ``torchrl-falcon train *overrides``: the config named by ``config=``
+    (else the env's default, :data:`DEFAULT_CONFIGS`, for the env that ``env=`` names or the
+    minefield) with the other overrides applied.
+
+    Examples:
+        >>> cfg = experiment_config(["agents=2", "reward=delayed"])  # the best minefield set
+        >>> cfg.learner_options.params, cfg.env_options.move_order, cfg.env_options.reward_scheme
+        ('best', 'turns', 'delayed')
+        >>> experiment_config(["config=minefield_immediate"]).learner_options.params  # the paper's
+        'paper'
+    """
+    named = [o.split("=", 1)[1] for o in overrides if o.split("=", 1)[0].strip() == "config"]
+    if len(named) > 1:
+        raise ValueError(f"config= given more than once in {list(overrides)}")
+    env = [o.split("=", 1)[1].strip() for o in overrides if o.split("=", 1)[0].strip() == "env"]
+    base = named[0] if named else DEFAULT_CONFIGS.get(env[-1] if env else "minefield")
+    rest = [o for o in overrides if o.split("=", 1)[0].strip() != "config"]
+    return apply_overrides(load_config(base), rest)
+
+
 def load_config(name_or_path: str | None = None) -> ExperimentConfig:
     """An :class:`ExperimentConfig` from a TOML file (a path, or a name in ``configs/``)."""
     if name_or_path is None:

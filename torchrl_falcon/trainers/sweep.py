@@ -17,15 +17,12 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from .config import ExperimentConfig, apply_overrides, load_config, read_config
+from .config import ExperimentConfig, experiment_config, load_config, read_config
 
 
 def config_of(items: Sequence[str]) -> ExperimentConfig:
     """The experiment that ``torchrl-falcon train *items`` would run."""
-    named = [i.split("=", 1)[1] for i in items if i.startswith("config=")]
-    if len(named) > 1:
-        raise ValueError(f"config= given more than once in {list(items)}")
-    return apply_overrides(load_config(named[0] if named else None), [i for i in items if not i.startswith("config=")])
+    return experiment_config(list(items))
 
 
 def run_one(items: Sequence[str], verbose: bool = True) -> dict:
@@ -148,23 +145,35 @@ MINEFIELD_VARIANTS["rays_keep"] = ("lab", MINEFIELD_VARIANTS["rays_mean"][1]
 MINEFIELD_VARIANTS["rays_range"] = ("lab", tuple(
     o + ",target_range:0.9" if o.startswith("learner.part_vigilance=") else o for o in MINEFIELD_VARIANTS["rays_keep"][1])
     + ("env.target_range=true",))
-MINEFIELD_VARIANTS["rays_near"] = ("lab", MINEFIELD_VARIANTS["rays_range"][1] + ("env.target_range_cap=2",))
+
+def _env_departures(name: str) -> tuple[str, ...]:
+    """The env options of named config ``name`` that differ from the paper's (``minefield_immediate``)."""
+    paper, named = load_config("minefield_immediate").env_options, load_config(name).env_options
+    return tuple(f"env.{f.name}={str(getattr(named, f.name)).lower()}" for f in dataclasses.fields(named)
+                 if f.name not in ("reward_scheme", "num_agents") and getattr(named, f.name) != getattr(paper, f.name))
+
+
+#: the best set: the named config ``minefield`` (TD-FALCON's ``best`` set and its env options)
+MINEFIELD_VARIANTS["rays_near"] = ("best", _env_departures("minefield"))
 #: extra overrides of a variant under immediate reward (the lab code's ``Q = r`` as a sample
 #: mean: the TD target with γ = 0).
 MINEFIELD_IMMEDIATE: dict[str, tuple[str, ...]] = dict.fromkeys(
-    ("rays_mean", "rays_keep", "rays_range", "rays_near"), ("learner.reward_as_target=false", "learner.td_discount=0.0"))
+    ("rays_mean", "rays_keep", "rays_range"), ("learner.reward_as_target=false", "learner.td_discount=0.0"))
 
 
 def minefield_params(params: str, reward: str) -> list[str]:
     """The overrides of a minefield parameter set (or :data:`MINEFIELD_VARIANTS` name) under ``reward``.
 
     The lab code learns ``Q = r`` under immediate reward but uses the TD target with γ 0.9
-    under delayed reward; the lab-based sets follow it.
+    under delayed reward; the learner applies that itself on a delayed-reward env
+    (:data:`~torchrl_falcon.modules.td_falcon_config.DELAYED_REWARD`).
 
     Examples:
-        >>> minefield_params("lab_turns_facing", "delayed")  # doctest: +NORMALIZE_WHITESPACE
-        ['learner.params=lab', 'env.move_order=turns', 'env.initial_heading=target',
-         'learner.reward_as_target=false', 'learner.td_discount=0.9']
+        >>> minefield_params("lab_turns_facing", "delayed")
+        ['learner.params=lab', 'env.move_order=turns', 'env.initial_heading=target']
+        >>> minefield_params("rays_near", "delayed")  # doctest: +NORMALIZE_WHITESPACE
+        ['learner.params=best', 'env.initial_heading=target', 'env.move_order=turns', 'env.target_range=true',
+         'env.target_range_cap=2']
         >>> minefield_params("paper", "immediate")
         ['learner.params=paper']
         >>> minefield_params("rays_mean", "immediate")[-2:]  # Q = r as a sample mean
@@ -174,8 +183,6 @@ def minefield_params(params: str, reward: str) -> list[str]:
         raise ValueError(f"reward={reward!r} is not valid; expected 'immediate' or 'delayed'")
     base, env = MINEFIELD_VARIANTS.get(params, (params, ()))
     out = [f"learner.params={base}", *env]
-    if base in ("lab", "vigilant") and reward == "delayed":
-        out += ["learner.reward_as_target=false", "learner.td_discount=0.9"]
     if reward == "immediate":
         out += list(MINEFIELD_IMMEDIATE.get(params, ()))
     return out

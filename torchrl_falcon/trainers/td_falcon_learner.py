@@ -9,7 +9,7 @@ from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 
 from ..modules import TDFalconPolicy
-from ..modules.td_falcon_config import TDFalconConfig
+from ..modules.td_falcon_config import DELAYED_REWARD, TDFalconConfig
 
 Triple = tuple[float, float, float]
 
@@ -18,8 +18,12 @@ Triple = tuple[float, float, float]
 class TDFalconLearnerConfig:
     """Options of :class:`~torchrl_falcon.modules.TDFalconPolicy`.
 
-    ``params`` names a parameter set (``"paper"``, ``"pursuit"``, ``"lab"``); every other
-    field left at None takes that set's value, and a value given here overrides it.
+    ``params`` names a parameter set (``"paper"``, ``"pursuit"``, ``"lab"``, ``"best"``, see
+    :data:`~torchrl_falcon.modules.FALCON_CONFIGS`); every other field left at None takes that
+    set's value, and a value given here overrides it. On an env with
+    ``reward_scheme="delayed"`` the set's delayed-reward form
+    (:data:`~torchrl_falcon.modules.td_falcon_config.DELAYED_REWARD`: the TD target with γ 0.9
+    for the lab-based sets) fills the fields left at None first.
     ``complement_dims`` is ``"minefield"`` (complement-code the minefield sonars),
     ``"none"`` (the pursuit state of Table II is complement-coded by the env already) or
     comma-separated observation indices. ``part_vigilance`` is ``"part:rho,part:rho"``
@@ -113,6 +117,8 @@ class TDFalconLearner:
     def __init__(self, env: EnvBase, config: TDFalconLearnerConfig, seed: int):
         self.env, self.config, self.seed = env, config, seed
         overrides = {name: getattr(config, name) for name in OVERRIDES if getattr(config, name) is not None}
+        if getattr(env, "reward_scheme", None) == "delayed":  # the set's delayed-reward form
+            overrides = {**DELAYED_REWARD.get(config.params, {}), **overrides}
         for field in ("part_vigilance", "readout_prefer"):
             if field in overrides:
                 overrides[field] = _part_vigilance(overrides[field], field)
