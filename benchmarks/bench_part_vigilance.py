@@ -2,7 +2,7 @@
 
 The minefield's best single-vehicle set adds ``readout_action_vigilance`` and a vigilance of
 its own for each mine-sonar ray (0.6) and for the bearing one-hot (1.0) to the lab set
-(``docs/results/minefield/README.md``). This measures what each costs per agent-step, with
+(``docs/results/minefield.md``). This measures what each costs per agent-step, with
 the node count held fixed, against the plain lab-style FusionART:
 
 * ``plain``: match tracking and the overwrite rule, as the ``lab`` set;

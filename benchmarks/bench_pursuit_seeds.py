@@ -4,7 +4,7 @@ Under ``env.move_order=turns`` one predator of each field moves per env step, so
 of a 10-seed run acts and learns for 10 agents only. The cost of such a step is mostly
 fixed (Python, dispatch, the TorchRL collector), not proportional to the agents, so the
 lever for the 10,000-trial reproduction is more fields per step: more seeds in one run.
-This benchmark trains the recommended turns command of ``docs/results/pursuit/README.md``
+This benchmark trains the recommended turns command of ``docs/results/pursuit.md``
 ("Recommendation for the 10,000-trial reproduction", with the probes' fast ε decay so that
 a short run reaches the greedy phase's node counts sooner) for ``--trials`` trials at each
 ``--seeds`` count, each run fresh in this process, and prints the wall time, the
@@ -34,7 +34,7 @@ from _machine import cpu_name, time_calls, write_markdown  # noqa: E402  (benchm
 from torchrl_falcon.trainers.config import apply_overrides, load_config
 from torchrl_falcon.trainers.trial_loop import Trainer
 
-#: the recommended turns command's switches (docs/results/pursuit/README.md), fast ε decay
+#: the recommended turns command's switches (docs/results/pursuit.md), fast ε decay
 COMMAND = [
     "learner.params=pursuit", "learner.complement_dims=none", "learner.value_learning=replace",
     "learner.epsilon_decay=0.002", "learner.rho=0.95,0.9,0.9", "env.move_order=turns", "env.prey_policy=stationary",

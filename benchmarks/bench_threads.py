@@ -24,7 +24,7 @@ from bench_turns import alternate, train_timed  # noqa: E402
 from torchrl_falcon.trainers.config import apply_overrides, load_config
 from torchrl_falcon.trainers.trial_loop import Trainer
 
-#: the non-cooperative turns command of docs/results/pursuit/README.md (fast decay)
+#: the non-cooperative turns command of docs/results/pursuit.md (fast decay)
 COMMAND = ["learner.params=pursuit", "learner.complement_dims=none", "learner.value_learning=replace",
            "learner.epsilon_decay=0.002", "learner.rho=0.95,0.9,0.9", "env.move_order=turns",
            "env.prey_policy=stationary", "env.num_predators=8", "env.capture_neighbours=8",

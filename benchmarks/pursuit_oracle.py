@@ -53,7 +53,7 @@ Usage::
     python benchmarks/pursuit_oracle.py --census
     python benchmarks/pursuit_oracle.py --teams greedy,slots --fields 1000
     python benchmarks/pursuit_oracle.py --teams planner --fields 256 env.move_order=predators_first
-    python benchmarks/pursuit_oracle.py --grid          # the table in docs/results/pursuit/README.md
+    python benchmarks/pursuit_oracle.py --grid          # the table in docs/results/pursuit.md
 
 Extra ``key=value`` arguments are ``PursuitEnv`` options (``prey_policy=random``,
 ``vacated_prey_cell=free``, ``prey_move_prob=0.9`` wraps the escape prey so that it stays put
@@ -484,7 +484,7 @@ def table(rows: list[tuple[str, str, dict]]) -> str:
     return "\n".join(lines)
 
 
-#: the table of ``docs/results/pursuit/README.md``: (teams, env options) per row group.
+#: the table of ``docs/results/pursuit.md``: (teams, env options) per row group.
 GRID = [
     ("random,local,greedy,slots", ""), ("greedy,slots", "swap_collision=true"), ("greedy,slots", "prey_start=random"),
     ("greedy,slots", "predator_start=random"), ("greedy,slots", "start=fig11"),

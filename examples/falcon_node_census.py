@@ -11,7 +11,7 @@ pursuit runs). Fuzzy AND shrinks each template to the box of the states it absor
 in a network that generalizes (the minefield lab set, state vigilance 0.2) two nodes share
 a template only if they absorbed exactly the same states: there one action per template
 says nothing about how many actions a state can tell apart
-(``docs/results/minefield/README.md``, "A lead that did not hold").
+(``docs/results/minefield.md``, "A lead that did not hold").
 
 Writes ``--out`` (default ``docs/results/node_census.md``) and prints the table.
 

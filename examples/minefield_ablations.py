@@ -76,7 +76,7 @@ ROWS = [
      "the TD target (γ 0.5) with reward vigilance 0.9 (two switches: `learner.params=vigilant`, its Figs. 3-5 run)"),
     ("paper+rho_reward=0.9+replace", "paper", ["learner.rho=0.5,0.2,0.9", "learner.value_learning=replace"],
      "reward vigilance 0.9 and a node stores Q_new (two switches; they fix the pursuit learner, see "
-     "docs/results/pursuit/README.md)"),
+     "docs/results/pursuit.md)"),
     ("lab+td_rho_reward=0.9+replace", "lab", ["learner.reward_as_target=false", "learner.rho=0.2,0.2,0.9",
                                               "learner.value_learning=replace"],
      "the vigilant set with a node storing Q_new (three switches)"),

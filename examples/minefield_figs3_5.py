@@ -14,7 +14,7 @@ Parameter sets (``--params``): ``paper`` is Section V-C as printed; ``lab`` is t
 own code (see ``torchrl_falcon.modules.td_falcon_config``), which under immediate reward
 learns ``Q = r`` and under delayed reward uses the TD target with ``γ = 0.9``; ``vigilant``
 is the lab set with the TD target under both schemes and a reward vigilance of 0.9 (the
-switch that ends the collapse, docs/results/minefield/README.md). ``lab_turns`` and
+switch that ends the collapse, docs/results/minefield.md). ``lab_turns`` and
 ``vigilant_turns`` are those sets with the vehicles taking turns (``env.move_order=turns``:
 each vehicle senses the field after the vehicles before it moved, the paper's "every
 individual AV repeats the cycles of sense, act, and learn"), a named deviation from the

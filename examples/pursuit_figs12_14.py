@@ -17,7 +17,7 @@ parallel over ``--jobs`` processes, resumed or reused when on disk), then under
 Env: predators move after the prey (``env.move_order=predators_first``). With the env's
 default simultaneous moves a predator may not follow the prey into the cell it leaves, and
 then no team can ever capture the escaping prey (a census of every capturable placement,
-``docs/results/pursuit/README.md``); the paper does not state the order.
+``docs/results/pursuit.md``); the paper does not state the order.
 
 Parameters: the paper's pursuit set (Section VI-C: α = 0.001, β = 1, ρ̄ = 0.9 on every
 channel, ε = 0.6 decaying by 0.0004 per trial, α_Q = 0.5, γ_Q = 0.01), ``learner.params=pursuit``.
@@ -25,7 +25,7 @@ Extra ``key=value`` arguments are applied to every run (e.g. ``env.move_order=pr
 a run with overrides gets its own folder, so the paper-parameter runs are never overwritten.
 
 Variant ``--variant turns``: the named deviations under which a learned team does capture
-(``docs/results/pursuit/README.md``, "Recommendation for the 10,000-trial reproduction",
+(``docs/results/pursuit.md``, "Recommendation for the 10,000-trial reproduction",
 revised), run for the same three strategies into ``runs/pursuit_figs12_14_turns/`` and written
 to ``figs12_14_turns.md`` (beside the paper-parameter rows of ``figs12_14_summary.csv`` when
 those are on disk), ``figs12_14_turns_summary.csv``, ``figs12_14_turns_curves.csv`` and

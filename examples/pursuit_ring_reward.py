@@ -1,6 +1,6 @@
 """Does the hybrid reward pay the last predator for walking around the ring to the free cell?
 
-The greedy diagnoses of the bearing-kept runs (``docs/results/pursuit/README.md``) find a
+The greedy diagnoses of the bearing-kept runs (``docs/results/pursuit.md``) find a
 predator two cells from the prey ranking "stay" first in most of its moves while the ring
 is almost closed. This script asks what the paper's hybrid reward
 ``r = 1/((1 + d^i)(1 + d^c))`` (Section VI-B) gives in that position, using the env's own

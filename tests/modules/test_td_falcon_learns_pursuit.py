@@ -22,7 +22,7 @@ def test_cat_team_learns_to_beat_a_random_team():
     training trials). Masked-random predators capture about 1 trial in 5 here (seed 0:
     0.21); the trained team, playing greedily, clearly more often (seed 0: 0.375; with
     320 trials each side the standard error of a rate is about 0.03). Most of its failures
-    are time-outs (docs/results/pursuit/README.md, "Parameter sets on a small game").
+    are time-outs (docs/results/pursuit.md, "What the variant needed").
     """
     torch.manual_seed(0)
     env = PursuitEnv(num_predators=2, size=8, state="cat", prey_policy="stationary", move_order="predators_first",

@@ -330,7 +330,7 @@ def test_bp_learns_on_a_tiny_field(tmp_path):
     """BP (SGD lr 0.25, momentum 0.5, online) with the DQN head and a linear output, on a 5x5
     field without mines: ~0.45 after 400 trials, random ~0.28. With the paper's (state, action)
     input and sigmoid output, online BP needs far more updates than 400 trials give (the paper's
-    BP is at 17.6% after 3000 trials on the real field); see docs/results/minefield/baselines.md."""
+    BP is at 17.6% after 3000 trials on the real field); see docs/results/minefield.md."""
     field = ["env.size=5", "env.num_mines=0", "env.max_steps=8"]
     random = _success(tmp_path, "random", 100, field)
     learned = _success(tmp_path, "bp", 400, field, "learner.architecture=state", "learner.output=linear")

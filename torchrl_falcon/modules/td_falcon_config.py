@@ -201,11 +201,11 @@ FALCON_CONFIGS: dict[str, TDFalconConfig] = {
 # The lab set with the paper's TD target (eqs. 6-8, γ 0.5 as the lab uses under immediate
 # reward) and a reward vigilance of 0.9. With ρ_reward = 0.5 a TD step, which moves Q by at
 # most α_Q = 0.5, can never fail the reward test, so no node is ever created by it and the
-# network collapses (docs/results/minefield/README.md); 0.9 lets the reward test split nodes
+# network collapses (docs/results/minefield.md); 0.9 lets the reward test split nodes
 # whose values differ by more than 0.1. For delayed rewards add td_discount=0.9, as the lab.
 FALCON_CONFIGS["vigilant"] = dataclasses.replace(FALCON_CONFIGS["lab"], rho=(0.2, 0.2, 0.9), reward_as_target=False)
 FALCON_CONFIGS["minefield"] = FALCON_CONFIGS["paper"]
-# The best minefield set found (``rays_near`` in docs/results/minefield): the lab set with a
+# The best minefield set found (``rays_near`` in docs/results/minefield.md): the lab set with a
 # vigilance of its own for each sonar ray (0.6), the bearing (1.0) and the target range (0.9);
 # Q read from nodes of the move that pass those parts, falling back to the move's ordinary
 # winner where none does, but still testing the sonar ray the move takes; initial Q 0; each

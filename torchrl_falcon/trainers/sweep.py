@@ -124,7 +124,7 @@ def cells_on_disk(cells: Sequence, runs: Sequence[str | Path]) -> tuple[list, li
 #: ``lab_turns_facing`` with a vigilance of its own for each sonar ray and for the bearing,
 #: readouts from nodes of the move (falling back to the move's ordinary winner where no node
 #: passes the parts), initial Q 0, and each node's Q the sample mean of its targets
-#: (docs/results/minefield/README.md). ``rays_keep`` is ``rays_mean`` whose fallback still tests
+#: (docs/results/minefield.md). ``rays_keep`` is ``rays_mean`` whose fallback still tests
 #: the mine and vehicle sonar ray that each move takes (``learner.readout_fallback_keep``);
 #: ``rays_range`` adds the target range to the state (``env.target_range=true``), with a part
 #: of its own (ρ 0.9), so that a vehicle next to the target is in a state of its own.
