@@ -2,7 +2,8 @@
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+import types
+import typing
 
 import torch
 from tensordict import TensorDictBase
@@ -11,12 +12,29 @@ from torchrl.envs import EnvBase
 from ..modules import TDFalconPolicy
 from ..modules.td_falcon_config import DELAYED_REWARD, TDFalconConfig
 
-Triple = tuple[float, float, float]
 
 
-@dataclass
-class TDFalconLearnerConfig:
-    """Options of :class:`~torchrl_falcon.modules.TDFalconPolicy`.
+def _override_type(hint):
+    """The command-line type of a :class:`TDFalconConfig` field: a choice is a string, and so
+    are the part lists (``"part:rho,..."``) and name lists (``"a,b"``); the rest keep theirs."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is typing.Literal or (origin is tuple and len(args) == 2 and args[1] is Ellipsis):
+        return str
+    if origin in (typing.Union, types.UnionType):
+        return _override_type(next(a for a in args if a is not type(None)))
+    return hint
+
+
+_HINTS = typing.get_type_hints(TDFalconConfig)
+TDFalconLearnerConfig = dataclasses.make_dataclass(
+    "TDFalconLearnerConfig",
+    [("params", str, "paper"), ("group", str, "agents"), ("complement_dims", str, "minefield"),
+     ("initial_capacity", int, 64)]
+    + [(f.name, _override_type(_HINTS[f.name]) | None, None) for f in dataclasses.fields(TDFalconConfig)])
+TDFalconLearnerConfig.__module__ = __name__  # where pickle (spawned sweep workers) finds it
+TDFalconLearnerConfig.__doc__ = """Options of :class:`~torchrl_falcon.modules.TDFalconPolicy`: ``params``, ``group``,
+    ``complement_dims``, ``initial_capacity``, then every field of
+    :class:`~torchrl_falcon.modules.TDFalconConfig` (declared there, with its meaning), each None here.
 
     ``params`` names a parameter set (``"paper"``, ``"pursuit"``, ``"lab"``, ``"best"``, see
     :data:`~torchrl_falcon.modules.FALCON_CONFIGS`); every other field left at None takes that
@@ -30,41 +48,13 @@ class TDFalconLearnerConfig:
     (e.g. ``"mine_sonar:0.9"``; a part may be ``name[i]``, one dim, or ``name[*]``, each dim
     apart), or ``"none"``; ``readout_prefer`` is written the same way. ``readout_fallback_keep``
     is comma-separated part names (``"mine_sonar[@],vehicle_sonar[@]"``) or ``"none"``.
-    """
 
-    params: str = "paper"
-    group: str = "agents"
-    complement_dims: str = "minefield"
-    initial_capacity: int = 64
-    alpha: Triple | None = None
-    beta: Triple | None = None
-    gamma: Triple | None = None
-    rho: Triple | None = None
-    td_learning_rate: float | None = None
-    td_learning_schedule: str | None = None
-    td_discount: float | None = None
-    initial_q: float | None = None
-    epsilon: float | None = None
-    epsilon_decay: float | None = None
-    epsilon_min: float | None = None
-    match_tracking: bool | None = None
-    match_tracking_step: float | None = None
-    overwrite_on_state_match: bool | None = None
-    overwrite_match: str | None = None
-    td_rule: str | None = None
-    bootstrap_truncated: bool | None = None
-    reward_as_target: bool | None = None
-    value_learning: str | None = None
-    value_readout: str | None = None
-    tie_break: str | None = None
-    readout_vigilance: bool | None = None
-    part_vigilance: str | None = None
-    readout_action_vigilance: bool | None = None
-    readout_prefer: str | None = None
-    readout_part_fallback: bool | None = None
-    readout_fallback_keep: str | None = None
-    max_nodes: int | None = None
-    on_full: str | None = None
+    Examples:
+        >>> TDFalconLearnerConfig(params="lab", td_discount=0.9).td_discount
+        0.9
+        >>> [f.name for f in dataclasses.fields(TDFalconLearnerConfig)][:6]
+        ['params', 'group', 'complement_dims', 'initial_capacity', 'alpha', 'beta']
+    """
 
 
 #: the fields of TDFalconLearnerConfig that override TDFalconConfig.
