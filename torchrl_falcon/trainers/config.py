@@ -3,8 +3,8 @@
 An experiment is an env (a name in :data:`~torchrl_falcon.trainers.registry.ENVS` and
 its options), a learner (a name in :data:`~torchrl_falcon.trainers.registry.LEARNERS`
 and its options), the trainer's settings and the logging settings. Every env and learner
-constructor argument appears in its config dataclass with the same default (a test
-checks the parity).
+constructor argument appears in its config dataclass with the same default: the env configs
+are derived from the constructors (:mod:`~torchrl_falcon.trainers.options`).
 
 Overrides are ``section.field=value`` (``env.size=32``, ``learner.alpha=0.1``,
 ``trainer.trials=500``) or a bare field name when it is unique across the sections
@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .registry import ENVS, LEARNERS
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
@@ -32,55 +34,6 @@ CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 ALIASES = {"agents": "env.num_agents", "reward": "env.reward_scheme", "predators": "env.num_predators",
            "state": "env.state", "seeds": "trainer.seeds", "seed": "trainer.seed", "trials": "trainer.trials",
            "out": "trainer.out", "resume": "trainer.resume", "device": "trainer.device"}
-
-
-@dataclass
-class MinefieldConfig:
-    """Options of :class:`~torchrl_falcon.envs.MinefieldEnv` (its docstring explains each)."""
-
-    num_agents: int = 1
-    size: int = 16
-    num_mines: int = 10
-    max_steps: int = 30
-    reward_scheme: str = "immediate"
-    preset: str | None = None
-    initial_heading: str = "random"
-    move_order: str = "simultaneous"
-    swap_collision: bool = False
-    bearing_rule: str = "round"
-    vehicle_sonar: str = "vehicles"
-    target_range: bool = False
-    target_range_cap: int | None = None
-    min_start_distance: int = 1
-    lookahead: bool = False
-
-
-@dataclass
-class PursuitConfig:
-    """Options of :class:`~torchrl_falcon.envs.PursuitEnv` (its docstring explains each).
-
-    ``prey_policy`` is a name here; a custom prey callable needs the Python API.
-    """
-
-    num_predators: int = 8
-    size: int = 16
-    max_steps: int = 30
-    state: str = "non_cooperative"
-    prey_policy: str = "escape"
-    move_order: str = "simultaneous"
-    prey_start: str = "center"
-    predator_start: str = "spread"
-    bearing_rule: str = "round"
-    cat_position: str = "rounded"
-    other_bearings: int | None = None
-    swap_collision: bool = False
-    vacated_prey_cell: str = "blocked"
-    capture_neighbours: int | None = None
-    prey_distance: bool = False
-    distance_bins: int | None = None
-    reward: str | None = None
-    timeout_reward: str = "zero"
-    mask_occupied: bool = False
 
 
 @dataclass
@@ -132,8 +85,6 @@ class ExperimentConfig:
     logging: LoggingConfig = field(default_factory=LoggingConfig)
 
     def __post_init__(self):
-        from .registry import ENVS, LEARNERS
-
         if self.env not in ENVS:
             raise ValueError(f"env={self.env!r} is not registered; expected one of {sorted(ENVS)}")
         if self.learner not in LEARNERS:
@@ -157,8 +108,6 @@ class ExperimentConfig:
     @classmethod
     def from_dict(cls, data: dict) -> ExperimentConfig:
         """Inverse of :meth:`to_dict`; ``env`` and ``learner`` may also be plain names."""
-        from .registry import ENVS, LEARNERS
-
         unknown = set(data) - {"env", "learner", "trainer", "logging"}
         if unknown:
             raise ValueError(f"unknown config section(s) {sorted(unknown)}; expected env, learner, trainer, logging")

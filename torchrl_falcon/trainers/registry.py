@@ -10,11 +10,16 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from ..envs import MinefieldEnv, PursuitEnv
-from .config import MinefieldConfig, PursuitConfig
 from .learner import RandomConfig, RandomLearner
 from .metrics import minefield_trial_summary, pursuit_trial_summary
+from .options import signature_config
 from .q_learner import BPConfig, QLearner, RPROPConfig
 from .td_falcon_learner import TDFalconLearner, TDFalconLearnerConfig
+
+
+#: the env options of the trainer, derived from the env constructors (one declaration each)
+MinefieldConfig = signature_config(MinefieldEnv, "MinefieldConfig")
+PursuitConfig = signature_config(PursuitEnv, "PursuitConfig")
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import dataclasses
-import types
 import typing
 
 import torch
@@ -11,18 +10,8 @@ from torchrl.envs import EnvBase
 
 from ..modules import TDFalconPolicy
 from ..modules.td_falcon_config import DELAYED_REWARD, TDFalconConfig
+from .options import option_type
 
-
-
-def _override_type(hint):
-    """The command-line type of a :class:`TDFalconConfig` field: a choice is a string, and so
-    are the part lists (``"part:rho,..."``) and name lists (``"a,b"``); the rest keep theirs."""
-    origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if origin is typing.Literal or (origin is tuple and len(args) == 2 and args[1] is Ellipsis):
-        return str
-    if origin in (typing.Union, types.UnionType):
-        return _override_type(next(a for a in args if a is not type(None)))
-    return hint
 
 
 _HINTS = typing.get_type_hints(TDFalconConfig)
@@ -30,7 +19,7 @@ TDFalconLearnerConfig = dataclasses.make_dataclass(
     "TDFalconLearnerConfig",
     [("params", str, "paper"), ("group", str, "agents"), ("complement_dims", str, "minefield"),
      ("initial_capacity", int, 64)]
-    + [(f.name, _override_type(_HINTS[f.name]) | None, None) for f in dataclasses.fields(TDFalconConfig)])
+    + [(f.name, option_type(_HINTS[f.name]) | None, None) for f in dataclasses.fields(TDFalconConfig)])
 TDFalconLearnerConfig.__module__ = __name__  # where pickle (spawned sweep workers) finds it
 TDFalconLearnerConfig.__doc__ = """Options of :class:`~torchrl_falcon.modules.TDFalconPolicy`: ``params``, ``group``,
     ``complement_dims``, ``initial_capacity``, then every field of

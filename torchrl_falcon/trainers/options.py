@@ -1,0 +1,50 @@
+"""Config dataclasses derived from the declarations they configure, so that each option has one home.
+
+An env's options are its constructor's keyword-only arguments (:func:`signature_config`); a
+learner's may be the fields of a parameter dataclass (``TDFalconLearnerConfig``). The derived
+field keeps the declared default and a type the command line can parse (:func:`option_type`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import types
+import typing
+
+PLAIN = (bool, int, float, str)
+
+
+def option_type(hint):
+    """The command-line type of a declared type: a ``Literal`` choice, a list of names or parts
+    (``tuple[X, ...]``) and a name-or-object union are strings; unions keep their plain members.
+
+    >>> option_type(typing.Literal["a", "b"]), option_type(tuple[str, ...]), option_type(int | None)
+    (<class 'str'>, <class 'str'>, int | None)
+    """
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is typing.Literal or (origin is tuple and len(args) == 2 and args[1] is Ellipsis):
+        return str
+    if origin in (typing.Union, types.UnionType):
+        kept = []
+        for arg in args:
+            t = type(None) if arg is type(None) else option_type(arg)
+            if (t is type(None) or t in PLAIN or typing.get_origin(t) is tuple) and t not in kept:
+                kept.append(t)
+        out = kept[0]
+        for t in kept[1:]:
+            out = out | t
+        return out
+    return hint
+
+
+def signature_config(cls, name: str, skip=("batch_size", "device", "seed")) -> type:
+    """A dataclass ``name`` of ``cls``'s keyword-only constructor options (except ``skip``),
+    with their defaults, for the trainer's config files and overrides."""
+    hints = typing.get_type_hints(cls.__init__)
+    params = [p for p in inspect.signature(cls.__init__).parameters.values()
+              if p.kind is p.KEYWORD_ONLY and p.name not in skip]
+    config = dataclasses.make_dataclass(name, [(p.name, option_type(hints[p.name]), p.default) for p in params])
+    config.__module__ = "torchrl_falcon.trainers.registry"  # where pickle (spawned sweep workers) finds it
+    config.__doc__ = (f"Options of :class:`~torchrl_falcon.envs.{cls.__name__}`, derived from its constructor "
+                      f"(its docstring explains each); a choice is its name here.")
+    return config
