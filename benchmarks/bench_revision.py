@@ -4,15 +4,14 @@ Speed work must change nothing but the time. This benchmark checks out ``--base`
 of this repository) into a temporary git worktree and trains the same experiment with
 each side in a subprocess (the side's package first on ``PYTHONPATH``), in the order
 base / head / head / base so that a change of load on a shared machine hits both sides
-alike (:func:`bench_turns.alternate`). It prints the faster of the two wall times of each
+alike (:func:`_runs.alternate`). It prints the faster of the two wall times of each
 side, the speed-up, and the largest difference of any logged metric but the timings between
 the four trainings (0: identical).
 
 Cases, each ``--trials`` trials from trial 0 on 10 seeds (``--cases`` picks them, default
 ``fresh``):
 
-* ``fresh``: the pursuit turns command of :mod:`bench_turns` (8 CAT predators, stationary
-  prey); few nodes.
+* ``fresh``: a pursuit turns command (8 CAT predators, stationary prey, :data:`TURNS`); few nodes.
 * ``lab``, ``paper``, ``best``: 4 vehicles on the 16×16 minefield, immediate reward, with the
   authors' lab set, the paper's set and the best set (``rays_near``,
   :data:`~torchrl_falcon.trainers.sweep.MINEFIELD_VARIANTS`); ``best8``: the best set with 8.
@@ -50,7 +49,12 @@ def _minefield(params: str, agents: int = 4) -> tuple[str, list[str]]:
     return "minefield_immediate", minefield_params(params, "immediate") + [f"agents={agents}"]
 
 
-#: case -> (label, function giving (named config, overrides)); "fresh" is bench_turns' pursuit turns case
+#: the "fresh" case: 8 CAT predators taking turns against a stationary prey, few nodes
+TURNS = ("pursuit_cat", ["learner.params=pursuit", "learner.complement_dims=none", "learner.value_learning=replace",
+                         "learner.epsilon_decay=0.002", "learner.rho=0.95,0.9,0.9", "env.move_order=turns",
+                         "env.prey_policy=stationary"])
+
+#: case -> (label, function giving (named config, overrides))
 CASES = {
     "lab": ("minefield 16×16, 4 AV, immediate, lab set", lambda: _minefield("lab")),
     "paper": ("minefield 16×16, 4 AV, immediate, paper set", lambda: _minefield("paper")),
@@ -65,19 +69,18 @@ CASES = {
 def child(case: str, trials: int) -> None:
     """Train one case with the ``torchrl_falcon`` on ``sys.path``; print a JSON line
     ``{"wall": s, "summary": {...}, "rows": metrics rows without the timings, "package": dir}``
-    (:func:`bench_turns.train_timed`)."""
+    (:func:`_runs.train_timed`)."""
     import torch
 
     import torchrl_falcon
-    from bench_turns import CASES as TURNS_CASES, extended, fresh, train_timed
+    from _runs import extended, fresh, train_timed
 
     torch.set_num_threads(1)
     tmp = Path(tempfile.mkdtemp())
     out = str(tmp / "run")
     try:
         if case == "fresh":
-            _, config, overrides, _, _ = next(c for c in TURNS_CASES if c[1] == "pursuit_cat")
-            trainer = fresh(config, overrides, trials, out)
+            trainer = fresh(*TURNS, trials, out)
         elif case in CASES:
             config, overrides = CASES[case][1]()
             trainer = fresh(config, overrides, trials, out)
@@ -95,7 +98,7 @@ def child(case: str, trials: int) -> None:
 
 def side(root: Path, case: str, trials: int) -> tuple[float, dict, list]:
     """Run :func:`child` in a subprocess with ``root``'s package first on the path:
-    ``(wall s, summary, metrics rows)``, as :func:`bench_turns.train_timed` gives."""
+    ``(wall s, summary, metrics rows)``, as :func:`_runs.train_timed` gives."""
     got = run_side(root, __file__, ["--child", case, "--trials", str(trials)])
     return got["wall"], got["summary"], got["rows"]
 
@@ -105,7 +108,7 @@ def together(base_root: Path, case: str, trials: int) -> tuple[float, float, flo
     metric difference, collector steps)``."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from bench_turns import largest_difference
+    from _runs import largest_difference
 
     with ThreadPoolExecutor(2) as pool:
         runs = list(pool.map(lambda root: run_side(root, __file__, ["--child", case, "--trials", str(trials)]),
@@ -134,7 +137,7 @@ def main() -> None:
     for run in args.extend:
         if not (Path(run) / "checkpoint").is_dir():
             ap.error(f"--extend {run!r} is not a run folder with a checkpoint")
-    from bench_turns import alternate
+    from _runs import alternate
 
     labels = {"fresh": "pursuit 16×16, 8 CAT predators, turns, stationary prey", **{k: v[0] for k, v in CASES.items()}}
     cases = [(c, labels[c]) for c in names] + [(os.path.abspath(r), f"extend `{Path(r).name}`") for r in args.extend]

@@ -195,16 +195,9 @@ class TDFalconPolicy(TensorDictModuleBase):
     #: Not used with ``td_rule="sarsa"``, whose target reads the next action of every agent.
     subset_fraction = 0.5
     #: ... and when the read skips at least this many (network, node) rows: below it the
-    #: indexing can cost more than it saves (a micro-benchmark of ``q_values`` + ``learn`` on
-    #: a shared machine, 10 fields: with 4 agents the subset paid from about 60 nodes per
-    #: network, with 8 at every size tried; 2048 rows is 69 nodes with 4 agents, 30 with 8).
-    #: The end-to-end effect is measured by ``benchmarks/bench_turns.py``.
+    #: indexing costs more than it saves (2048 rows is 69 nodes with 4 agents of 10 fields,
+    #: 30 with 8; docs/performance.md has the measurements).
     subset_min_skipped = 2048
-    #: under Q-learning with ``reward_as_target`` or ``td_discount=0``, skip the read of
-    #: ``Q(s', ·)``, which plays no part in the update there (the learned values and the
-    #: logged metrics are the same bit for bit); False reads it anyway. The end-to-end effect
-    #: is measured by ``benchmarks/bench_learn_step.py``.
-    skip_unused_next = True
 
     def __init__(
         self,
@@ -461,7 +454,7 @@ class TDFalconPolicy(TensorDictModuleBase):
         # Q-learning reads Q(s', ·) only for γ·max Q(s', ·): under reward_as_target (Q_new = r) and
         # with γ = 0 it plays no part, and Q(s, ·) is the acting step's query, whose winners FusionART
         # kept. SARSA always reads it, as drawing its next action moves the generator.
-        read_next = not (self.skip_unused_next and cfg.td_rule == "q_learning"
+        read_next = not (cfg.td_rule == "q_learning"
                          and (cfg.reward_as_target or cfg.td_discount == 0))
         q_new, td_err, q_sa = self._td_target(obs, nobs, action, reward, no_boot, nmask, nets, step, following,
                                               read_next)
