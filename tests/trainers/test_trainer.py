@@ -265,6 +265,23 @@ def test_named_configs_load_and_round_trip(tmp_path):
         load_config("no_such_config")
 
 
+def test_a_config_extends_another(tmp_path):
+    """``extends`` starts from another config: listed options change, the rest stay; a learner
+    section naming another learner replaces the base's; a cycle is refused."""
+    child = tmp_path / "child.toml"
+    child.write_text('extends = "minefield_lab"\n[env]\nnum_mines = 3\n[trainer]\ntrials = 7\n')
+    cfg, base = load_config(str(child)), load_config("minefield_lab")
+    assert (cfg.env_options.num_mines, cfg.trainer.trials, cfg.trainer.seeds) == (3, 7, base.trainer.seeds)
+    assert cfg.learner_options == base.learner_options and cfg.env_options.size == base.env_options.size
+    other = tmp_path / "other.toml"
+    other.write_text(f'extends = "{child}"\n[learner]\nname = "rprop"\n')
+    assert load_config(str(other)).learner == "rprop" and load_config(str(other)).env_options.num_mines == 3
+    loop = tmp_path / "loop.toml"
+    loop.write_text(f'extends = "{loop}"\n')
+    with pytest.raises(ValueError, match="without a cycle"):
+        load_config(str(loop))
+
+
 def test_cli_train_plot_and_errors(tmp_path, capsys):
     run = [sys.executable, "-m", "torchrl_falcon.cli"]
     out = subprocess.run(run + ["train", "learner=random", "agents=2", "trials=4", "seeds=2", "window=2",

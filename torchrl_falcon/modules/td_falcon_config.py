@@ -1,4 +1,4 @@
-"""TD-FALCON parameter sets ("paper", "pursuit", "lab", "vigilant", "best") and their registry."""
+"""TD-FALCON parameter sets ("paper", "pursuit", "lab", "vigilant", the minefield's "best") and their registry."""
 from __future__ import annotations
 
 import dataclasses
@@ -205,19 +205,26 @@ FALCON_CONFIGS: dict[str, TDFalconConfig] = {
 # whose values differ by more than 0.1. For delayed rewards add td_discount=0.9, as the lab.
 FALCON_CONFIGS["vigilant"] = dataclasses.replace(FALCON_CONFIGS["lab"], rho=(0.2, 0.2, 0.9), reward_as_target=False)
 FALCON_CONFIGS["minefield"] = FALCON_CONFIGS["paper"]
-# The best minefield set found (``rays_near`` in docs/results/minefield.md): the lab set with a
-# vigilance of its own for each sonar ray (0.6), the bearing (1.0) and the target range (0.9);
-# Q read from nodes of the move that pass those parts, falling back to the move's ordinary
-# winner where none does, but still testing the sonar ray the move takes; initial Q 0; each
-# node's Q the sample mean of its targets (visits schedule, α floor 0.05, stored as is); the TD
-# target with γ 0 under immediate reward (each step's reward is the value of its move) and 0.9
-# under delayed reward (:data:`DELAYED_REWARD`). It reads the minefield's named parts.
-FALCON_CONFIGS["best"] = dataclasses.replace(
+# The minefield sets that lead to the best (docs/results/minefield.md, docs/deviations.md), each
+# the one before plus a switch, all on the lab set with the TD target at γ 0 under immediate
+# reward (each step's reward is the value of its move) and 0.9 under delayed reward
+# (:data:`DELAYED_REWARD`):
+# - "rays_mean": a vigilance of its own for each sonar ray (0.6) and the bearing (1.0); Q read
+#   from nodes of the move that pass those parts, falling back to the move's ordinary winner
+#   where none does; initial Q 0; each node's Q the sample mean of its targets (visits
+#   schedule, α floor 0.05, stored as is);
+# - "rays_keep": the fallback still tests the sonar ray the move takes;
+# - "best": the target range (``MinefieldEnv(target_range=True)``) as a part of its own (0.9).
+# They read the minefield's named parts.
+FALCON_CONFIGS["rays_mean"] = dataclasses.replace(
     FALCON_CONFIGS["lab"], initial_q=0.0, reward_as_target=False, td_discount=0.0,
-    part_vigilance=(("mine_sonar[*]", 0.6), ("vehicle_sonar[*]", 0.6), ("target_bearing", 1.0), ("target_range", 0.9)),
+    part_vigilance=(("mine_sonar[*]", 0.6), ("vehicle_sonar[*]", 0.6), ("target_bearing", 1.0)),
     readout_action_vigilance=True, readout_part_fallback=True,
-    readout_fallback_keep=("mine_sonar[@]", "vehicle_sonar[@]"),
     td_learning_schedule="visits", value_learning="replace", td_learning_rate=0.05)
+FALCON_CONFIGS["rays_keep"] = dataclasses.replace(
+    FALCON_CONFIGS["rays_mean"], readout_fallback_keep=("mine_sonar[@]", "vehicle_sonar[@]"))
+FALCON_CONFIGS["best"] = dataclasses.replace(
+    FALCON_CONFIGS["rays_keep"], part_vigilance=FALCON_CONFIGS["rays_keep"].part_vigilance + (("target_range", 0.9),))
 
 #: what a set changes under the delayed-reward scheme, where a step's reward is 0 until the
 #: trial ends: the TD target with the lab's γ 0.9 (the lab code learns ``Q = r`` only under
@@ -225,8 +232,7 @@ FALCON_CONFIGS["best"] = dataclasses.replace(
 #: applies it on an env with ``reward_scheme="delayed"``, to the fields not set explicitly.
 DELAYED_REWARD: dict[str, dict] = {
     "lab": dict(reward_as_target=False, td_discount=0.9),
-    "vigilant": dict(td_discount=0.9),
-    "best": dict(td_discount=0.9),
+    **dict.fromkeys(("vigilant", "rays_mean", "rays_keep", "best"), dict(td_discount=0.9)),
 }
 
 

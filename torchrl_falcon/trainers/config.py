@@ -218,9 +218,24 @@ def experiment_config(overrides: list[str]) -> ExperimentConfig:
 
 
 def load_config(name_or_path: str | None = None) -> ExperimentConfig:
-    """An :class:`ExperimentConfig` from a TOML file (a path, or a name in ``configs/``)."""
+    """An :class:`ExperimentConfig` from a TOML file (a path, or a name in ``configs/``).
+
+    A file may start from another named config with ``extends = "NAME"``: its sections then
+    change only the options they list (an env or learner section naming another entry
+    replaces that section whole).
+
+    Examples:
+        >>> load_config("minefield_lab_turns").env_options.move_order  # extends minefield_lab
+        'turns'
+        >>> load_config("minefield_lab_turns").learner_options.params
+        'lab'
+    """
     if name_or_path is None:
         return ExperimentConfig()
+    return ExperimentConfig.from_dict(_read_toml(name_or_path, ()))
+
+
+def _read_toml(name_or_path: str, seen: tuple) -> dict:
     path = Path(name_or_path)
     if not path.exists():
         path = CONFIG_DIR / f"{name_or_path.removesuffix('.toml')}.toml"
@@ -228,7 +243,22 @@ def load_config(name_or_path: str | None = None) -> ExperimentConfig:
         names = sorted(p.stem for p in CONFIG_DIR.glob("*.toml"))
         raise ValueError(f"config={name_or_path!r} is neither a file nor a named config; named configs: {names}")
     with open(path, "rb") as f:
-        return ExperimentConfig.from_dict(tomllib.load(f))
+        data = tomllib.load(f)
+    base = data.pop("extends", None)
+    if base is None:
+        return data
+    if not isinstance(base, str) or base in seen:
+        raise ValueError(f"{path}: extends={base!r} must name another config, without a cycle")
+    merged = _read_toml(base, seen + (str(name_or_path),))
+    for section, values in data.items():
+        if not isinstance(values, dict) or section not in merged:
+            merged[section] = values
+        elif section in ("env", "learner") and values.get("name", merged[section].get("name")) != \
+                merged[section].get("name"):
+            merged[section] = values
+        else:
+            merged[section] = {**merged[section], **values}
+    return merged
 
 
 def apply_overrides(cfg: ExperimentConfig, overrides: list[str]) -> ExperimentConfig:

@@ -119,70 +119,42 @@ def cells_on_disk(cells: Sequence, runs: Sequence[str | Path]) -> tuple[list, li
     return [cell for cell, _ in kept], [summary_on_disk(run) for _, run in kept]
 
 
-#: named minefield parameter sets of the example scripts: a learner parameter set plus env
-#: and learner switches. Any other name is a plain ``learner.params`` set. ``rays_mean`` is
-#: ``lab_turns_facing`` with a vigilance of its own for each sonar ray and for the bearing,
-#: readouts from nodes of the move (falling back to the move's ordinary winner where no node
-#: passes the parts), initial Q 0, and each node's Q the sample mean of its targets
-#: (docs/results/minefield.md). ``rays_keep`` is ``rays_mean`` whose fallback still tests
-#: the mine and vehicle sonar ray that each move takes (``learner.readout_fallback_keep``);
-#: ``rays_range`` adds the target range to the state (``env.target_range=true``), with a part
-#: of its own (ρ 0.9), so that a vehicle next to the target is in a state of its own.
-#: ``rays_near`` caps that range at 2 (``env.target_range_cap=2``): it tells only whether a
-#: vehicle is next to the target, so the states farther away are not split by distance.
-MINEFIELD_VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
-    "lab_turns": ("lab", ("env.move_order=turns",)),
-    "vigilant_turns": ("vigilant", ("env.move_order=turns",)),
-    "lab_turns_facing": ("lab", ("env.move_order=turns", "env.initial_heading=target")),
-    "rays_mean": ("lab", ("env.move_order=turns", "env.initial_heading=target",
-                          "learner.part_vigilance=mine_sonar[*]:0.6,vehicle_sonar[*]:0.6,target_bearing:1.0",
-                          "learner.readout_action_vigilance=true", "learner.readout_part_fallback=true",
-                          "learner.initial_q=0.0", "learner.td_learning_schedule=visits",
-                          "learner.value_learning=replace", "learner.td_learning_rate=0.05")),
+#: the named minefield sets of the example scripts -> their config (``configs/NAME.toml``); each
+#: is the one before plus a switch (docs/deviations.md). ``rays_near`` is the default
+#: experiment, ``minefield``.
+MINEFIELD_VARIANTS: dict[str, str] = {
+    "lab_turns": "minefield_lab_turns", "vigilant_turns": "minefield_vigilant_turns",
+    "lab_turns_facing": "minefield_lab_turns_facing", "rays_mean": "minefield_rays_mean",
+    "rays_keep": "minefield_rays_keep", "rays_range": "minefield_rays_range", "rays_near": "minefield",
 }
-MINEFIELD_VARIANTS["rays_keep"] = ("lab", MINEFIELD_VARIANTS["rays_mean"][1]
-                                   + ("learner.readout_fallback_keep=mine_sonar[@],vehicle_sonar[@]",))
-MINEFIELD_VARIANTS["rays_range"] = ("lab", tuple(
-    o + ",target_range:0.9" if o.startswith("learner.part_vigilance=") else o for o in MINEFIELD_VARIANTS["rays_keep"][1])
-    + ("env.target_range=true",))
-
-def _env_departures(name: str) -> tuple[str, ...]:
-    """The env options of named config ``name`` that differ from the paper's (``minefield_immediate``)."""
-    paper, named = load_config("minefield_immediate").env_options, load_config(name).env_options
-    return tuple(f"env.{f.name}={str(getattr(named, f.name)).lower()}" for f in dataclasses.fields(named)
-                 if f.name not in ("reward_scheme", "num_agents") and getattr(named, f.name) != getattr(paper, f.name))
 
 
-#: the best set: the named config ``minefield`` (TD-FALCON's ``best`` set and its env options)
-MINEFIELD_VARIANTS["rays_near"] = ("best", _env_departures("minefield"))
-#: extra overrides of a variant under immediate reward (the lab code's ``Q = r`` as a sample
-#: mean: the TD target with γ = 0).
-MINEFIELD_IMMEDIATE: dict[str, tuple[str, ...]] = dict.fromkeys(
-    ("rays_mean", "rays_keep", "rays_range"), ("learner.reward_as_target=false", "learner.td_discount=0.0"))
+def _departures(name: str) -> list[str]:
+    """The overrides that turn the paper's config (``minefield_immediate``) into named config
+    ``name``, the reward scheme and the team size aside."""
+    paper, named = load_config("minefield_immediate"), load_config(name)
+    out = [f"learner.params={named.learner_options.params}"]
+    for section, skip in (("env", ("reward_scheme", "num_agents")), ("learner", ("params",))):
+        a, b = getattr(paper, f"{section}_options"), getattr(named, f"{section}_options")
+        out += [f"{section}.{f.name}={str(getattr(b, f.name)).lower()}" for f in dataclasses.fields(b)
+                if f.name not in skip and getattr(b, f.name) != getattr(a, f.name)]
+    return out
 
 
 def minefield_params(params: str, reward: str) -> list[str]:
-    """The overrides of a minefield parameter set (or :data:`MINEFIELD_VARIANTS` name) under ``reward``.
-
-    The lab code learns ``Q = r`` under immediate reward but uses the TD target with γ 0.9
-    under delayed reward; the learner applies that itself on a delayed-reward env
+    """The overrides of a minefield parameter set (or :data:`MINEFIELD_VARIANTS` name) on
+    ``config=minefield_<reward>``. A set's delayed-reward form is the learner's own
     (:data:`~torchrl_falcon.modules.td_falcon_config.DELAYED_REWARD`).
 
     Examples:
         >>> minefield_params("lab_turns_facing", "delayed")
-        ['learner.params=lab', 'env.move_order=turns', 'env.initial_heading=target']
-        >>> minefield_params("rays_near", "delayed")  # doctest: +NORMALIZE_WHITESPACE
+        ['learner.params=lab', 'env.initial_heading=target', 'env.move_order=turns']
+        >>> minefield_params("rays_near", "immediate")  # doctest: +NORMALIZE_WHITESPACE
         ['learner.params=best', 'env.initial_heading=target', 'env.move_order=turns', 'env.target_range=true',
          'env.target_range_cap=2']
         >>> minefield_params("paper", "immediate")
         ['learner.params=paper']
-        >>> minefield_params("rays_mean", "immediate")[-2:]  # Q = r as a sample mean
-        ['learner.reward_as_target=false', 'learner.td_discount=0.0']
     """
     if reward not in ("immediate", "delayed"):
         raise ValueError(f"reward={reward!r} is not valid; expected 'immediate' or 'delayed'")
-    base, env = MINEFIELD_VARIANTS.get(params, (params, ()))
-    out = [f"learner.params={base}", *env]
-    if reward == "immediate":
-        out += list(MINEFIELD_IMMEDIATE.get(params, ()))
-    return out
+    return _departures(MINEFIELD_VARIANTS[params]) if params in MINEFIELD_VARIANTS else [f"learner.params={params}"]
