@@ -499,7 +499,7 @@ def end_game_q_lines(stay: torch.Tensor, along: torch.Tensor, n_stay: torch.Tens
                      n_along: torch.Tensor | None = None) -> list[str]:
     """The learner's ``Q(stay)`` against its best ``Q`` of a move along (to a free cell 2
     from the prey) in the blocked moves of the end-game table: the margin a longer horizon
-    would have to beat (``python examples/pursuit_ring_reward.py`` gives the fixed point's).
+    would have to beat.
 
     With ``n_stay`` and ``n_along`` (how many times the node read for each value had learned,
     under ``td_learning_schedule="visits"``), a second table splits the difference by the

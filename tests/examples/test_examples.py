@@ -32,19 +32,6 @@ def test_example_tiny_run(script):
     assert "\n|---" in out.stdout  # it printed its markdown results table
 
 
-def test_offline_fit_tiny_writes_results(tmp_path):
-    """``minefield_offline_fit.py --tiny --out DIR`` writes its table and CSV with every method's row."""
-    script = EXAMPLES[0].parent / "minefield_offline_fit.py"
-    out = subprocess.run([sys.executable, str(script), "--tiny", "--out", str(tmp_path)], capture_output=True,
-                         text=True, timeout=600, check=False)
-    assert out.returncode == 0, out.stderr[-3000:]
-    md, csv_text = (tmp_path / "offline_fit.md").read_text(), (tmp_path / "offline_fit.csv").read_text()
-    keys = ["random", "oracle", "sgd_online", "sgd_mb32", "rprop_full", "rprop_mb32", "sgd_full", "dqn_online"]
-    rows = [line.split(",")[0] for line in csv_text.splitlines()[1:]]
-    assert all(k in rows for k in keys), rows
-    assert "| method | updates |" in md and "Machine:" in md
-
-
 @pytest.mark.parametrize("state,num_predators,size,capture", [("cat", 8, 8, None), ("non_cooperative", 3, 6, 2)])
 def test_pursuit_counterfactual_rewards_match_the_env(state, num_predators, size, capture, monkeypatch):
     """The diagnosis's "what each move would earn now" equals the reward the env pays the mover under turns."""
@@ -184,48 +171,16 @@ def test_minefield_ablation_rows_each_change_their_base(monkeypatch):
     cell = figs.overrides(figs.Args(trials=3000, seeds=10, runs=args.runs + "/minefield_figs3_5"), "rays_keep",
                           "immediate", 4)
     assert config_of(abl.overrides(args, "rays_keep", "rays_keep", [])) == config_of(cell)
+    # "none" empties a list the set carries: the row without the kept rays is rays_mean
+    from torchrl_falcon.trainers.registry import ENVS, LEARNERS
 
+    def policy_config(cfg):
+        env = ENVS["minefield"].make(cfg.env_options, batch_size=1, seed=0, device="cpu")
+        return LEARNERS["td_falcon"].cls(env, cfg.learner_options, seed=0).policy.config
 
-def test_ring_reward_pays_the_walk_to_the_gap_only_with_the_exact_cat(monkeypatch):
-    """``pursuit_ring_reward.py``: in the 96 end games the rounded CAT leaves the walk toward
-    the free ring cell paid exactly as staying, and the exact CAT pays it more in 56, never less."""
-    ring = load_example("pursuit_ring_reward", monkeypatch)
-    games = ring.end_games()
-    assert len(games) == 96
-    assert all(len(set(held)) == 7 and gap not in held and p not in held for held, p, gap in games)
-    short = ring.shortening(games)
-    rounded, mean = ring.score("rounded", games, short), ring.score("mean", games, short)
-    assert rounded["gain"].abs().max() < 1e-9
-    assert int((mean["gain"] > 1e-9).sum()) == 56 and bool((mean["gain"] > -1e-9).all())
-    assert torch.allclose(rounded["stay"], torch.full((96,), 1 / 3))  # d^i 2, rounded CAT on the prey
-
-
-def test_ring_end_game_observations_and_values(monkeypatch):
-    """``pursuit_ring_reward.py``: the non-cooperative predator's observation in the end game
-    depends on its own cell only (16 kinds), the all-bearing one tells every gap apart; the
-    bounded-Q fixed point pays the walk at path 2 exactly ``γ (2/3 - γ)`` more than staying
-    under the individual reward, and saturates at 1 once ``r / (1 - γ) > 1``."""
-    ring = load_example("pursuit_ring_reward", monkeypatch)
-    games = ring.end_games()
-    short = ring.shortening(games)
-    assert short.any(1).all() and not short[:, ring.STAY].any()
-    for state, cat_position, kinds, best in (("non_cooperative", "rounded", 16, 52), ("all_bearing", "rounded", 96, 96)):
-        g = ring.groups(ring.observations(games, state, cat_position))
-        assert int(g.max()) + 1 == kinds, state
-        assert sum(int(short[g == k].sum(0).max()) for k in range(kinds)) == best, state
-    lengths = torch.tensor([ring.path_length(p, gap, set(held) | {ring.PREY}, ring.SIZE) for held, p, gap in games])
-    for gamma in (0.01, 0.3):
-        Q = ring.end_game_values(games, gamma, "individual", "rounded")
-        gain = Q.masked_fill(~short, float("-inf")).max(1).values - Q[:, ring.STAY]
-        exact = torch.full((24,), gamma * (2 / 3 - gamma), dtype=torch.float64)
-        assert torch.allclose(gain[lengths == 2], exact, atol=1e-12), gamma
-        assert bool((gain[lengths > 2] > 0).all()) and bool((gain[lengths == 3] < gain[lengths == 2].min()).all())
-    Q = ring.end_game_values(games, 0.7, "individual", "rounded")  # 1/3 / (1 - 0.7) > 1: every value saturates
-    assert torch.equal(Q[:, ring.STAY], torch.ones(96, dtype=torch.float64))
-    with pytest.raises(ValueError, match="reward='shared'"):
-        ring.end_game_values(games, 0.3, "shared", "rounded")
-    with pytest.raises(ValueError, match="gamma=1.0"):
-        ring.end_game_values(games, 1.0, "individual", "rounded")
+    row = next(r for r in abl.ROWS if r[0] == "rays_keep-keep")
+    mean = figs.overrides(figs.Args(trials=3000, seeds=10, runs=args.runs), "rays_mean", "immediate", 4)
+    assert policy_config(config_of(abl.overrides(args, *row[:3]))) == policy_config(config_of(mean))
 
 
 def test_pursuit_end_game_values_split_by_learn_count(monkeypatch):
@@ -252,140 +207,6 @@ def test_pursuit_end_game_values_split_by_learn_count(monkeypatch):
         diag.end_game_q_lines(stay, along, n_stay)
     with pytest.raises(ValueError, match="shape"):
         diag.end_game_q_lines(stay, along, n_stay[:2], n_along[:2])
-
-
-@pytest.mark.parametrize("bootstrap_truncated", [False, True])
-def test_pursuit_value_targets_match_the_learners_target(bootstrap_truncated, monkeypatch):
-    """``r + γ·max Q(s')`` of the value-target script equals the learner's own TD target
-    (``TD_err + Q(s, a)``) on the same transitions, time-outs included."""
-    from torchrl.envs.utils import step_mdp
-
-    from torchrl_falcon.envs import PursuitEnv
-    from torchrl_falcon.modules import TDFalconPolicy
-
-    vt = load_example("pursuit_value_targets", monkeypatch)
-    env = PursuitEnv(num_predators=3, size=6, state="non_cooperative", prey_policy="stationary",
-                     move_order="turns", capture_neighbours=2, max_steps=2, batch_size=[16], seed=1)
-    policy = TDFalconPolicy.for_env(env, "pursuit", seed=0, complement_dims=(), td_discount=0.5,
-                                    bootstrap_truncated=bootstrap_truncated)
-    td, compared, stops = env.reset(), 0, 0
-    for _ in range(12):  # learn a few steps, so that Q(s', ·) is not all the initial value
-        td = policy(td)
-        td = env.step(td)
-        nxt = td["next", "agents"]
-        reward, boot = vt.one_step_terms(policy, nxt)
-        G = policy.num_networks
-        stop = (nxt["terminated"] if bootstrap_truncated else nxt["done"]).reshape(G)
-        q_new, td_err, q_sa = policy._td_target(
-            td["agents", "observation"].reshape(G, -1), nxt["observation"].reshape(G, -1),
-            td["agents", "action"].reshape(G).long(), nxt["reward"].reshape(G), stop,
-            nxt["action_mask"].reshape(G, -1).bool(), None, td, None)
-        mover = td["agents", "mask"].reshape(G)
-        torch.testing.assert_close((reward + boot).reshape(G)[mover], (td_err + q_sa)[mover])
-        compared += int(mover.sum())
-        stops += int((stop & mover).sum())
-        policy.update(td)
-        td = step_mdp(td)
-        td = env.reset(td.exclude("next")) if bool(td["done"].any()) else td
-    assert compared > 100 and stops > 0
-    assert float(boot.abs().max()) > 0  # the bootstrap term was exercised
-
-
-def test_pursuit_value_targets_reads_what_the_forward_read(monkeypatch):
-    """``acted_nodes`` gives the values the forward pass acted on and their nodes, answered by
-    FusionART's winners cache (no second search), with and without reading only the movers'
-    networks; ``read_learns`` gives those nodes' learn counts, 0 for the uncommitted node."""
-    from torchrl.envs.utils import step_mdp
-
-    from torchrl_falcon.envs import PursuitEnv
-    from torchrl_falcon.modules import TDFalconPolicy
-
-    vt = load_example("pursuit_value_targets", monkeypatch)
-    diag = load_example("pursuit_greedy_diagnosis", monkeypatch)
-    env = PursuitEnv(num_predators=3, size=6, state="non_cooperative", prey_policy="stationary",
-                     move_order="turns", capture_neighbours=2, max_steps=4, batch_size=[8], seed=1)
-    policy = TDFalconPolicy.for_env(env, "pursuit", seed=0, complement_dims=(), td_learning_schedule="visits")
-    G, net = policy.num_networks, policy.net
-    fresh_calls = []
-    import torchrl_falcon.modules.fusion_art_readout as readout
-
-    orig = readout.winners
-    monkeypatch.setattr(readout, "winners", lambda *a: fresh_calls.append(1) or orig(*a))
-    td, subsets = env.reset(), 0
-    for step in range(16):
-        policy.subset_min_skipped = 0 if step % 2 else 2048  # odd steps read the movers' networks only
-        obs = td["agents", "observation"].reshape(G, -1)
-        mover = td["agents", "mask"].reshape(G).bool()
-        nets = policy._active_subset(mover)
-        subsets += nets is not None
-        td = policy(td)
-        calls = len(fresh_calls)
-        q, J = vt.acted_nodes(policy, obs, nets)
-        assert len(fresh_calls) == calls  # the cache answered
-        torch.testing.assert_close(q[mover], td["agents", "action_value"].reshape(G, -1)[mover])
-        full = net.action_winners([policy.encoder(obs), None, None])
-        assert torch.equal(J[mover], full[mover])
-        n = diag.read_learns(policy, J)
-        learns = policy._node_learns()
-        committed = J < net.num_committed[:, None]
-        assert torch.equal(n[committed], learns.gather(1, J)[committed]) and not n[~committed].any()
-        assert torch.equal(diag.read_learns(policy, J, ~committed), n)  # the caller's mask, the same counts
-        td = env.step(td)
-        policy.update(td)
-        td = step_mdp(td)
-        td = env.reset(td.exclude("next")) if bool(td["done"].any()) else td
-    assert subsets > 0 and int(policy._node_learns().max()) > 1
-    no_visits = TDFalconPolicy.for_env(env, "pursuit", seed=0, complement_dims=())
-    assert diag.read_learns(no_visits, J) is None
-
-
-def test_pursuit_value_targets_node_sums_and_report(monkeypatch):
-    """Node sums average per node, refuse out-of-range nodes, and the report puts each pair
-    in the row of its smaller learn count with the stay-minus-along differences."""
-    vt = load_example("pursuit_value_targets", monkeypatch)
-    sums = vt.NodeTargets(num_networks=2, capacity=4)
-    g, j = torch.tensor([0, 0, 1, 1, 1]), torch.tensor([0, 1, 0, 1, 1])
-    target = torch.tensor([0.34, 0.30, 0.50, 0.20, 0.30])
-    sums.add(g, j, target, target - 0.01, torch.full((5,), 0.01), torch.tensor([2, 2, 2, 2, 1]),
-             torch.tensor([2, 3, 2, 2, 1]))
-    assert sums.count(torch.tensor([1]), torch.tensor([1])).tolist() == [2]
-    torch.testing.assert_close(sums.mean("target", torch.tensor([1]), torch.tensor([1])),
-                               torch.tensor([0.25], dtype=torch.float64))
-    assert sums.mean("from2_out", torch.tensor([0, 1]), torch.tensor([1, 1])).tolist() == [1.0, 0.0]
-    assert sums.mean("target", torch.tensor([0]), torch.tensor([3])).isnan().all()  # never taken
-    with pytest.raises(ValueError, match="node index"):
-        sums.count(torch.tensor([0]), torch.tensor([4]))
-    pairs = dict(g=torch.tensor([0, 1]), j_stay=torch.tensor([0, 0]), j_along=torch.tensor([1, 1]),
-                 q_stay=torch.tensor([0.36, 0.40]), q_along=torch.tensor([0.33, 0.30]),
-                 n_stay=torch.tensor([150, 3]), n_along=torch.tensor([120, 60]))
-    moves = dict(g=torch.tensor([0, 1, 1]), d0=torch.tensor([2, 2, 1]), stay=torch.tensor([True, False, True]), q=torch.tensor([0.3, 0.2, 0.5]),
-                 reward=torch.tensor([0.33, 0.25, 0.5]), boot=torch.tensor([0.01, 0.0, 0.0]))
-    text = vt.report(dict(run=Path("r"), trials=1, B=1, K=2, gamma=0.01, sums=sums, pairs=pairs, moves=moves), "cmd")
-    assert "| 2 | stay | 1 | 0.3000 | 0.3400 | 0.3300 | 0.0100 | -0.0400 |" in text
-    # networks 0 and 1 are predators 0 and 1 of one field
-    assert "| 0 | 1 | 0.0% | 1 | 0.0% | 1 | 1 | +0.0300 |" in text
-    assert "| 1 | 2 | 0.0% | 0 | 0.0% | 1 | 0 | +0.1000 |" in text
-    rows = {line.split(" | ")[0][2:]: line.split(" | ")[1:] for line in text.splitlines() if line.startswith("| ")}
-    assert rows["≥ 100"][0] == "1" and rows["1-4"][0] == "1" and "20-99" not in rows
-    assert rows["≥ 100"][1] == "0.3600" and rows["≥ 100"][2] == "0.3400 (1)"  # Q(stay), its node's mean target
-    assert rows["≥ 100"][5] == "0.3000 (1)" and rows["≥ 100"][7] == "100.0%"  # along target; its one move left d 2
-    assert rows["≥ 100"][8] == "+0.0300" and rows["≥ 100"][9].startswith("+0.0400 (1)")
-
-
-def test_pursuit_value_targets_learn_watch_keeps_the_learned_nodes(monkeypatch):
-    """The watch on ``FusionART.learn`` gives every network's learned node, -1 where it did not
-    learn (masked out, or outside ``networks``), and returns what learn returns."""
-    from torchrl_falcon.modules.fusion_art import FusionART
-
-    vt = load_example("pursuit_value_targets", monkeypatch)
-    net = FusionART((2, 2, 2), 0.01, 1.0, (0.5, 0.5, 0.0), 0.5, num_networks=3)
-    watch = vt.LearnWatch(net)
-    x = [torch.tensor([[1.0, 0.0]] * 3), torch.tensor([[0.0, 1.0]] * 3), torch.tensor([[0.3, 0.7]] * 3)]
-    won = net.learn(x, mask=torch.tensor([True, False, True]))
-    assert watch.won.tolist() == [0, -1, 0] and won.tolist() == [0, -1, 0]
-    torch.testing.assert_close(net.node_values()[0, 0], torch.tensor(0.3))
-    won = net.learn([v[:1] for v in x], networks=torch.tensor([1]))
-    assert won.tolist() == [0] and watch.won.tolist() == [-1, 0, -1]
 
 
 def test_compare_runs_pairs_seeds_and_refuses_bad_windows(monkeypatch):

@@ -152,7 +152,8 @@ def _coerce(value: Any, hint: Any, name: str) -> Any:
     """Convert a TOML or command-line value to the field's type, or raise naming it."""
     origin, args = typing.get_origin(hint), typing.get_args(hint)
     if origin in (typing.Union, types.UnionType):
-        if value is None or (isinstance(value, str) and value.lower() in ("none", "null")):
+        keeps = any(getattr(a, "keeps_none", False) for a in args)  # "none" is a value of its own there
+        if value is None or (isinstance(value, str) and value.lower() in ("none", "null") and not keeps):
             if type(None) in args:
                 return None
         errors = []
@@ -187,7 +188,7 @@ def _coerce(value: Any, hint: Any, name: str) -> Any:
             return float(value)
         except (TypeError, ValueError):
             raise ValueError(f"{name}={value!r} must be a number") from None
-    if hint is str:
+    if hint is str or getattr(hint, "keeps_none", False):
         return str(value)
     return value
 

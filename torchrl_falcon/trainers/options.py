@@ -14,21 +14,32 @@ import typing
 PLAIN = (bool, int, float, str)
 
 
+class Names(str):
+    """The command-line type of a list of names or parts (``"a,b"``): ``"none"`` is the empty
+    list, an explicit value, where a field left at None takes its default."""
+
+    keeps_none = True
+
+
 def option_type(hint):
     """The command-line type of a declared type: a ``Literal`` choice, a list of names or parts
     (``tuple[X, ...]``) and a name-or-object union are strings; unions keep their plain members.
 
-    >>> option_type(typing.Literal["a", "b"]), option_type(tuple[str, ...]), option_type(int | None)
-    (<class 'str'>, <class 'str'>, int | None)
+    >>> option_type(typing.Literal["a", "b"]), option_type(int | None)
+    (<class 'str'>, int | None)
+    >>> option_type(tuple[str, ...]).__name__
+    'Names'
     """
     origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if origin is typing.Literal or (origin is tuple and len(args) == 2 and args[1] is Ellipsis):
+    if origin is tuple and len(args) == 2 and args[1] is Ellipsis:
+        return Names
+    if origin is typing.Literal:
         return str
     if origin in (typing.Union, types.UnionType):
         kept = []
         for arg in args:
             t = type(None) if arg is type(None) else option_type(arg)
-            if (t is type(None) or t in PLAIN or typing.get_origin(t) is tuple) and t not in kept:
+            if (t is type(None) or t in PLAIN + (Names,) or typing.get_origin(t) is tuple) and t not in kept:
                 kept.append(t)
         out = kept[0]
         for t in kept[1:]:
