@@ -50,7 +50,7 @@ from torchrl_falcon.trainers.sweep import minefield_params, run_many
 ROOT = Path(__file__).resolve().parents[1]
 
 #: the parameter sets --params takes (learner sets, and sweep.MINEFIELD_VARIANTS names).
-PARAMS = ("lab", "paper", "vigilant", "lab_turns", "vigilant_turns", "lab_turns_facing", "rays_mean", "rays_keep", "rays_range", "rays_near")
+PARAMS = ("lab", "paper", "vigilant", "lab_turns", "vigilant_turns", "lab_turns_facing", "rays_mean", "rays_keep", "rays_range", "rays_near", "best")
 #: what the paper reports after 3000 trials (Section V-D, Figs. 3-5), where it gives a number.
 PAPER = {("immediate", 4): "98% success, 1.95 normalized steps", ("delayed", 4): "2.34 normalized steps",
          ("immediate", 8): "95% success (Fig. 9)", ("immediate", 1): "> 90% success (Fig. 8)"}

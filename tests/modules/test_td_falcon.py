@@ -564,3 +564,21 @@ def test_initial_q_one_is_refused_because_the_bounded_rule_cannot_lower_it():
     assert q_new[0] == 1.0 and q_new[1] < 0.99
     assert TDFalconConfig(initial_q=1.0, reward_as_target=True).initial_q == 1.0
     assert TDFalconConfig(initial_q=0.99).initial_q == 0.99
+
+
+@pytest.mark.parametrize("td_update", ["bounded", "plain"])
+def test_a_value_of_one_is_lowered_only_by_the_plain_update(td_update):
+    """A node that learned Q = 1 (a first target of 1 at α = 1) then learns a reward of 0 on the
+    same (state, action): the bounded rule's step is 0 at Q = 1, so the node keeps 1 and the
+    target of 1 is learned again; the plain rule moves it to the sample mean 0.5."""
+    policy = TDFalconPolicy(18, A, 1, "lab", seed=0, td_update=td_update, reward_as_target=False, td_discount=0.0,
+                            initial_q=0.0, td_learning_schedule="visits", value_learning="replace",
+                            td_learning_rate=0.05)
+    obs = rand_obs()
+    for reward in (1.0, 0.0):
+        policy.update(transition(obs, [[2]], reward, rand_obs(seed=1), done=True))
+    assert policy.net.num_committed.tolist() == [1]
+    q = policy.net.weights[2][0, 0, 0].item()
+    assert q == (1.0 if td_update == "bounded" else 0.5)
+    with pytest.raises(ValueError, match="td_update='clipped' is not valid"):
+        TDFalconConfig(td_update="clipped")

@@ -355,14 +355,16 @@ def test_named_minefield_variants_run_and_carry_their_switches(tmp_path, reward)
     ranged_env, ranged = resolved("rays_range")
     assert ranged_env.target_range is True and ranged.part_vigilance[-1] == ("target_range", 0.9)
     assert dataclasses.replace(ranged, part_vigilance=keep.part_vigilance) == keep
-    near_env, near = resolved("rays_near")  # the best set: the named config `minefield`
+    near_env, near = resolved("rays_near")
     assert near_env.target_range_cap == 2 and near == ranged
     assert dataclasses.replace(near_env, target_range_cap=None) == ranged_env
+    best_env, best = resolved("best")  # the named config `minefield`: rays_near with the plain TD update
+    assert best_env == near_env and best == dataclasses.replace(near, td_update="plain")
 
 
 @pytest.mark.parametrize("reward", ["immediate", "delayed"])
 def test_the_default_experiment_is_the_best_set(reward):
-    """``torchrl-falcon train`` without ``config=`` runs the best set (``rays_near``) on the
+    """``torchrl-falcon train`` without ``config=`` runs the best set (``best``) on the
     minefield, under either reward, with its delayed-reward γ unless one is given; the paper's
     reading stays the env constructor's default and the named ``minefield_*`` configs'."""
     from torchrl_falcon.trainers.config import experiment_config
@@ -373,7 +375,7 @@ def test_the_default_experiment_is_the_best_set(reward):
         return cfg.env_options, LEARNERS[cfg.learner].cls(env, cfg.learner_options, seed=0).policy.config
 
     default = built(experiment_config([f"reward={reward}", "agents=1", "seeds=1"]))
-    variant = built(config_of([f"config=minefield_{reward}", *minefield_params("rays_near", reward), "agents=1"]))
+    variant = built(config_of([f"config=minefield_{reward}", *minefield_params("best", reward), "agents=1"]))
     assert default == variant
     assert default[1].td_discount == (0.9 if reward == "delayed" else 0.0)
     given = built(experiment_config([f"reward={reward}", "agents=1", "learner.td_discount=0.5"]))

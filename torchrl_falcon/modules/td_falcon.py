@@ -18,18 +18,24 @@ from .td_falcon_config import TDFalconConfig, make_config
 
 
 def bounded_q_target(q: torch.Tensor, reward: torch.Tensor, q_next: torch.Tensor, no_bootstrap: torch.Tensor,
-                     learning_rate: float | torch.Tensor, discount: float) -> tuple[torch.Tensor, torch.Tensor]:
+                     learning_rate: float | torch.Tensor, discount: float,
+                     bounded: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
     """Bounded Q-learning, eqs. (7)-(9): returns ``(Q_new, TD_err)``.
 
     ``TD_err = r + γ·Q_next·(1 - no_bootstrap) - Q``, ``ΔQ = α·TD_err·(1 - Q)``,
     ``Q_new = clip(Q + ΔQ, 0, 1)``; ``Q_next`` is ``max_a' Q(s', a')`` (or ``Q(s', a')``).
+    ``bounded=False`` drops the ``(1 - Q)`` factor (``td_update="plain"``).
 
     >>> bounded_q_target(torch.tensor([0.5]), torch.tensor([0.3]), torch.tensor([0.5]),
     ...                  torch.tensor([False]), 0.5, 0.95)[0]
     tensor([0.5688])
+    >>> [bounded_q_target(torch.tensor([1.0]), torch.tensor([0.0]), torch.tensor([0.0]),  # Q = 1 is a fixed point
+    ...                   torch.tensor([True]), 0.5, 0.0, b)[0].item() for b in (True, False)]
+    [1.0, 0.5]
     """
     td_err = reward + discount * q_next * (~no_bootstrap).to(q.dtype) - q
-    return (q + learning_rate * td_err * (1.0 - q)).clamp(0.0, 1.0), td_err
+    step = learning_rate * td_err * (1.0 - q) if bounded else learning_rate * td_err
+    return (q + step).clamp(0.0, 1.0), td_err
 
 
 def _expand_parts(part_vigilance, observation_parts: Mapping[str, int] | None,
@@ -514,7 +520,8 @@ class TDFalconPolicy(TensorDictModuleBase):
             learns = self._node_learns() if nets is None else self._node_learns()[nets]
             n = learns.gather(1, answered.clamp(max=learns.shape[1] - 1))[:, 0]
             rate = (1.0 / (n + 1).to(q.dtype)).clamp(min=cfg.td_learning_rate)
-        return (*bounded_q_target(q_sa, reward, q_next, no_boot, rate, cfg.td_discount), q_sa)
+        return (*bounded_q_target(q_sa, reward, q_next, no_boot, rate, cfg.td_discount, cfg.td_update == "bounded"),
+                q_sa)
 
     def _expand_fields(self, root: torch.Tensor) -> torch.Tensor:
         """A per-field flag ``[B, 1]`` as a per-network ``[G]`` flag (network ``b·K + k``)."""

@@ -40,6 +40,12 @@ class TDFalconConfig:
             or ``"state_action"`` (only a node of the same state and action is overwritten;
             another action gets a node of its own: one node per exact (state, action)).
         td_rule: ``"q_learning"`` (eq. 7) or ``"sarsa"`` (``Q(s', a')`` of the next action).
+        td_update: ``"bounded"`` (eq. 8, the paper: ``ΔQ = α·TD_err·(1 − Q)``) or ``"plain"``
+            (``ΔQ = α·TD_err``, then clipped to [0, 1]). Under the bounded rule ``Q = 1`` is a
+            fixed point: a value of 1, once read, is never lowered, and every node that learns
+            from such a read is given 1 again, whatever the reward. With
+            ``td_learning_schedule="visits"`` the plain rule makes a node's Q the exact sample
+            mean of its targets.
         bootstrap_truncated: bootstrap ``γ max Q(s')`` at a time-out. False: the paper gives
             a final reward at a time-out (Section V-B), so the trial is over.
         reward_as_target: learn ``Q_new = r`` instead of the TD target. This is what the
@@ -115,6 +121,7 @@ class TDFalconConfig:
     overwrite_on_state_match: bool = False
     overwrite_match: Literal["state", "state_action"] = "state"
     td_rule: Literal["q_learning", "sarsa"] = "q_learning"
+    td_update: Literal["bounded", "plain"] = "bounded"
     bootstrap_truncated: bool = False
     reward_as_target: bool = False
     value_learning: Literal["fuzzy_and", "replace"] = "fuzzy_and"
@@ -139,6 +146,8 @@ class TDFalconConfig:
             raise ValueError(f"epsilon_min={self.epsilon_min} must not exceed epsilon={self.epsilon}")
         if self.td_rule not in ("q_learning", "sarsa"):
             raise ValueError(f"td_rule={self.td_rule!r} is not valid; expected 'q_learning' or 'sarsa'")
+        if self.td_update not in ("bounded", "plain"):
+            raise ValueError(f"td_update={self.td_update!r} is not valid; expected 'bounded' or 'plain'")
         if self.value_learning not in ("fuzzy_and", "replace"):
             raise ValueError(f"value_learning={self.value_learning!r} is not valid; expected 'fuzzy_and' or 'replace'")
         if self.overwrite_match not in ("state", "state_action"):
@@ -214,7 +223,10 @@ FALCON_CONFIGS["minefield"] = FALCON_CONFIGS["paper"]
 #   where none does; initial Q 0; each node's Q the sample mean of its targets (visits
 #   schedule, α floor 0.05, stored as is);
 # - "rays_keep": the fallback still tests the sonar ray the move takes;
-# - "best": the target range (``MinefieldEnv(target_range=True)``) as a part of its own (0.9).
+# - "rays_range": the target range (``MinefieldEnv(target_range=True)``) as a part of its own (0.9);
+# - "best": the plain TD update (``td_update="plain"``), so that a node's Q is the exact
+#   sample mean of its targets: under the bounded rule Q = 1 is a fixed point, and one run in
+#   ten spread a learned 1 until a single move read 1 everywhere.
 # They read the minefield's named parts.
 FALCON_CONFIGS["rays_mean"] = dataclasses.replace(
     FALCON_CONFIGS["lab"], initial_q=0.0, reward_as_target=False, td_discount=0.0,
@@ -223,8 +235,9 @@ FALCON_CONFIGS["rays_mean"] = dataclasses.replace(
     td_learning_schedule="visits", value_learning="replace", td_learning_rate=0.05)
 FALCON_CONFIGS["rays_keep"] = dataclasses.replace(
     FALCON_CONFIGS["rays_mean"], readout_fallback_keep=("mine_sonar[@]", "vehicle_sonar[@]"))
-FALCON_CONFIGS["best"] = dataclasses.replace(
+FALCON_CONFIGS["rays_range"] = dataclasses.replace(
     FALCON_CONFIGS["rays_keep"], part_vigilance=FALCON_CONFIGS["rays_keep"].part_vigilance + (("target_range", 0.9),))
+FALCON_CONFIGS["best"] = dataclasses.replace(FALCON_CONFIGS["rays_range"], td_update="plain")
 
 #: what a set changes under the delayed-reward scheme, where a step's reward is 0 until the
 #: trial ends: the TD target with the lab's γ 0.9 (the lab code learns ``Q = r`` only under
@@ -232,7 +245,7 @@ FALCON_CONFIGS["best"] = dataclasses.replace(
 #: applies it on an env with ``reward_scheme="delayed"``, to the fields not set explicitly.
 DELAYED_REWARD: dict[str, dict] = {
     "lab": dict(reward_as_target=False, td_discount=0.9),
-    **dict.fromkeys(("vigilant", "rays_mean", "rays_keep", "best"), dict(td_discount=0.9)),
+    **dict.fromkeys(("vigilant", "rays_mean", "rays_keep", "rays_range", "best"), dict(td_discount=0.9)),
 }
 
 

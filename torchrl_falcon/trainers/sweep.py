@@ -120,12 +120,13 @@ def cells_on_disk(cells: Sequence, runs: Sequence[str | Path]) -> tuple[list, li
 
 
 #: the named minefield sets of the example scripts -> their config (``configs/NAME.toml``); each
-#: is the one before plus a switch (docs/deviations.md). ``rays_near`` is the default
-#: experiment, ``minefield``.
+#: is the one before plus a switch (docs/deviations.md). ``best`` is the default experiment,
+#: ``minefield``: ``rays_near`` with the plain TD update.
 MINEFIELD_VARIANTS: dict[str, str] = {
     "lab_turns": "minefield_lab_turns", "vigilant_turns": "minefield_vigilant_turns",
     "lab_turns_facing": "minefield_lab_turns_facing", "rays_mean": "minefield_rays_mean",
-    "rays_keep": "minefield_rays_keep", "rays_range": "minefield_rays_range", "rays_near": "minefield",
+    "rays_keep": "minefield_rays_keep", "rays_range": "minefield_rays_range", "rays_near": "minefield_rays_near",
+    "best": "minefield",
 }
 
 
@@ -149,7 +150,7 @@ def minefield_params(params: str, reward: str) -> list[str]:
     Examples:
         >>> minefield_params("lab_turns_facing", "delayed")
         ['learner.params=lab', 'env.initial_heading=target', 'env.move_order=turns']
-        >>> minefield_params("rays_near", "immediate")  # doctest: +NORMALIZE_WHITESPACE
+        >>> minefield_params("best", "immediate")  # doctest: +NORMALIZE_WHITESPACE
         ['learner.params=best', 'env.initial_heading=target', 'env.move_order=turns', 'env.target_range=true',
          'env.target_range_cap=2']
         >>> minefield_params("paper", "immediate")
