@@ -100,7 +100,7 @@ class TrialRecorder:
                 continue
             idx = ended.nonzero().squeeze(-1)
             # summarized over every field, then the ended ones kept: indexing the tensordict's
-            # leaves first cost more than the summary (8 s of a 258 s CAT run under cProfile)
+            # leaves first costs more than the summary
             final = next_td if flat else next_td[:, t]
             values = {k: v.detach().float().cpu()[idx] for k, v in self.summarize(final, self.group).items()}
             if nodes is not None:
