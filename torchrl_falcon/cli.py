@@ -4,6 +4,7 @@
   ``config=``, the env's default (the minefield's best set, ``configs/minefield.toml``; see
   ``torchrl-falcon train --help`` for every option and named config);
 * ``torchrl-falcon plot RUN [RUN ...]`` overlays the learning curves of run folders;
+* ``torchrl-falcon compare RUN_A RUN_B`` compares two runs of the same seeds, seed by seed;
 * ``torchrl-falcon rollout`` plays masked random trials on the minefield and prints what
   happened to every vehicle: a quick check of an install.
 """
@@ -121,6 +122,19 @@ def _plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _compare(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .trainers.compare import compare_runs
+
+    text = compare_runs(args.run_a, args.run_b, args.metric, args.windows)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(text)
+    print(text, end="")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="torchrl-falcon", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -140,6 +154,13 @@ def build_parser() -> argparse.ArgumentParser:
                     help="comma-separated metrics.csv columns (default success,normalized_steps,nodes)")
     pl.add_argument("--title", default=None)
     pl.set_defaults(func=_plot)
+    co = sub.add_parser("compare", help="two runs of the same seeds, compared seed by seed per window")
+    co.add_argument("run_a", help="run folder A (with a checkpoint)")
+    co.add_argument("run_b", help="run folder B, the same seeds")
+    co.add_argument("--metric", default="success", help="a recorded metric (success, mine, nodes, ...)")
+    co.add_argument("--windows", type=int, nargs="+", help="window ends (default: every window complete in both)")
+    co.add_argument("--out", default=None, help="also write the markdown table here")
+    co.set_defaults(func=_compare)
     ro = sub.add_parser("rollout", help="play random trials on the minefield and print per-vehicle outcomes")
     ro.add_argument("--agents", type=int, default=4, help="vehicles per field (default 4)")
     ro.add_argument("--fields", type=int, default=2, help="fields played at once (default 2)")

@@ -7,7 +7,6 @@ import sys
 from pathlib import Path
 
 import pytest
-import torch
 
 EXAMPLES = sorted((Path(__file__).resolve().parents[2] / "examples").glob("*.py"))
 
@@ -207,29 +206,6 @@ def test_pursuit_end_game_values_split_by_learn_count(monkeypatch):
         diag.end_game_q_lines(stay, along, n_stay)
     with pytest.raises(ValueError, match="shape"):
         diag.end_game_q_lines(stay, along, n_stay[:2], n_along[:2])
-
-
-def test_compare_runs_pairs_seeds_and_refuses_bad_windows(monkeypatch):
-    """The paired difference is taken seed by seed; windows that are not whole, or not yet
-    recorded in both runs, are refused with the value named."""
-    cr = load_example("compare_runs", monkeypatch)
-    a = torch.tensor([[0.0, 1.0, 0.0, 0.0], [1.0, 1.0, 1.0, 1.0], [0.0, 0.0, 0.0, 0.0]])
-    b = torch.tensor([[1.0, 1.0, 0.0, 1.0], [1.0, 1.0, 1.0, 1.0], [0.0, 0.0, 0.0, float("nan")]])
-    rows = cr.paired(a, b, 2, [2])
-    assert rows[0]["diff"] == pytest.approx(0.5 / 3) and (rows[0]["above"], rows[0]["level"], rows[0]["below"]) == (1, 2, 0)
-    assert rows[0]["a"] == pytest.approx(1.5 / 3) and rows[0]["diff_std"] > 0
-    with pytest.raises(ValueError, match="window end 3"):
-        cr.paired(a, b, 2, [3])
-    with pytest.raises(ValueError, match="window end 6 is past"):
-        cr.paired(a, b, 2, [6])
-    # seed 2 of b recorded trial 3 but not trial 4: a mean over its window still exists (nanmean), so
-    # an entirely missing window is what is refused
-    c = b.clone()
-    c[2, 2:] = float("nan")
-    with pytest.raises(ValueError, match="not complete"):
-        cr.paired(a, c, 2, [4])
-    text = cr.report("ra", "rb", "success", rows, dict(seed=0, seeds=3), "cmd")
-    assert "| 2 | 50.0% ± 40.8% | 66.7% ± 47.1% | +16.7 ± 23.6 pts | 1 / 2 / 0 |" in text
 
 
 def test_figs12_14_writes_every_window_of_every_state(tmp_path, monkeypatch):
