@@ -106,8 +106,10 @@ class QNetwork(nn.Module):
 
     def stacked_mlp(self, x: torch.Tensor) -> torch.Tensor:
         """The ``G`` MLPs on their own rows, ``x`` ``[G, R, in] -> [G, R, out]``: each linear layer
-        one ``bmm`` and one add over ``MultiAgentMLP``'s stacked parameters (the ops its ``vmap``
-        runs, so the same values bit for bit, without its per-call setup)."""
+        one ``bmm`` and one add over ``MultiAgentMLP``'s stacked parameters: the ops its ``vmap``
+        runs without its per-call setup (the same values bit for bit for one network per agent
+        and no leading dims; with them the ``vmap`` batches its matmuls otherwise, and the values
+        agree to float rounding)."""
         for i, layer in enumerate(self.mlp._empty_net):
             if isinstance(layer, nn.Linear):
                 p = self.mlp.params[str(i)]

@@ -209,12 +209,15 @@ def experiment_config(overrides: list[str]) -> ExperimentConfig:
         >>> experiment_config(["config=minefield_immediate"]).learner_options.params  # the paper's
         'paper'
     """
-    named = [o.split("=", 1)[1] for o in overrides if o.split("=", 1)[0].strip() == "config"]
+    # items without "=" are left to apply_overrides, which names them
+    pairs = [(o.partition("=")[0].strip(), o.partition("=")[2].strip()) if "=" in o else (None, None)
+             for o in overrides]
+    named = [value for key, value in pairs if key == "config"]
     if len(named) > 1:
         raise ValueError(f"config= given more than once in {list(overrides)}")
-    env = [o.split("=", 1)[1].strip() for o in overrides if o.split("=", 1)[0].strip() == "env"]
+    env = [value for key, value in pairs if key == "env"]
     base = named[0] if named else DEFAULT_CONFIGS.get(env[-1] if env else "minefield")
-    rest = [o for o in overrides if o.split("=", 1)[0].strip() != "config"]
+    rest = [o for o, (key, _) in zip(overrides, pairs) if key != "config"]
     return apply_overrides(load_config(base), rest)
 
 

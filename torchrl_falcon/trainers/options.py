@@ -48,14 +48,15 @@ def option_type(hint):
     return hint
 
 
-def signature_config(cls, name: str, skip=("batch_size", "device", "seed")) -> type:
+def signature_config(cls, name: str, module: str, skip=("batch_size", "device", "seed")) -> type:
     """A dataclass ``name`` of ``cls``'s keyword-only constructor options (except ``skip``),
-    with their defaults, for the trainer's config files and overrides."""
+    with their defaults, for the trainer's config files and overrides; ``module`` is where it
+    is bound (for pickle: spawned sweep workers rebuild configs by name)."""
     hints = typing.get_type_hints(cls.__init__)
     params = [p for p in inspect.signature(cls.__init__).parameters.values()
               if p.kind is p.KEYWORD_ONLY and p.name not in skip]
     config = dataclasses.make_dataclass(name, [(p.name, option_type(hints[p.name]), p.default) for p in params])
-    config.__module__ = "torchrl_falcon.trainers.registry"  # where pickle (spawned sweep workers) finds it
+    config.__module__ = module
     config.__doc__ = (f"Options of :class:`~torchrl_falcon.envs.{cls.__name__}`, derived from its constructor "
                       f"(its docstring explains each); a choice is its name here.")
     return config

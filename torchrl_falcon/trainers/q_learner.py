@@ -359,7 +359,8 @@ class QLearner(Learner):
         target = data.get(("next", g, "reward"))                       # [M, B, K, 1]
         if self.discount:
             with torch.no_grad():
-                nxt = (self.target_qnet or self.qnet)(data.get(("next", g, "observation")))
+                bootstrap = self.qnet if self.target_qnet is None else self.target_qnet
+                nxt = bootstrap(data.get(("next", g, "observation")))
                 nxt = torch.where(data.get(("next", g, "action_mask")), nxt, low).max(-1, keepdim=True).values
                 stop = data.get(("next", g, "terminated" if self.config.bootstrap_truncated else "done"))
                 target = target + self._gamma * (~stop).int() * nxt

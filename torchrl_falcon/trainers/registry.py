@@ -18,8 +18,8 @@ from .td_falcon_learner import TDFalconLearner, TDFalconLearnerConfig
 
 
 #: the env options of the trainer, derived from the env constructors (one declaration each)
-MinefieldConfig = signature_config(MinefieldEnv, "MinefieldConfig")
-PursuitConfig = signature_config(PursuitEnv, "PursuitConfig")
+MinefieldConfig = signature_config(MinefieldEnv, "MinefieldConfig", __name__)
+PursuitConfig = signature_config(PursuitEnv, "PursuitConfig", __name__)
 
 
 @dataclass(frozen=True)

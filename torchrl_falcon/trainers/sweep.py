@@ -130,6 +130,11 @@ MINEFIELD_VARIANTS: dict[str, str] = {
 }
 
 
+def _text(value) -> str:
+    """An option's value as an override writes it (``true``/``false`` for a bool)."""
+    return str(value).lower() if isinstance(value, bool) else str(value)
+
+
 def _departures(name: str) -> list[str]:
     """The overrides that turn the paper's config (``minefield_immediate``) into named config
     ``name``, the reward scheme and the team size aside."""
@@ -137,7 +142,7 @@ def _departures(name: str) -> list[str]:
     out = [f"learner.params={named.learner_options.params}"]
     for section, skip in (("env", ("reward_scheme", "num_agents")), ("learner", ("params",))):
         a, b = getattr(paper, f"{section}_options"), getattr(named, f"{section}_options")
-        out += [f"{section}.{f.name}={str(getattr(b, f.name)).lower()}" for f in dataclasses.fields(b)
+        out += [f"{section}.{f.name}={_text(getattr(b, f.name))}" for f in dataclasses.fields(b)
                 if f.name not in skip and getattr(b, f.name) != getattr(a, f.name)]
     return out
 

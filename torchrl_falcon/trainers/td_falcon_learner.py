@@ -12,8 +12,6 @@ from ..modules import TDFalconPolicy
 from ..modules.td_falcon_config import DELAYED_REWARD, TDFalconConfig
 from .options import option_type
 
-
-
 _HINTS = typing.get_type_hints(TDFalconConfig)
 TDFalconLearnerConfig = dataclasses.make_dataclass(
     "TDFalconLearnerConfig",
