@@ -10,6 +10,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from .encoding import ComplementCoder, minefield_complement_dims
+from .env_adapter import EnvAdapter
 from .exploration import allowed_actions, decay_epsilon_, greedy_random_ties, is_exploring
 from .exploration import explore as explore_action
 from .fusion_art import FusionART
@@ -220,6 +221,7 @@ class TDFalconPolicy(TensorDictModuleBase):
         seed: int | None = None,
         dtype: torch.dtype = torch.float32,
         device: str | torch.device | None = None,
+        adapter: EnvAdapter | None = None,
         **overrides,
     ):
         super().__init__()
@@ -257,12 +259,47 @@ class TDFalconPolicy(TensorDictModuleBase):
                                                             device=device))
         self.seed = int(torch.empty((), dtype=torch.int64).random_().item()) if seed is None else int(seed)
         self._generators: dict[str, torch.Generator] = {}
-        self.in_keys = [(group, "observation"), (group, "action_mask")]
-        self.out_keys = [(group, "action_value"), (group, "action")]
+        self.adapter = adapter
+        if adapter is None:
+            self.in_keys = [(group, "observation"), (group, "action_mask")]
+            self.out_keys = [(group, "action_value"), (group, "action")]
+        else:
+            self.in_keys = [*adapter.observation_keys, *[k for k in (adapter.action_mask_key, adapter.mask_key) if k]]
+            self.out_keys = [(*adapter.level, "action_value"), adapter.action_key]
 
     @classmethod
-    def for_env(cls, env, config: str | TDFalconConfig = "paper", group: str = "agents", **kwargs) -> TDFalconPolicy:
-        """A policy sized for ``env`` (``G`` = fields × agents), reading its specs."""
+    def for_env(cls, env, config: str | TDFalconConfig | None = None, group: str = "agents", *,
+                reward_key=None, reward_range: Sequence[float] | None = None, **kwargs) -> TDFalconPolicy:
+        """A policy sized for ``env`` (``G`` = fields × agents), reading its specs.
+
+        On the project's envs (:meth:`EnvAdapter.native`) the policy reads their ``group``
+        entries as they are, and ``config`` defaults to ``"paper"``. On any other TorchRL env
+        with a discrete action an :class:`EnvAdapter` reads the observation, action, reward
+        and done entries from the specs (``reward_key`` and ``reward_range`` go to it),
+        ``config`` defaults to ``"generic"``, and the observation's leaves are its named
+        parts (for ``part_vigilance``).
+
+        Examples:
+            >>> from torchrl.envs import TicTacToeEnv
+            >>> env = TicTacToeEnv()
+            >>> policy = TDFalconPolicy.for_env(env, reward_key=("player0", "reward"), seed=0)
+            >>> td = policy(env.reset())
+            >>> td["action"].shape, policy.config.td_update
+            (torch.Size([]), 'plain')
+        """
+        if reward_key is None and reward_range is None and EnvAdapter.native(env, group):
+            return cls._for_native_env(env, "paper" if config is None else config, group, **kwargs)
+        cfg = make_config("generic" if config is None else config,
+                          **{k: kwargs.pop(k) for k in list(kwargs) if k in TDFalconConfig.__dataclass_fields__})
+        adapter = EnvAdapter(env, reward_key, reward_range, discount=0.0 if cfg.reward_as_target else cfg.td_discount)
+        kwargs.setdefault("observation_parts", adapter.part_dims)
+        kwargs.setdefault("complement_dims", adapter.complement_dims)
+        kwargs.setdefault("device", env.device)
+        return cls(adapter.observation_dim, adapter.num_actions, adapter.num_fields * adapter.num_agents, cfg,
+                   adapter=adapter.to(kwargs["device"]), **kwargs)
+
+    @classmethod
+    def _for_native_env(cls, env, config, group, **kwargs) -> TDFalconPolicy:
         obs_spec = env.full_observation_spec[group, "observation"]
         act_spec = env.full_action_spec[group, "action"]
         num_networks = obs_spec.shape[:-1].numel()
@@ -367,6 +404,13 @@ class TDFalconPolicy(TensorDictModuleBase):
     # ------------------------------------------------------------------ acting
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self.adapter is not None:  # any TorchRL env: act on its TD-FALCON view, answer in its keys
+            view = self._act(self.adapter.acting_view(tensordict))
+            self.adapter.write_action(tensordict, view[self.group, "action"], view[self.group, "action_value"])
+            return tensordict
+        return self._act(tensordict)
+
+    def _act(self, tensordict: TensorDictBase) -> TensorDictBase:
         g = self.group
         obs = self._get(tensordict, (g, "observation"))
         lead = obs.shape[:-1]
@@ -409,6 +453,8 @@ class TDFalconPolicy(TensorDictModuleBase):
             ``new_node_fraction`` over the learned
             transitions, ``learned`` their count, ``epsilon`` mean ε.
         """
+        if self.adapter is not None:
+            batch = self.adapter.transitions(batch)
         g = self.group
         agents = self._get(batch, g)
         K = agents.batch_size[-1]

@@ -239,6 +239,16 @@ FALCON_CONFIGS["rays_range"] = dataclasses.replace(
     FALCON_CONFIGS["rays_keep"], part_vigilance=FALCON_CONFIGS["rays_keep"].part_vigilance + (("target_range", 0.9),))
 FALCON_CONFIGS["best"] = dataclasses.replace(FALCON_CONFIGS["rays_range"], td_update="plain")
 
+# Any other TorchRL env (TDFalconPolicy.for_env through EnvAdapter): the lab set's choice and
+# match tracking, with the TD target at γ 0.9 under the plain update, each node's Q the sample
+# mean of its targets (visits schedule), Q read from nodes of the action, initial Q 0, and a
+# state vigilance of 0.9 and a reward vigilance of 0.9, so that states of different values
+# get nodes of their own.
+FALCON_CONFIGS["generic"] = dataclasses.replace(
+    FALCON_CONFIGS["lab"], rho=(0.9, 0.2, 0.9), initial_q=0.0, reward_as_target=False, td_discount=0.9,
+    td_update="plain", td_learning_schedule="visits", value_learning="replace", td_learning_rate=0.05,
+    readout_action_vigilance=True)
+
 #: what a set changes under the delayed-reward scheme, where a step's reward is 0 until the
 #: trial ends: the TD target with the lab's γ 0.9 (the lab code learns ``Q = r`` only under
 #: immediate reward). :class:`~torchrl_falcon.trainers.td_falcon_learner.TDFalconLearner`
