@@ -117,7 +117,7 @@ def _plot(args: argparse.Namespace) -> int:
     from .trainers.plots import plot_runs
 
     labels = args.labels.split(",") if args.labels else None
-    metrics = tuple(args.metrics.split(","))
+    metrics = tuple(args.metrics.split(",")) if args.metrics else None
     print("wrote", plot_runs(args.runs, args.out, labels=labels, metrics=metrics, title=args.title))
     return 0
 
@@ -150,8 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("runs", nargs="+", help="run folders (each with a metrics.csv)")
     pl.add_argument("--out", default="curves.png", help="PNG to write (default curves.png)")
     pl.add_argument("--labels", default=None, help="comma-separated legend labels, one per run")
-    pl.add_argument("--metrics", default="success,normalized_steps,nodes",
-                    help="comma-separated metrics.csv columns (default success,normalized_steps,nodes)")
+    pl.add_argument("--metrics", default=None,
+                    help="comma-separated metrics.csv columns (default success,normalized_steps,nodes, or "
+                         "return,steps,nodes for runs without a success rate)")
     pl.add_argument("--title", default=None)
     pl.set_defaults(func=_plot)
     co = sub.add_parser("compare", help="two runs of the same seeds, compared seed by seed per window")

@@ -221,7 +221,7 @@ def test_csv_and_tensorboard_loggers(tmp_path):
 
 def test_env_config_parity():
     for name, entry in ENVS.items():
-        params = inspect.signature(entry.cls.__init__).parameters
+        params = inspect.signature(entry.cls if inspect.isfunction(entry.cls) else entry.cls.__init__).parameters
         ctor = {k: p.default for k, p in params.items() if k not in ("self", "batch_size", "device", "seed")
                 and p.kind is p.KEYWORD_ONLY}
         fields = {f.name: f.default for f in dataclasses.fields(entry.config)}

@@ -53,6 +53,7 @@ from collections.abc import Sequence
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torchrl.data import Binary, Bounded, Categorical, Composite, MultiCategorical, OneHot, Unbounded
 
@@ -290,8 +291,9 @@ class EnvAdapter(nn.Module):
                 parts.append(torch.where(span > 0, (x - low) / span.clamp(min=1e-30), 0.5).clamp(0.0, 1.0))
         return torch.cat(parts, -1)
 
-    def acting_view(self, td: TensorDictBase) -> TensorDict:
-        """``td`` (one step of the env, ``[*E]``) as ``[F]`` with ``("agents", ...)`` entries."""
+    def acting_view(self, td: TensorDictBase, masks: bool = False) -> TensorDict:
+        """``td`` (one step of the env, ``[*E]``) as ``[F]`` with ``("agents", ...)`` entries;
+        ``masks``: with every agent active and every action allowed where the env says nothing."""
         time = self._split(td)
         if time:
             raise ValueError(f"acting reads one step of the env (batch_size {list(self.env_batch)}); got "
@@ -303,6 +305,8 @@ class EnvAdapter(nn.Module):
         if self.mask_key is not None:
             agents["mask"] = self._flat(td.get(self.mask_key), time, 0, self.mask_key).bool() \
                 .reshape(self.num_fields, self.num_agents)
+        if masks:
+            self._fill_masks(agents, (self.num_fields, self.num_agents))
         return TensorDict(agents=TensorDict(agents, batch_size=[self.num_fields, self.num_agents]),
                           batch_size=[self.num_fields])
 
@@ -348,10 +352,17 @@ class EnvAdapter(nn.Module):
         flat = self._flat(value, time, 1, key) if len(key) > 1 else self._flat_shared(value, time, key)
         return flat.bool()
 
-    def transitions(self, batch: TensorDictBase) -> TensorDict:
+    def _fill_masks(self, entries: dict, shape, mask: bool = True) -> None:
+        device = entries["observation"].device
+        if "action_mask" not in entries:
+            entries["action_mask"] = torch.ones(*shape, self.num_actions, dtype=torch.bool, device=device)
+        if mask and "mask" not in entries:
+            entries["mask"] = torch.ones(*shape, dtype=torch.bool, device=device)
+
+    def transitions(self, batch: TensorDictBase, masks: bool = False) -> TensorDict:
         """A collector batch ``[*E]`` or ``[*E, T]`` as ``[F]`` / ``[F, T]`` transitions with the
         ``("agents", ...)`` entries TD-FALCON learns from (time in order, episodes ending
-        anywhere in it)."""
+        anywhere in it); ``masks`` as in :meth:`acting_view`."""
         time = self._split(batch)
         T = time.numel()
         FK = (self.num_fields, self.num_agents)
@@ -372,6 +383,9 @@ class EnvAdapter(nn.Module):
         if self.mask_key is not None:
             now["mask"] = back(self._flat(batch.get(self.mask_key), time, 0, self.mask_key)).bool()
         lead = [self.num_fields, *time]
+        if masks:
+            self._fill_masks(now, (*lead, self.num_agents))
+            self._fill_masks(later, (*lead, self.num_agents), mask=False)
         if self.root_done:
             root_done = nxt.get("done").reshape(self.num_fields, T, -1)[..., :1].bool()
         else:
@@ -398,3 +412,30 @@ class EnvAdapter(nn.Module):
         return (type(act) is Categorical and all(
             isinstance(s, Bounded) and float(s.space.low.min()) >= 0 and float(s.space.high.max()) <= 1
             for s in (obs, rew)))
+
+
+
+class ViewPolicy(TensorDictModuleBase):
+    """A policy of the project's layout (``("agents", ...)`` ``[F, K]``) acting on any env through
+    an :class:`EnvAdapter`: it reads the env's step, lets ``module`` act on the view (every
+    agent active and every action allowed where the env has no masks) and writes the action back in the env's keys and form.
+
+    Examples:
+        >>> from torchrl.envs import TicTacToeEnv
+        >>> from torchrl_falcon.trainers.learner import _MaskedRandomPolicy
+        >>> adapter = EnvAdapter(TicTacToeEnv(), reward_key=("player0", "reward"))
+        >>> policy = ViewPolicy(adapter, _MaskedRandomPolicy(9, "agents", seed=0))
+        >>> policy(TicTacToeEnv().reset())["action"].shape
+        torch.Size([])
+    """
+
+    def __init__(self, adapter: EnvAdapter, module: nn.Module):
+        super().__init__()
+        self.adapter, self.module = adapter, module
+        self.in_keys = [*adapter.observation_keys, *[k for k in (adapter.action_mask_key, adapter.mask_key) if k]]
+        self.out_keys = [adapter.action_key]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        view = self.module(self.adapter.acting_view(tensordict, masks=True))
+        self.adapter.write_action(tensordict, view["agents", "action"])
+        return tensordict

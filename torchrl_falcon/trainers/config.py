@@ -194,7 +194,8 @@ def _coerce(value: Any, hint: Any, name: str) -> Any:
 
 
 #: the named config an experiment starts from when none is given, per env: the best set found
-DEFAULT_CONFIGS = {"minefield": "minefield", "pursuit": "pursuit_cat"}
+DEFAULT_CONFIGS = {"minefield": "minefield", "pursuit": "pursuit_cat", "gym": "gym", "pettingzoo": "pettingzoo",
+                   "vmas": "vmas"}
 
 
 def experiment_config(overrides: list[str]) -> ExperimentConfig:
@@ -215,7 +216,7 @@ def experiment_config(overrides: list[str]) -> ExperimentConfig:
     named = [value for key, value in pairs if key == "config"]
     if len(named) > 1:
         raise ValueError(f"config= given more than once in {list(overrides)}")
-    env = [value for key, value in pairs if key == "env"]
+    env = [value.partition(":")[0] for key, value in pairs if key == "env"]
     base = named[0] if named else DEFAULT_CONFIGS.get(env[-1] if env else "minefield")
     rest = [o for o, (key, _) in zip(overrides, pairs) if key != "config"]
     return apply_overrides(load_config(base), rest)
@@ -282,7 +283,12 @@ def apply_overrides(cfg: ExperimentConfig, overrides: list[str]) -> ExperimentCo
         if "=" not in item:
             raise ValueError(f"override {item!r} is not of the form key=value")
         key, value = item.split("=", 1)
-        pairs.append((ALIASES.get(key.strip(), key.strip()), value.strip()))
+        key, value = ALIASES.get(key.strip(), key.strip()), value.strip()
+        if key == "env" and ":" in value:  # env=gym:CartPole-v1 is env=gym env.task=CartPole-v1
+            value, task = value.split(":", 1)
+            pairs += [(key, value), ("env.task", task)]
+            continue
+        pairs.append((key, value))
     for key, value in pairs:
         if key in ("env", "learner") and data[key]["name"] != value:
             data[key] = {"name": value}

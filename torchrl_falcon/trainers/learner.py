@@ -22,6 +22,8 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
+from ..modules.env_adapter import EnvAdapter, ViewPolicy
+
 
 class Learner:
     """Base class of the learners the trainer can drive.
@@ -105,8 +107,12 @@ class RandomLearner(Learner):
 
     def __init__(self, env: EnvBase, config: RandomConfig, seed: int):
         super().__init__(env, config, seed)
-        n = int(env.full_action_spec[config.group, "action"].n)
-        self._policy = _MaskedRandomPolicy(n, config.group, seed)
+        if EnvAdapter.native(env, config.group):
+            self._policy = _MaskedRandomPolicy(int(env.full_action_spec[config.group, "action"].n), config.group, seed)
+        else:  # any other TorchRL env, through its TD-FALCON view
+            adapter = EnvAdapter(env)
+            self._policy = ViewPolicy(adapter, _MaskedRandomPolicy(adapter.num_actions, "agents", seed))
+        self._random = self._policy if isinstance(self._policy, _MaskedRandomPolicy) else self._policy.module
 
     @property
     def policy(self) -> TensorDictModuleBase:
@@ -116,7 +122,7 @@ class RandomLearner(Learner):
         return {}
 
     def state_dict(self) -> dict:
-        return {"generator": self._policy.generator.get_state()}
+        return {"generator": self._random.generator.get_state()}
 
     def load_state_dict(self, state: dict) -> None:
-        self._policy.generator.set_state(state["generator"])
+        self._random.generator.set_state(state["generator"])

@@ -46,6 +46,19 @@ def pursuit_trial_summary(final: TensorDictBase, group: str = "agents") -> dict[
             "escape": flag(ESCAPE), "timeout": flag(TIMEOUT)}
 
 
+def return_trial_summary(final: TensorDictBase, group: str = "agents") -> dict[str, torch.Tensor]:
+    """What one episode produced on an env without a success flag (Gym, PettingZoo, VMAS), per
+    ended field: ``return``, the sum of its rewards (TorchRL's ``RewardSum``, the mean over
+    agents and reward keys), and ``steps``, its length (``StepCounter``)."""
+    sums = [final.get(key) for key in final.keys(True, True)
+            if (key if isinstance(key, str) else key[-1]) == "episode_reward"]
+    if not sums:
+        raise KeyError("return_trial_summary reads 'episode_reward' (append torchrl's RewardSum to the env)")
+    n = final.batch_size[0]
+    ret = torch.stack([s.reshape(n, -1).float().mean(-1) for s in sums]).mean(0)
+    return {"return": ret, "steps": final.get("step_count").reshape(n, -1)[:, 0].float()}
+
+
 class TrialRecorder:
     """Records every trial of ``num_runs`` parallel runs, up to ``trials`` each.
 

@@ -49,14 +49,17 @@ def option_type(hint):
 
 
 def signature_config(cls, name: str, module: str, skip=("batch_size", "device", "seed")) -> type:
-    """A dataclass ``name`` of ``cls``'s keyword-only constructor options (except ``skip``),
+    """A dataclass ``name`` of ``cls``'s keyword-only constructor options (or a builder
+    function's keyword-only arguments) except ``skip``,
     with their defaults, for the trainer's config files and overrides; ``module`` is where it
     is bound (for pickle: spawned sweep workers rebuild configs by name)."""
-    hints = typing.get_type_hints(cls.__init__)
-    params = [p for p in inspect.signature(cls.__init__).parameters.values()
+    init = cls if inspect.isfunction(cls) else cls.__init__  # a class, or a function that builds the env
+    hints = typing.get_type_hints(init)
+    params = [p for p in inspect.signature(init).parameters.values()
               if p.kind is p.KEYWORD_ONLY and p.name not in skip]
     config = dataclasses.make_dataclass(name, [(p.name, option_type(hints[p.name]), p.default) for p in params])
     config.__module__ = module
-    config.__doc__ = (f"Options of :class:`~torchrl_falcon.envs.{cls.__name__}`, derived from its constructor "
-                      f"(its docstring explains each); a choice is its name here.")
+    config.__doc__ = (f"Options of :{'func' if inspect.isfunction(cls) else 'class'}:`~{cls.__module__}."
+                      f"{cls.__name__}`, derived from its signature (its docstring explains each); a choice is "
+                      f"its name here.")
     return config

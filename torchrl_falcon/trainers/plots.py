@@ -7,7 +7,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 #: metric column -> axis label, in the paper's words.
-LABELS = {"success": "Success rate", "normalized_steps": "Normalized steps",
+LABELS = {"success": "Success rate", "normalized_steps": "Normalized steps", "return": "Episode return",
           "nodes": "Cognitive nodes per agent", "epsilon": "ε", "mine": "Mine hits",
           "collision": "Collisions", "timeout": "Time-outs"}
 
@@ -88,8 +88,11 @@ def draw_curve(ax, run: str | Path | dict, metric: str, label: str, color: str |
 
 
 def plot_runs(runs: Sequence[str | Path], path: str | Path, labels: Sequence[str] | None = None,
-              metrics: Sequence[str] = ("success", "normalized_steps", "nodes"), title: str | None = None) -> Path:
+              metrics: Sequence[str] | None = None, title: str | None = None) -> Path:
     """Plot ``metrics`` against trials for each run (mean line, ±1 std over seeds shaded).
+
+    ``metrics`` None: ``success``, ``normalized_steps`` and ``nodes`` for runs with a success
+    rate, else ``return``, ``steps`` and ``nodes`` (a Gym, PettingZoo or VMAS task).
 
     Examples:
         >>> import tempfile, os
@@ -111,6 +114,9 @@ def plot_runs(runs: Sequence[str | Path], path: str | Path, labels: Sequence[str
     if len(labels) != len(runs):
         raise ValueError(f"{len(labels)} labels for {len(runs)} runs")
     data = [read_metrics(r) for r in runs]
+    if metrics is None:
+        metrics = ("success", "normalized_steps", "nodes") if any("success" in d for d in data) else \
+            ("return", "steps", "nodes")
     fig, axes = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.4), squeeze=False)
     for ax, metric in zip(axes[0], metrics):
         for label, d in zip(labels, data):

@@ -64,6 +64,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs import EnvBase
 
+from ..modules.env_adapter import EnvAdapter, ViewPolicy
 from ..modules.exploration import TrialEpsilonGreedy
 from ..modules.lookahead import LookaheadOverride
 from ..modules.q_network import ARCHITECTURES, OUTPUTS, QNetwork, q_value_network
@@ -218,7 +219,10 @@ class QLearner(Learner):
     decays ε for the fields whose trial ended.
 
     Args:
-        env: the batched env (``batch_size=[B]``, ``K`` agents in ``config.group``).
+        env: the batched env (``batch_size=[B]``, ``K`` agents in ``config.group``), or any
+            TorchRL env with a discrete action, read through an
+            :class:`~torchrl_falcon.modules.env_adapter.EnvAdapter` (its rewards scaled by
+            ``1 - γ`` into [0, 1]; agents active and actions allowed where it has no masks).
         config: :class:`BPConfig` or :class:`RPROPConfig`.
         seed: seeds the weight initialisation, exploration and replay sampling.
 
@@ -238,25 +242,33 @@ class QLearner(Learner):
 
     def __init__(self, env: EnvBase, config: BPConfig, seed: int):
         super().__init__(env, config, seed)
-        g = config.group
-        B, K, D = env.full_observation_spec[g, "observation"].shape
-        A = int(env.full_action_spec[g, "action"].n)
+        device = env.device if env.device is not None else torch.device("cpu")  # an env may name none
+        self.discount = config.discount if config.discount is not None else \
+            (0.0 if getattr(env, "reward_scheme", None) == "immediate" else 0.9)
+        # any other TorchRL env is read through an EnvAdapter, in the project's layout
+        self.adapter = None if EnvAdapter.native(env, config.group) else EnvAdapter(env, discount=self.discount)
+        self.group = g = config.group if self.adapter is None else "agents"
+        if self.adapter is None:
+            B, K, D = env.full_observation_spec[g, "observation"].shape
+            A = int(env.full_action_spec[g, "action"].n)
+        else:
+            a = self.adapter
+            B, K, D, A = a.num_fields, a.num_agents, a.observation_dim, a.num_actions
         self.num_fields, self.num_agents = B, K
         with torch.random.fork_rng(devices=[]):  # the weights depend on the learner's seed only
             torch.manual_seed(seed)
             self.qnet = QNetwork(D, A, B, K, architecture=config.architecture, hidden=config.hidden,
-                                 output=config.output, share_params=config.share_params, device=env.device)
+                                 output=config.output, share_params=config.share_params, device=device)
         self.value_network = q_value_network(self.qnet, g)
         self.explorer = TrialEpsilonGreedy(A, B * K, epsilon=config.epsilon, epsilon_decay=config.epsilon_decay,
-                                           epsilon_min=config.epsilon_min, group=g, seed=seed, device=env.device)
+                                           epsilon_min=config.epsilon_min, group=g, seed=seed, device=device)
         # the acting policy: the value network with the env's lookahead aid (a no-op without
         # its key) before the greedy choice; DQNLoss reads the value network alone.
         self._policy = TensorDictSequential(self.value_network[0], LookaheadOverride(g), self.value_network[1],
                                             self.explorer)
-
-        self.discount = config.discount if config.discount is not None else \
-            (0.0 if getattr(env, "reward_scheme", None) == "immediate" else 0.9)
-        self._gamma = torch.tensor(self.discount, device=env.device)  # as TorchRL's TD0 holds it
+        if self.adapter is not None:
+            self._policy = ViewPolicy(self.adapter, self._policy)
+        self._gamma = torch.tensor(self.discount, device=device)  # as TorchRL's TD0 holds it
         # the target network: a frozen copy, refreshed as TorchRL's HardUpdate refreshes it
         self.target_qnet = copy.deepcopy(self.qnet).requires_grad_(False) if config.target_network else None
         self.target_counter = 0
@@ -272,15 +284,15 @@ class QLearner(Learner):
         for p in self.params:
             p.grad = torch.zeros_like(p)
         self.optimizer.step()
-        self.network_of = self.qnet.network_index().to(env.device)          # [B, K] -> network
-        self.field_of_network = torch.arange(self.qnet.num_networks, device=env.device) // (
+        self.network_of = self.qnet.network_index().to(device)          # [B, K] -> network
+        self.field_of_network = torch.arange(self.qnet.num_networks, device=device) // (
             1 if config.share_params else K)
-        self.pending = torch.zeros(self.qnet.num_networks, dtype=torch.long, device=env.device)
+        self.pending = torch.zeros(self.qnet.num_networks, dtype=torch.long, device=device)
         self.env_steps = 0
         self.replay = None
         if config.replay_size:
             self._replay_generator = torch.Generator().manual_seed(seed)
-            self.replay = ReplayBuffer(storage=LazyTensorStorage(config.replay_size, device=env.device),
+            self.replay = ReplayBuffer(storage=LazyTensorStorage(config.replay_size, device=device),
                                        batch_size=config.replay_batch or None, generator=self._replay_generator)
         self._now_keys = ("observation", "action", "mask", "action_mask")  # the group's entries a step keeps
         self._next_keys = ("observation", "reward", "done", "terminated", "action_mask")
@@ -295,6 +307,8 @@ class QLearner(Learner):
 
     # ------------------------------------------------------------------ learning
     def update(self, batch: TensorDictBase) -> dict[str, float]:
+        if self.adapter is not None:
+            batch = self.adapter.transitions(batch, masks=True)
         steps = [batch] if batch.ndim == 1 else batch.unbind(-1)
         sq, n = 0.0, 0
         for step in steps:
@@ -334,7 +348,7 @@ class QLearner(Learner):
         G = self.qnet.num_networks
         data = self._active_rows(data)
         err = self._squared_errors(data)                                # [M, B, K] squared TD errors, 0 if inactive
-        active = data.get((self.config.group, "mask")).bool()
+        active = data.get((self.group, "mask")).bool()
         index = self.network_of.expand_as(err).reshape(-1)
         total = torch.zeros(G, device=err.device).index_add(0, index, err.reshape(-1))
         count = torch.zeros(G, device=err.device).index_add(0, index, active.reshape(-1).to(err.dtype))
@@ -351,7 +365,7 @@ class QLearner(Learner):
         the target network if there is one; ``y = r`` when ``γ = 0``, where the bootstrap adds
         an exact zero. ``tests/trainers/test_baselines.py`` holds the two equal.
         """
-        g = self.config.group
+        g = self.group
         q = self.qnet(data.get((g, "observation")))                     # [M, B, K, A]
         low = torch.finfo(q.dtype).min
         q = torch.where(data.get((g, "action_mask")), q, low)
@@ -382,7 +396,7 @@ class QLearner(Learner):
         nothing from are dropped. The result holds the keys the loss reads (the group's
         entries, now and next), as a plain ``TensorDict``.
         """
-        g = self.config.group
+        g = self.group
         active = data.get((g, "mask")).bool()                           # [M, B, K]
         M = active.shape[0]
         keep = int(active.sum(0).max()) if active.numel() else 0

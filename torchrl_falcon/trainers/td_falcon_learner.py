@@ -9,6 +9,7 @@ from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 
 from ..modules import TDFalconPolicy
+from ..modules.env_adapter import EnvAdapter
 from ..modules.td_falcon_config import DELAYED_REWARD, TDFalconConfig
 from .options import option_type
 
@@ -29,7 +30,8 @@ TDFalconLearnerConfig.__doc__ = """Options of :class:`~torchrl_falcon.modules.TD
     ``reward_scheme="delayed"`` the set's delayed-reward form
     (:data:`~torchrl_falcon.modules.td_falcon_config.DELAYED_REWARD`: the TD target with γ 0.9
     for the lab-based sets) fills the fields left at None first.
-    ``complement_dims`` is ``"minefield"`` (complement-code the minefield sonars),
+    ``complement_dims`` is ``"minefield"`` (complement-code the minefield sonars; on any env
+    other than the project's, the default leaves the choice to the env's adapter, which codes its scaled dims),
     ``"none"`` (the pursuit state of Table II is complement-coded by the env already) or
     comma-separated observation indices. ``part_vigilance`` is ``"part:rho,part:rho"``
     (e.g. ``"mine_sonar:0.9"``; a part may be ``name[i]``, one dim, or ``name[*]``, each dim
@@ -103,10 +105,14 @@ class TDFalconLearner:
             value = overrides["readout_fallback_keep"]
             overrides["readout_fallback_keep"] = () if value in ("none", "") else tuple(
                 v.strip() for v in value.split(","))
+        if config.complement_dims != "minefield" or EnvAdapter.native(env, config.group):
+            overrides["complement_dims"] = _complement_dims(config.complement_dims)
         self._policy = TDFalconPolicy.for_env(
             env, config.params, group=config.group, seed=seed, initial_capacity=config.initial_capacity,
-            complement_dims=_complement_dims(config.complement_dims), device=env.device, **overrides)
-        self._shape = env.full_observation_spec[config.group, "observation"].shape[:-1]
+            device=env.device, **overrides)
+        adapter = self._policy.adapter
+        self._shape = env.full_observation_spec[config.group, "observation"].shape[:-1] if adapter is None else \
+            torch.Size([adapter.num_fields, adapter.num_agents])
 
     @property
     def policy(self) -> TDFalconPolicy:

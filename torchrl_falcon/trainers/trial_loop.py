@@ -151,13 +151,14 @@ class Trainer:
         self.recorder = TrialRecorder(t.seeds, t.trials, t.window, entry.summarize, entry.group)
         self.progress = _Progress()
         ckpt = self.out / "checkpoint"
-        if t.resume:
+        env_state = dict(env=self.env) if entry.restores_env else {}
+        if t.resume and entry.restores_env:
             # the env first: the collector's initial reset then resumes its interrupted trials.
             Checkpoint(env=self.env).load(ckpt)
         self.collector = Collector(self.env, self.learner.policy,
                                    frames_per_batch=t.seeds * self.learner.steps_per_batch, total_frames=-1,
                                    auto_register_policy_transforms=False, **COLLECTOR_KWARGS)
-        self.checkpoint = Checkpoint(env=self.env, learner=self.learner, recorder=self.recorder,
+        self.checkpoint = Checkpoint(**env_state, learner=self.learner, recorder=self.recorder,
                                      progress=self.progress, rng=GlobalRNGState())
         if t.resume:
             # the rest after the collector, whose construction may call the policy once.
@@ -222,7 +223,8 @@ class Trainer:
                 done = int(self.recorder.completed().min())
                 if bar is not None:
                     if rows:
-                        bar.set_postfix(success=f"{rows[-1]['success']:.3f}", refresh=False)
+                        first = next(k for k in rows[-1] if k != "trial")  # success, or return
+                        bar.set_postfix({first: f"{rows[-1][first]:.3f}"}, refresh=False)
                     if done > bar.n:
                         bar.update(min(done, t.trials) - bar.n)
                 for callback in self.callbacks:
