@@ -93,8 +93,10 @@ def main(argv=None) -> None:
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--steps", type=int, default=None, help="env steps per seed (default: per task, TASKS)")
     p.add_argument("--out", default=str(ROOT / "docs" / "results" / "third_party"))
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: one run per core)")
     p.add_argument("--tiny", action="store_true", help="a smoke run of a few steps into a temp dir")
     args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
     if args.seeds < 1:
         raise SystemExit(f"--seeds={args.seeds} must be >= 1")
     tasks, learners = args.tasks.split(","), args.learners.split(",")
