@@ -57,7 +57,8 @@ def run(task: str, learner: str, seeds: int, steps: int, seed: int = 0) -> list[
     torch.manual_seed(seed)
     env = ENVS[cfg.env].make(cfg.env_options, batch_size=seeds, seed=seed, device="cpu")
     agent = REGISTRY[learner].cls(env, cfg.learner_options, seed + 1)
-    collector = Collector(env, agent.policy, frames_per_batch=seeds, total_frames=seeds * steps)
+    collector = Collector(env, agent.policy, frames_per_batch=seeds, total_frames=seeds * steps,
+                          auto_register_policy_transforms=False)
     episodes = []
     for t, batch in enumerate(collector):
         agent.update(batch)

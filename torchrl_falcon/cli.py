@@ -5,6 +5,8 @@
   ``torchrl-falcon train --help`` for every option and named config);
 * ``torchrl-falcon plot RUN [RUN ...]`` overlays the learning curves of run folders;
 * ``torchrl-falcon compare RUN_A RUN_B`` compares two runs of the same seeds, seed by seed;
+* ``torchrl-falcon sweep key=value ... --grid KEY=V1,V2 [--backend ray] out=DIR`` runs a grid of
+  experiments (:mod:`torchrl_falcon.trainers.grid`);
 * ``torchrl-falcon rollout`` plays masked random trials on the minefield and prints what
   happened to every vehicle: a quick check of an install.
 """
@@ -13,6 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 import torch
 
@@ -122,6 +125,27 @@ def _plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sweep(args: argparse.Namespace) -> int:
+    from .trainers.grid import TIMINGS, parse_grid, run_grid
+
+    outs = [o for o in args.overrides if o.partition("=")[0].strip() in ("out", "trainer.out")]
+    if len(outs) != 1:
+        raise ValueError("sweep needs out=DIR once: the folder of the cells and of summary.csv")
+    base = [o for o in args.overrides if o not in outs]
+    out = outs[0].partition("=")[2].strip()
+    rows = run_grid(base, parse_grid(args.grid or []), out, backend=args.backend, jobs=args.jobs,
+                    ray_address=args.ray_address)
+    keys = list(parse_grid(args.grid or []))
+    for row in rows:
+        metrics = {k: v for k, v in row.items() if k not in keys and k not in TIMINGS
+                   and k not in ("env", "learner", "trials", "seeds", "window") and not k.endswith("_std")}
+        first = next(iter(metrics), None)
+        cell = ", ".join(f"{k}={row[k]}" for k in keys) or "cell"
+        print(f"{cell}: {first} {row[first]:.4f}" if first else cell)
+    print("wrote", Path(out) / "summary.csv")
+    return 0
+
+
 def _compare(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -162,6 +186,18 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument("--windows", type=int, nargs="+", help="window ends (default: every window complete in both)")
     co.add_argument("--out", default=None, help="also write the markdown table here")
     co.set_defaults(func=_compare)
+    sw = sub.add_parser("sweep", help="a grid of experiments, on this machine or on Ray",
+                        description="Run every cell of the --grid value lists over the key=value overrides, "
+                                    "each cell a full experiment in out=DIR/KEY=V,..., then DIR/summary.csv. "
+                                    "Finished cells are reused, unfinished ones resumed.",
+                        epilog="example: torchrl-falcon sweep trials=500 seeds=4 threads=1 --grid agents=1,4 "
+                               "--grid reward=immediate,delayed --backend ray out=runs/grid")
+    sw.add_argument("overrides", nargs="*", metavar="key=value", help="the base overrides, out=DIR among them")
+    sw.add_argument("--grid", action="append", metavar="KEY=V1,V2", help="a key and its values (repeatable)")
+    sw.add_argument("--backend", choices=("local", "ray"), default="local")
+    sw.add_argument("--ray-address", default=None, help="a Ray cluster (default: RAY_ADDRESS, else a local Ray)")
+    sw.add_argument("--jobs", type=int, default=1, help="local backend: processes (default 1)")
+    sw.set_defaults(func=_sweep)
     ro = sub.add_parser("rollout", help="play random trials on the minefield and print per-vehicle outcomes")
     ro.add_argument("--agents", type=int, default=4, help="vehicles per field (default 4)")
     ro.add_argument("--fields", type=int, default=2, help="fields played at once (default 2)")
@@ -179,7 +215,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # sweep's key=value items may come after its options
+        if getattr(args, "func", None) is not _sweep or any(e.startswith("-") for e in extra):
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
+        args.overrides += extra
     try:
         return args.func(args)
     except ValueError as err:

@@ -48,7 +48,8 @@ def run_one(items: Sequence[str], verbose: bool = True) -> dict:
     start = time.time()
     summary = Trainer(cfg, trials=trials).train()
     if verbose:
-        print(f"done {out}: success {summary['success']:.3f} in {time.time() - start:.0f} s", flush=True)
+        first = next(k for k in summary if k not in ("env", "learner", "trials", "seeds", "window"))
+        print(f"done {out}: {first} {summary[first]:.3f} in {time.time() - start:.0f} s", flush=True)
     return summary
 
 
