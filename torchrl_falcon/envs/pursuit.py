@@ -293,7 +293,7 @@ class PursuitEnv(BatchedGridEnv):
         self._board = board = Board(size, bearing_rule, cat_position, dev)
         idx = torch.arange(K, device=dev)
         # others[i] = the K-1 predators other than i, in index order
-        self._others = (idx[None, :-1] + (idx[None, :-1] >= idx[:, None]).long()) if K > 1 else idx[:, :0]
+        self._others = (idx[None, :-1] + (idx[None, :-1] >= idx[:, None]).long()) if K > 1 else idx[:, None][:, :0]
         self._make_specs()
         B = self.batch_size[0]
         self._pos = torch.zeros(B, K, 2, dtype=torch.long, device=dev)

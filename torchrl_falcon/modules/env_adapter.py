@@ -398,6 +398,16 @@ class EnvAdapter(nn.Module):
             batch_size=lead)
 
     @staticmethod
+    def check_group(env, group: str, name: str = "learner.group") -> None:
+        """Raise, naming ``name``, when ``env`` speaks the learners' layout (:meth:`native`) under
+        some group but not under ``group`` (any other env is read through the adapter, which
+        finds the group from the action key, and ``group`` is left unused)."""
+        groups = [k for k, v in env.full_observation_spec.items() if isinstance(v, Composite)
+                  and EnvAdapter.native(env, k)]
+        if groups and group not in groups:
+            raise ValueError(f"{name}={group!r} is not a group of the env; its groups are {groups}")
+
+    @staticmethod
     def native(env, group: str = "agents") -> bool:
         """Whether ``env`` already speaks the learners' layout (the project's own envs): ``(group,
         "observation")`` bounded in [0, 1], a ``Categorical`` ``(group, "action")``, ``(group,

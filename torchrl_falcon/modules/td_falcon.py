@@ -459,9 +459,9 @@ class TDFalconPolicy(TensorDictModuleBase):
         agents = self._get(batch, g)
         K = agents.batch_size[-1]
         env_batch = batch.batch_size
-        if env_batch.numel() * K == self.num_networks:
+        if batch.ndim == 1 and env_batch.numel() * K == self.num_networks:
             steps = [batch]
-        elif len(env_batch) >= 2 and env_batch[:-1].numel() * K == self.num_networks:
+        elif batch.ndim == 2 and env_batch[0] * K == self.num_networks:
             env_batch = env_batch[:-1]
             steps = batch.unbind(-1)
         else:

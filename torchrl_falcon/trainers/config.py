@@ -14,12 +14,15 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import sys
 import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import torch
 
 from .registry import ENVS, LEARNERS
 
@@ -134,6 +137,15 @@ def validate_trainer(trainer: TrainerConfig, logging: LoggingConfig) -> None:
         raise ValueError(f"trainer.threads={trainer.threads!r} must be an int >= 0")
     if trainer.checkpoint_every < 0:
         raise ValueError(f"trainer.checkpoint_every={trainer.checkpoint_every} must be >= 0")
+    try:
+        device = torch.device(trainer.device)
+    except (RuntimeError, TypeError):
+        raise ValueError(f"trainer.device={trainer.device!r} is not a torch device; e.g. 'cpu', 'cuda', 'cuda:0'") \
+            from None
+    if device.type == "cuda" and (not torch.cuda.is_available() or (device.index or 0) >= torch.cuda.device_count()):
+        raise ValueError(f"trainer.device={trainer.device!r}: this machine has {torch.cuda.device_count()} CUDA "
+                         f"device(s); use 'cpu'" + (" or cuda:0 .. cuda:" + str(torch.cuda.device_count() - 1)
+                                                   if torch.cuda.device_count() else ""))
     bad = [x for x in logging.loggers if x not in ("csv", "tensorboard")]
     if bad:
         raise ValueError(f"logging.loggers has {bad}; valid loggers are 'csv' and 'tensorboard'")
@@ -180,7 +192,7 @@ def _coerce(value: Any, hint: Any, name: str) -> Any:
             as_float = float(value)
         except (TypeError, ValueError):
             raise ValueError(f"{name}={value!r} must be an int") from None
-        if as_float != int(as_float):
+        if not math.isfinite(as_float) or as_float != int(as_float):
             raise ValueError(f"{name}={value!r} must be an int")
         return int(as_float)
     if hint is float:

@@ -107,6 +107,7 @@ class RandomLearner(Learner):
 
     def __init__(self, env: EnvBase, config: RandomConfig, seed: int):
         super().__init__(env, config, seed)
+        EnvAdapter.check_group(env, config.group)
         if EnvAdapter.native(env, config.group):
             self._policy = _MaskedRandomPolicy(int(env.full_action_spec[config.group, "action"].n), config.group, seed)
         else:  # any other TorchRL env, through its TD-FALCON view

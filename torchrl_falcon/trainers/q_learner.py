@@ -242,6 +242,7 @@ class QLearner(Learner):
 
     def __init__(self, env: EnvBase, config: BPConfig, seed: int):
         super().__init__(env, config, seed)
+        EnvAdapter.check_group(env, config.group)
         device = env.device if env.device is not None else torch.device("cpu")  # an env may name none
         self.discount = config.discount if config.discount is not None else \
             (0.0 if getattr(env, "reward_scheme", None) == "immediate" else 0.9)

@@ -95,6 +95,7 @@ class TDFalconLearner:
 
     def __init__(self, env: EnvBase, config: TDFalconLearnerConfig, seed: int):
         self.env, self.config, self.seed = env, config, seed
+        EnvAdapter.check_group(env, config.group)
         overrides = {name: getattr(config, name) for name in OVERRIDES if getattr(config, name) is not None}
         if getattr(env, "reward_scheme", None) == "delayed":  # the set's delayed-reward form
             overrides = {**DELAYED_REWARD.get(config.params, {}), **overrides}
