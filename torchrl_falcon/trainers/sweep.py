@@ -17,6 +17,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from .checkpoints import has_checkpoint
 from .config import ExperimentConfig, experiment_config, load_config, read_config
 
 
@@ -40,7 +41,7 @@ def run_one(items: Sequence[str], verbose: bool = True) -> dict:
         if summary.get("trials") == cfg.trainer.trials:
             return summary
     trials = None
-    if saved is not None and (out / "checkpoint").exists() and (
+    if saved is not None and has_checkpoint(out) and (
             dataclasses.replace(saved, trainer=dataclasses.replace(saved.trainer, trials=cfg.trainer.trials)) == cfg):
         # the same experiment, perhaps of another length: resume it to cfg's trials
         cfg.trainer.resume = str(out)

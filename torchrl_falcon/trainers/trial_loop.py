@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import errno
 import json
 import math
 import signal
@@ -25,6 +26,7 @@ import torch
 from torchrl.checkpoint import Checkpoint, GlobalRNGState
 from torchrl.collectors import Collector
 
+from .checkpoints import has_checkpoint, intact_checkpoint, save_checkpoint
 from .config import ExperimentConfig, read_config, save_config
 from .metrics import TrialRecorder
 from .registry import ENVS, LEARNERS
@@ -77,7 +79,7 @@ class Trainer:
         self._extend = False
         if cfg.trainer.resume:
             folder = Path(cfg.trainer.resume)
-            if not (folder / "config.json").exists() or not (folder / "checkpoint").exists():
+            if not (folder / "config.json").exists() or not has_checkpoint(folder):
                 raise ValueError(f"resume={cfg.trainer.resume!r} holds no config.json and checkpoint/ to resume from")
             cfg = read_config(folder / "config.json")
             cfg.trainer.out, cfg.trainer.resume = str(folder), str(folder)
@@ -127,12 +129,12 @@ class Trainer:
         :meth:`from_run`'s.
         """
         folder = Path(run)
-        if not (folder / "config.json").exists() or not (folder / "checkpoint").exists():
+        if not (folder / "config.json").exists() or not has_checkpoint(folder):
             raise ValueError(f"run={str(run)!r} holds no config.json and checkpoint/ to read the records from")
         cfg = read_config(folder / "config.json")
         t, entry = cfg.trainer, ENVS[cfg.env]
         recorder = TrialRecorder(t.seeds, t.trials, t.window, entry.summarize, entry.group)
-        Checkpoint(recorder=recorder).load(folder / "checkpoint")
+        Checkpoint(recorder=recorder).load(intact_checkpoint(folder))
         return cfg, recorder
 
     # ------------------------------------------------------------------ building
@@ -150,7 +152,7 @@ class Trainer:
         self.learner = LEARNERS[cfg.learner].cls(self.env, cfg.learner_options, t.seed + 1)
         self.recorder = TrialRecorder(t.seeds, t.trials, t.window, entry.summarize, entry.group)
         self.progress = _Progress()
-        ckpt = self.out / "checkpoint"
+        ckpt = intact_checkpoint(self.out) if t.resume else None
         env_state = dict(env=self.env) if entry.restores_env else {}
         if t.resume and entry.restores_env:
             # the env first: the collector's initial reset then resumes its interrupted trials.
@@ -219,7 +221,7 @@ class Trainer:
                 self.progress.wall = time.perf_counter() - start
                 rows = self.recorder.new_windows()
                 if rows:
-                    self._log(rows)
+                    self._guard("metrics.csv and the loggers", self._log, rows)
                 done = int(self.recorder.completed().min())
                 if bar is not None:
                     if rows:
@@ -233,7 +235,7 @@ class Trainer:
                     break
                 if t.checkpoint_every and done // t.checkpoint_every > last_ckpt:
                     last_ckpt = done // t.checkpoint_every
-                    self.checkpoint.save(self.out / "checkpoint")
+                    self._save("a checkpoint")
                 if self._stop:
                     interrupted = True
                     break
@@ -242,11 +244,25 @@ class Trainer:
             self.collector.shutdown()
             if bar is not None:
                 bar.close()
-        self.checkpoint.save(self.out / "checkpoint")
+        self._save("the final checkpoint")
         if interrupted:
             print(f"interrupted: checkpoint saved; continue with `torchrl-falcon train resume={self.out}`")
             raise KeyboardInterrupt
         return self._finish()
+
+    def _guard(self, what: str, write, *args) -> None:
+        """Run ``write``; a full disk stops the run with a message (the last checkpoint stays intact)."""
+        try:
+            write(*args)
+        except OSError as err:
+            if err.errno != errno.ENOSPC:
+                raise
+            raise ValueError(f"no space left on the device while writing {what} in {self.out}: the run stopped; its "
+                             f"last checkpoint is intact. Free some space, then `torchrl-falcon train "
+                             f"resume={self.out}`") from None
+
+    def _save(self, what: str) -> None:
+        self._guard(what, save_checkpoint, self.checkpoint, self.out)
 
     def _on_sigint(self, signum, frame):
         if self._stop:  # a second Ctrl-C stops at once
