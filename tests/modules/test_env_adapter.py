@@ -156,3 +156,18 @@ def test_the_project_envs_are_read_as_they_are():
     assert EnvAdapter.native(env)
     policy = TDFalconPolicy.for_env(env, seed=0)
     assert policy.adapter is None and policy.config.rho == (0.5, 0.2, 0.5)  # "paper"
+
+
+def test_for_env_acts_and_learns_on_a_parallel_env():
+    import functools
+
+    from torchrl.envs import ParallelEnv
+
+    env = ParallelEnv(2, functools.partial(CueEnv))
+    policy = TDFalconPolicy.for_env(env, seed=0)
+    collector = Collector(env, policy, frames_per_batch=4, total_frames=40, auto_register_policy_transforms=False)
+    for batch in collector:
+        metrics = policy.update(batch)
+    collector.shutdown()  # closes the env's workers too
+    assert batch.batch_size == (2, 2) and int(metrics["learned"]) == 4
+    assert (policy.net.num_committed > 0).all()
