@@ -38,7 +38,7 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from torchrl_falcon.trainers.sweep import minefield_params, run_many
+from torchrl_falcon.trainers.sweep import add_backend_arguments, minefield_params, run_many
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -144,6 +144,8 @@ class Args:
     seed: int = 0
     agents: int = 4
     jobs: int = 1
+    backend: str = "local"       # or "ray": each run a Ray task
+    ray_address: str | None = None
     only: tuple[str, ...] = BASES
     runs: str = str(ROOT / "runs")
     results: str = str(ROOT / "docs" / "results" / "minefield")
@@ -197,7 +199,7 @@ def main(args: Args) -> None:
         todo = [r for r in rows if not reached(args, r) and not (r[0] in FOLDERS and args.agents == 4)
                 and (not args.rows or r[0] in args.rows)]
         todo.sort(key=lambda r: RUN_ORDER.index(r[0]) if r[0] in RUN_ORDER else -1)
-        run_many([overrides(args, *r[:3]) for r in todo], jobs=args.jobs)
+        run_many([overrides(args, *r[:3]) for r in todo], jobs=args.jobs, backend=args.backend, ray_address=args.ray_address)
     rows, summaries = at_trial(args, rows)
     results = Path(args.results)
     results.mkdir(parents=True, exist_ok=True)
@@ -295,6 +297,7 @@ def write_figure(args: Args, rows, results: Path) -> None:
 def parse() -> Args:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     d = Args()
+    add_backend_arguments(parser)
     for name in ("trials", "seeds", "seed", "agents", "jobs"):
         parser.add_argument(f"--{name}", type=int, default=getattr(d, name))
     parser.add_argument("--only", default=",".join(d.only), help=f"bases to run, comma-separated: {', '.join(BASES)}")
@@ -314,7 +317,7 @@ def parse() -> Args:
     bad = sorted(set(rows) - {r[0] for r in ROWS})
     if bad:
         parser.error(f"--rows={a.rows!r}: unknown row(s) {bad}; valid are {[r[0] for r in ROWS]}")
-    args = Args(trials=a.trials, seeds=a.seeds, seed=a.seed, agents=a.agents, jobs=a.jobs, only=only, runs=a.runs,
+    args = Args(trials=a.trials, seeds=a.seeds, seed=a.seed, agents=a.agents, jobs=a.jobs, backend=a.backend, ray_address=a.ray_address, only=only, runs=a.runs,
                 results=a.results, extra=a.overrides, report_only=a.report_only, rows=rows)
     if a.tiny:
         tmp = Path(tempfile.mkdtemp(prefix="ablations_"))

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from torchrl_falcon.envs import PRESETS
-from torchrl_falcon.trainers.sweep import minefield_params, run_many
+from torchrl_falcon.trainers.sweep import add_backend_arguments, minefield_params, run_many
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -45,6 +45,8 @@ class Args:
     params: tuple[str, ...] = ("lab", "paper")
     fixed_steps: bool = False
     jobs: int = 1
+    backend: str = "local"       # or "ray": each run a Ray task
+    ray_address: str | None = None
     window: int = 100
     runs: str = str(ROOT / "runs" / "minefield_fig10")
     results: str = str(ROOT / "docs" / "results" / "minefield")
@@ -67,7 +69,7 @@ def main(args: Args) -> None:
     if args.report_only:
         grid, summaries = on_disk(args, grid)
     else:  # finished runs are reused, interrupted ones resumed, shorter ones extended
-        summaries = run_many([overrides(args, *cell) for cell in grid], jobs=args.jobs)
+        summaries = run_many([overrides(args, *cell) for cell in grid], jobs=args.jobs, backend=args.backend, ray_address=args.ray_address)
     results = Path(args.results)
     results.mkdir(parents=True, exist_ok=True)
     cols = ["params", "reward", "field", "success", "success_std", "normalized_steps", "normalized_steps_std",
@@ -165,6 +167,7 @@ def figure(args: Args, results: Path) -> None:
 def parse() -> Args:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     d = Args()
+    add_backend_arguments(parser)
     parser.add_argument("--trials", type=int, default=d.trials)
     parser.add_argument("--seeds", type=int, default=d.seeds)
     parser.add_argument("--seed", type=int, default=d.seed)
@@ -183,7 +186,7 @@ def parse() -> Args:
     a = parser.parse_args()
     args = Args(trials=a.trials, seeds=a.seeds, seed=a.seed, agents=a.agents, fields=tuple(a.fields.split(",")),
                 rewards=tuple(a.rewards.split(",")), params=tuple(a.params.split(",")), fixed_steps=a.fixed_steps,
-                jobs=a.jobs, runs=a.runs, results=a.results, extra=a.overrides, report_only=a.report_only)
+                jobs=a.jobs, backend=a.backend, ray_address=a.ray_address, runs=a.runs, results=a.results, extra=a.overrides, report_only=a.report_only)
     if a.tiny:
         tmp = Path(tempfile.mkdtemp(prefix="fig10_"))
         args = Args(trials=2, seeds=2, window=1, agents=2, fields=("16x16", "32x32"), params=("lab",),

@@ -45,7 +45,7 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from torchrl_falcon.trainers.sweep import minefield_params, run_many
+from torchrl_falcon.trainers.sweep import add_backend_arguments, minefield_params, run_many
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -65,6 +65,8 @@ class Args:
     rewards: tuple[str, ...] = ("immediate", "delayed")
     params: tuple[str, ...] = ("lab", "paper")
     jobs: int = 1               # runs in parallel (one torch thread each)
+    backend: str = "local"       # or "ray": each run a Ray task
+    ray_address: str | None = None
     runs: str = str(ROOT / "runs" / "minefield_figs3_5")
     results: str = str(ROOT / "docs" / "results" / "minefield")
     window: int = 100
@@ -85,7 +87,7 @@ def main(args: Args) -> None:
         grid, summaries = on_disk(args, grid)
     else:
         # one trainer run per cell; finished runs are reused and interrupted ones resumed
-        summaries = run_many([overrides(args, *cell) for cell in grid], jobs=args.jobs)
+        summaries = run_many([overrides(args, *cell) for cell in grid], jobs=args.jobs, backend=args.backend, ray_address=args.ray_address)
     results = Path(args.results)
     results.mkdir(parents=True, exist_ok=True)
     write_tables(args, grid, summaries, results)
@@ -156,6 +158,7 @@ def write_figures(args: Args, grid, results: Path) -> None:
 def parse() -> Args:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     d = Args()
+    add_backend_arguments(parser)
     parser.add_argument("--trials", type=int, default=d.trials)
     parser.add_argument("--seeds", type=int, default=d.seeds)
     parser.add_argument("--seed", type=int, default=d.seed)
@@ -174,7 +177,7 @@ def parse() -> Args:
     if bad:
         parser.error(f"--params={a.params!r}: unknown set(s) {bad}; valid are {list(PARAMS)}")
     args = Args(trials=a.trials, seeds=a.seeds, seed=a.seed, agents=tuple(int(x) for x in a.agents.split(",")),
-                rewards=tuple(a.rewards.split(",")), params=tuple(a.params.split(",")), jobs=a.jobs,
+                rewards=tuple(a.rewards.split(",")), params=tuple(a.params.split(",")), jobs=a.jobs, backend=a.backend, ray_address=a.ray_address,
                 runs=a.runs, results=a.results, extra=a.overrides, report_only=a.report_only)
     if a.tiny:
         tmp = Path(tempfile.mkdtemp(prefix="figs3_5_"))

@@ -27,7 +27,7 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from torchrl_falcon.trainers.sweep import run_many
+from torchrl_falcon.trainers.sweep import add_backend_arguments, run_many
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -48,6 +48,8 @@ class Args:
     rewards: tuple[str, ...] = ("immediate", "delayed")
     learners: tuple[str, ...] = ("bp", "rprop")
     jobs: int = 1
+    backend: str = "local"       # or "ray": each run a Ray task
+    ray_address: str | None = None
     window: int = 1000          # the paper averages RPROP over 1000 trials, BP over 5000
     runs: str = str(ROOT / "runs" / "minefield_figs6_7")
     results: str = str(ROOT / "docs" / "results" / "minefield")
@@ -69,7 +71,7 @@ def overrides(args: Args, learner: str, reward: str) -> list[str]:
 def main(args: Args) -> None:
     grid = [(lr, r) for r in args.rewards for lr in args.learners]
     if not args.report_only:
-        run_many([overrides(args, *cell) for cell in grid], jobs=args.jobs)
+        run_many([overrides(args, *cell) for cell in grid], jobs=args.jobs, backend=args.backend, ray_address=args.ray_address)
     grid, summaries = on_disk(args, grid)
     results = Path(args.results)
     results.mkdir(parents=True, exist_ok=True)
@@ -130,6 +132,7 @@ def write_figure(args: Args, grid, results: Path) -> None:
 def parse() -> Args:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     d = Args()
+    add_backend_arguments(parser)
     parser.add_argument("--bp-trials", type=int, default=d.trials["bp"])
     parser.add_argument("--rprop-trials", type=int, default=d.trials["rprop"])
     parser.add_argument("--seeds", type=int, default=d.seeds)
@@ -145,7 +148,7 @@ def parse() -> Args:
     parser.add_argument("overrides", nargs="*", metavar="key=value", help="extra trainer overrides for every run")
     a = parser.parse_args()
     args = Args(trials={"bp": a.bp_trials, "rprop": a.rprop_trials}, seeds=a.seeds, seed=a.seed,
-                rewards=tuple(a.rewards.split(",")), learners=tuple(a.learners.split(",")), jobs=a.jobs,
+                rewards=tuple(a.rewards.split(",")), learners=tuple(a.learners.split(",")), jobs=a.jobs, backend=a.backend, ray_address=a.ray_address,
                 window=a.window, runs=a.runs, results=a.results, extra=a.overrides, report_only=a.report_only)
     if a.tiny:
         tmp = Path(tempfile.mkdtemp(prefix="figs6_7_"))

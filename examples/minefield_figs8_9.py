@@ -38,7 +38,7 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from torchrl_falcon.trainers.sweep import run_many
+from torchrl_falcon.trainers.sweep import add_backend_arguments, run_many
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -63,6 +63,8 @@ class Args:
     rewards: tuple[str, ...] = ("immediate", "delayed")
     learners: tuple[str, ...] = ("td_falcon", "bp", "rprop")
     jobs: int = 1               # runs in parallel (one torch thread each)
+    backend: str = "local"       # or "ray": each run a Ray task
+    ray_address: str | None = None
     runs: str = str(ROOT / "runs" / "minefield_figs8_9")
     falcon_runs: str = str(ROOT / "runs" / "minefield_figs3_5")  # shared with minefield_figs3_5.py
     results: str = str(ROOT / "docs" / "results" / "minefield")
@@ -109,7 +111,7 @@ def main(args: Args) -> None:
     if args.report_only:
         grid, summaries = on_disk(args, grid)
     else:
-        summaries = run_many([overrides(args, *cell) for cell in grid], jobs=args.jobs)
+        summaries = run_many([overrides(args, *cell) for cell in grid], jobs=args.jobs, backend=args.backend, ray_address=args.ray_address)
     results = Path(args.results)
     results.mkdir(parents=True, exist_ok=True)
     write_tables(args, grid, summaries, results)
@@ -175,6 +177,7 @@ def write_figures(args: Args, grid, results: Path) -> None:
 def parse() -> Args:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     d = Args()
+    add_backend_arguments(parser)
     parser.add_argument("--trials", type=int, default=d.trials)
     parser.add_argument("--seeds", type=int, default=d.seeds)
     parser.add_argument("--seed", type=int, default=d.seed)
@@ -191,7 +194,7 @@ def parse() -> Args:
     parser.add_argument("overrides", nargs="*", metavar="key=value", help="extra trainer overrides for every run")
     a = parser.parse_args()
     args = Args(trials=a.trials, seeds=a.seeds, seed=a.seed, agents=tuple(int(x) for x in a.agents.split(",")),
-                rewards=tuple(a.rewards.split(",")), learners=tuple(a.learners.split(",")), jobs=a.jobs,
+                rewards=tuple(a.rewards.split(",")), learners=tuple(a.learners.split(",")), jobs=a.jobs, backend=a.backend, ray_address=a.ray_address,
                 runs=a.runs, falcon_runs=a.falcon_runs, results=a.results, extra=a.overrides,
                 report_only=a.report_only)
     if a.tiny:

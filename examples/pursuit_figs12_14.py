@@ -55,7 +55,7 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from torchrl_falcon.trainers.sweep import run_many, summary_on_disk
+from torchrl_falcon.trainers.sweep import add_backend_arguments, run_many, summary_on_disk
 
 ROOT = Path(__file__).resolve().parents[1]
 STATES = ("non_cooperative", "all_bearing", "cat")
@@ -72,6 +72,8 @@ class Args:
     seed: int = 0
     states: tuple[str, ...] = STATES
     jobs: int = 1
+    backend: str = "local"       # or "ray": each run a Ray task
+    ray_address: str | None = None
     runs: str = str(ROOT / "runs" / "pursuit_figs12_14")
     results: str = str(ROOT / "docs" / "results" / "pursuit")
     window: int = 100
@@ -131,7 +133,7 @@ def main(args: Args) -> None:
         states = [s for s in states if (run_dir(args, s) / "metrics.csv").exists()]
         summaries = [summary_on_disk(run_dir(args, s)) for s in states]
     else:
-        summaries = run_many([overrides(args, s) for s in states], jobs=args.jobs)
+        summaries = run_many([overrides(args, s) for s in states], jobs=args.jobs, backend=args.backend, ray_address=args.ray_address)
     results = Path(args.results)
     results.mkdir(parents=True, exist_ok=True)
     write_table(args, states, summaries, results)
@@ -224,6 +226,7 @@ def write_figures(args: Args, curves: dict[str, dict[str, list[float]]], results
 def parse() -> Args:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     d = Args()
+    add_backend_arguments(parser)
     for name in ("trials", "seeds", "seed", "jobs"):
         parser.add_argument(f"--{name}", type=int, default=getattr(d, name))
     parser.add_argument("--states", default=",".join(d.states), help=f"comma-separated subset of {STATES}")
@@ -241,7 +244,7 @@ def parse() -> Args:
     if bad:
         parser.error(f"--states={a.states!r}: unknown state(s) {bad}; valid are {list(STATES)}")
     runs = a.runs or f"{d.runs}{tag(a.variant)}"
-    args = Args(trials=a.trials, seeds=a.seeds, seed=a.seed, states=states, jobs=a.jobs, runs=runs,
+    args = Args(trials=a.trials, seeds=a.seeds, seed=a.seed, states=states, jobs=a.jobs, backend=a.backend, ray_address=a.ray_address, runs=runs,
                 results=a.results, extra=a.overrides, report_only=a.report_only, variant=a.variant)
     if a.tiny:
         tmp = Path(tempfile.mkdtemp(prefix="pursuit_"))

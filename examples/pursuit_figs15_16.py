@@ -37,7 +37,7 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from torchrl_falcon.trainers.sweep import run_many, summary_on_disk
+from torchrl_falcon.trainers.sweep import add_backend_arguments, run_many, summary_on_disk
 
 ROOT = Path(__file__).resolve().parents[1]
 LEARNERS = ("td_falcon", "rprop")
@@ -56,6 +56,8 @@ class Args:
     seeds: int = 10
     seed: int = 0
     jobs: int = 1
+    backend: str = "local"       # or "ray": each run a Ray task
+    ray_address: str | None = None
     runs: str = str(ROOT / "runs")
     results: str = str(ROOT / "docs" / "results" / "pursuit")
     window: int = 100
@@ -82,7 +84,7 @@ def main(args: Args) -> None:
         learners = [x for x in learners if (run_dir(args, x) / "metrics.csv").exists()]
         summaries = [summary_on_disk(run_dir(args, x)) for x in learners]
     else:
-        summaries = run_many([overrides(args, x) for x in learners], jobs=args.jobs)
+        summaries = run_many([overrides(args, x) for x in learners], jobs=args.jobs, backend=args.backend, ray_address=args.ray_address)
     results = Path(args.results)
     results.mkdir(parents=True, exist_ok=True)
     write_table(args, learners, summaries, results)
@@ -144,6 +146,7 @@ def write_figures(args: Args, curves: dict[str, dict[str, list[float]]], results
 def parse() -> Args:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     d = Args()
+    add_backend_arguments(parser)
     for name in ("trials", "seeds", "seed", "jobs"):
         parser.add_argument(f"--{name}", type=int, default=getattr(d, name))
     parser.add_argument("--runs", default=d.runs, help="folder holding pursuit_figs12_14/ and pursuit_figs15_16/")
@@ -155,7 +158,7 @@ def parse() -> Args:
     for name in ("trials", "seeds", "jobs"):
         if getattr(a, name) < 1:
             parser.error(f"--{name}={getattr(a, name)} must be >= 1")
-    args = Args(trials=a.trials, seeds=a.seeds, seed=a.seed, jobs=a.jobs, runs=a.runs, results=a.results,
+    args = Args(trials=a.trials, seeds=a.seeds, seed=a.seed, jobs=a.jobs, backend=a.backend, ray_address=a.ray_address, runs=a.runs, results=a.results,
                 extra=a.overrides, report_only=a.report_only)
     if a.tiny:
         tmp = Path(tempfile.mkdtemp(prefix="pursuit_"))

@@ -23,11 +23,10 @@ from __future__ import annotations
 
 import csv
 import itertools
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from .sweep import config_of, run_many, run_one
+from .sweep import config_of, run_many
 
 #: summary fields that are timings, which differ between two runs of the same cell
 TIMINGS = ("wall_time_s", "agent_steps_per_s")
@@ -69,34 +68,6 @@ def cell_folder(cell: Mapping[str, str]) -> str:
     return ",".join(f"{k}={v}".replace("/", "_") for k, v in cell.items()) or "cell"
 
 
-def _run_quietly(items: list[str]) -> dict:
-    """A cell as a Ray task runs it: :func:`run_one` without its progress line."""
-    return run_one(items, verbose=False)
-
-
-def _ray_summaries(runs: list[list[str]], address: str | None) -> list[dict]:
-    try:
-        import ray
-    except ImportError:
-        raise ValueError("--backend ray needs the 'ray' package: pip install 'torchrl-falcon[ray]'") from None
-    address = address or os.environ.get("RAY_ADDRESS")
-    started = not ray.is_initialized()
-    if started:
-        if address is None:  # a local Ray: its workers at normal priority (Ray's 15 lets any other job starve them)
-            os.environ.setdefault("RAY_worker_niceness", "0")
-        ray.init(address=address, include_dashboard=False, log_to_driver=False)
-    try:
-        tasks = []
-        for items in runs:
-            threads = config_of(items).trainer.threads
-            task = ray.remote(num_cpus=max(1, threads))(_run_quietly)
-            tasks.append(task.remote(items))
-        return ray.get(tasks)
-    finally:
-        if started:
-            ray.shutdown()
-
-
 def run_grid(base: Sequence[str], grid: Mapping[str, Sequence[str]], out: str | Path, backend: str = "local",
              jobs: int = 1, ray_address: str | None = None) -> list[dict]:
     """Run every cell of ``grid`` over the ``base`` overrides into ``out``; write and return the
@@ -123,7 +94,7 @@ def run_grid(base: Sequence[str], grid: Mapping[str, Sequence[str]], out: str | 
             for cell in grid_cells]
     for items in runs:  # every cell's config is checked before any cell starts
         config_of(items)
-    summaries = run_many(runs, jobs=jobs, verbose=False) if backend == "local" else _ray_summaries(runs, ray_address)
+    summaries = run_many(runs, jobs=jobs, verbose=False, backend=backend, ray_address=ray_address)
     rows = [{**cell, **summary} for cell, summary in zip(grid_cells, summaries)]
     columns = list(dict.fromkeys(k for row in rows for k in row))
     out.mkdir(parents=True, exist_ok=True)

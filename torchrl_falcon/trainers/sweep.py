@@ -13,6 +13,7 @@ import dataclasses
 import functools
 import json
 import multiprocessing as mp
+import os
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -54,8 +55,39 @@ def run_one(items: Sequence[str], verbose: bool = True) -> dict:
     return summary
 
 
-def run_many(runs: Sequence[Sequence[str]], jobs: int = 1, verbose: bool = True) -> list[dict]:
-    """Summaries of ``runs``, in order; ``jobs > 1`` spreads them over spawned processes.
+def _run_quietly(items: list[str]) -> dict:
+    """A cell as a Ray task runs it: :func:`run_one` without its progress line."""
+    return run_one(items, verbose=False)
+
+
+def run_on_ray(runs: list[list[str]], address: str | None) -> list[dict]:
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("--backend ray needs the 'ray' package: pip install 'torchrl-falcon[ray]'") from None
+    address = address or os.environ.get("RAY_ADDRESS")
+    started = not ray.is_initialized()
+    if started:
+        if address is None:  # a local Ray: its workers at normal priority (Ray's 15 lets any other job starve them)
+            os.environ.setdefault("RAY_worker_niceness", "0")
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    try:
+        tasks = []
+        for items in runs:
+            threads = config_of(items).trainer.threads
+            task = ray.remote(num_cpus=max(1, threads))(_run_quietly)
+            tasks.append(task.remote(items))
+        return ray.get(tasks)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def run_many(runs: Sequence[Sequence[str]], jobs: int = 1, verbose: bool = True, backend: str = "local",
+             ray_address: str | None = None) -> list[dict]:
+    """Summaries of ``runs``, in order; ``jobs > 1`` spreads them over spawned processes, and
+    ``backend="ray"`` makes each a Ray task (:mod:`~torchrl_falcon.trainers.grid` says how),
+    on the cluster at ``ray_address`` or a local Ray.
 
     Examples:
         >>> import tempfile
@@ -67,12 +99,24 @@ def run_many(runs: Sequence[Sequence[str]], jobs: int = 1, verbose: bool = True)
     """
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ValueError(f"jobs={jobs!r} must be an int >= 1")
+    if backend not in ("local", "ray"):
+        raise ValueError(f"backend={backend!r} is not valid; expected 'local' or 'ray'")
     for items in runs:  # fail on a bad config before anything starts
         config_of(items)
+    if backend == "ray":
+        return run_on_ray([list(r) for r in runs], ray_address)
     if jobs == 1 or len(runs) == 1:
         return [run_one(items, verbose) for items in runs]
     with mp.get_context("spawn").Pool(min(jobs, len(runs))) as pool:
         return pool.map(functools.partial(run_one, verbose=verbose), [list(r) for r in runs], chunksize=1)
+
+
+def add_backend_arguments(parser) -> None:
+    """``--backend local|ray`` and ``--ray-address`` on an example script's ``argparse`` parser, for
+    :func:`run_many`."""
+    parser.add_argument("--backend", choices=("local", "ray"), default="local",
+                        help="local: processes here (--jobs); ray: each run a Ray task")
+    parser.add_argument("--ray-address", default=None, help="a Ray cluster (default: RAY_ADDRESS, else a local Ray)")
 
 
 def summary_on_disk(run: str | Path) -> dict:
