@@ -1,6 +1,6 @@
 """Ablations on the 16x16 minefield: the effect of each open choice on 4-vehicle success.
 
-Issue 5 asks which choices carry the result. Each row changes **one** switch from a base
+Which choices carry the result? Each row changes **one** switch from a base
 and keeps everything else, 4 vehicles, immediate reward, 3000 trials, 10 seeds batched:
 
 * from the **paper** base (Section V-C as printed, the env's defaults): the lab's reward
