@@ -126,29 +126,25 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from .trainers.grid import TIMINGS, parse_grid, run_grid
+    from .trainers.grid import parse_grid, run_grid
+    from .trainers.metrics import headline_metric
 
     outs = [o for o in args.overrides if o.partition("=")[0].strip() in ("out", "trainer.out")]
     if len(outs) != 1:
         raise ValueError("sweep needs out=DIR once: the folder of the cells and of summary.csv")
     base = [o for o in args.overrides if o not in outs]
     out = outs[0].partition("=")[2].strip()
-    rows = run_grid(base, parse_grid(args.grid or []), out, backend=args.backend, jobs=args.jobs,
-                    ray_address=args.ray_address)
-    keys = list(parse_grid(args.grid or []))
+    grid = parse_grid(args.grid or [])
+    rows = run_grid(base, grid, out, backend=args.backend, jobs=args.jobs, ray_address=args.ray_address)
     for row in rows:
-        metrics = {k: v for k, v in row.items() if k not in keys and k not in TIMINGS
-                   and k not in ("env", "learner", "trials", "seeds", "window") and not k.endswith("_std")}
-        first = next(iter(metrics), None)
-        cell = ", ".join(f"{k}={row[k]}" for k in keys) or "cell"
+        first = headline_metric(row, skip=grid)
+        cell = ", ".join(f"{k}={row[k]}" for k in grid) or "cell"
         print(f"{cell}: {first} {row[first]:.4f}" if first else cell)
     print("wrote", Path(out) / "summary.csv")
     return 0
 
 
 def _compare(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from .trainers.compare import compare_runs
 
     text = compare_runs(args.run_a, args.run_b, args.metric, args.windows)

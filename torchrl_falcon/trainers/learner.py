@@ -109,11 +109,13 @@ class RandomLearner(Learner):
         super().__init__(env, config, seed)
         EnvAdapter.check_group(env, config.group)
         if EnvAdapter.native(env, config.group):
-            self._policy = _MaskedRandomPolicy(int(env.full_action_spec[config.group, "action"].n), config.group, seed)
+            self._random = _MaskedRandomPolicy(int(env.full_action_spec[config.group, "action"].n), config.group,
+                                               seed)
+            self._policy = self._random
         else:  # any other TorchRL env, through its TD-FALCON view
             adapter = EnvAdapter(env)
-            self._policy = ViewPolicy(adapter, _MaskedRandomPolicy(adapter.num_actions, "agents", seed))
-        self._random = self._policy if isinstance(self._policy, _MaskedRandomPolicy) else self._policy.module
+            self._random = _MaskedRandomPolicy(adapter.num_actions, "agents", seed)
+            self._policy = ViewPolicy(adapter, self._random)
 
     @property
     def policy(self) -> TensorDictModuleBase:

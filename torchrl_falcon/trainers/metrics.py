@@ -59,6 +59,20 @@ def return_trial_summary(final: TensorDictBase, group: str = "agents") -> dict[s
     return {"return": ret, "steps": final.get("step_count").reshape(n, -1)[:, 0].float()}
 
 
+#: what a window row or a run's summary holds beside its metrics
+BOOKKEEPING = ("trial", "env", "learner", "trials", "seeds", "window")
+
+
+def headline_metric(row: dict, skip=()) -> str | None:
+    """The first metric of a window row or a run summary (``success``, or ``return`` where the
+    env has no success flag), passing over the bookkeeping keys and ``skip``.
+
+    >>> headline_metric({"trial": 100, "success": 0.5, "success_std": 0.1})
+    'success'
+    """
+    return next((k for k in row if k not in BOOKKEEPING and k not in skip), None)
+
+
 class TrialRecorder:
     """Records every trial of ``num_runs`` parallel runs, up to ``trials`` each.
 

@@ -20,6 +20,7 @@ from pathlib import Path
 
 from .checkpoints import has_checkpoint
 from .config import ExperimentConfig, experiment_config, load_config, read_config
+from .metrics import headline_metric
 
 
 def config_of(items: Sequence[str]) -> ExperimentConfig:
@@ -50,7 +51,7 @@ def run_one(items: Sequence[str], verbose: bool = True) -> dict:
     start = time.time()
     summary = Trainer(cfg, trials=trials).train()
     if verbose:
-        first = next(k for k in summary if k not in ("env", "learner", "trials", "seeds", "window"))
+        first = headline_metric(summary)
         print(f"done {out}: {first} {summary[first]:.3f} in {time.time() - start:.0f} s", flush=True)
     return summary
 
@@ -61,6 +62,9 @@ def _run_quietly(items: list[str]) -> dict:
 
 
 def run_on_ray(runs: list[list[str]], address: str | None) -> list[dict]:
+    """Summaries of ``runs``, each run as a Ray task asking for its ``trainer.threads`` CPUs (at
+    least 1), on the cluster at ``address`` (or ``RAY_ADDRESS``), else on a local Ray started
+    and shut down here."""
     try:
         import ray
     except ImportError:

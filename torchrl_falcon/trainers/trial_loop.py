@@ -28,7 +28,7 @@ from torchrl.collectors import Collector
 
 from .checkpoints import has_checkpoint, intact_checkpoint, save_checkpoint
 from .config import ExperimentConfig, read_config, save_config
-from .metrics import TrialRecorder
+from .metrics import TrialRecorder, headline_metric
 from .registry import ENVS, LEARNERS
 
 #: the ``Collector`` settings of the loop: no learner reads ``("collector", "traj_ids")``, and
@@ -225,7 +225,7 @@ class Trainer:
                 done = int(self.recorder.completed().min())
                 if bar is not None:
                     if rows:
-                        first = next(k for k in rows[-1] if k != "trial")  # success, or return
+                        first = headline_metric(rows[-1])  # success, or return
                         bar.set_postfix({first: f"{rows[-1][first]:.3f}"}, refresh=False)
                     if done > bar.n:
                         bar.update(min(done, t.trials) - bar.n)
