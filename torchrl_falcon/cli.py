@@ -5,6 +5,8 @@
   ``torchrl-falcon train --help`` for every option and named config);
 * ``torchrl-falcon plot RUN [RUN ...]`` overlays the learning curves of run folders;
 * ``torchrl-falcon compare RUN_A RUN_B`` compares two runs of the same seeds, seed by seed;
+* ``torchrl-falcon diagnose RUN`` plays a finished run greedily and counts where its failures
+  come from (:mod:`torchrl_falcon.trainers.diagnose`);
 * ``torchrl-falcon sweep key=value ... --grid KEY=V1,V2 [--backend ray] out=DIR`` runs a grid of
   experiments (:mod:`torchrl_falcon.trainers.grid`);
 * ``torchrl-falcon rollout`` plays masked random trials on the minefield and prints what
@@ -155,6 +157,18 @@ def _compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _diagnose(args: argparse.Namespace) -> int:
+    from .trainers.diagnose import diagnose
+
+    text = diagnose(args.run, trials=args.trials, seed=args.seed).table()
+    out = Path(args.out) if args.out else Path(args.run) / "diagnosis.md"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    print(text, end="")
+    print("wrote", out)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="torchrl-falcon", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -175,6 +189,15 @@ def build_parser() -> argparse.ArgumentParser:
                          "return,steps,nodes for runs without a success rate)")
     pl.add_argument("--title", default=None)
     pl.set_defaults(func=_plot)
+    di = sub.add_parser("diagnose", help="greedy play of a finished run: where its failures come from",
+                        description="Load a run folder's env and learner, play --trials greedy trials per field "
+                                    "(no exploration, no learning) on fresh fields and count the outcomes, the "
+                                    "tied and the never-learned moves, and what each failure saw.")
+    di.add_argument("run", help="a run folder (with a checkpoint)")
+    di.add_argument("--trials", type=int, default=100, help="greedy trials per field (default 100)")
+    di.add_argument("--seed", type=int, default=0, help="seed of the fresh fields (default 0)")
+    di.add_argument("--out", default=None, help="the markdown table (default RUN/diagnosis.md)")
+    di.set_defaults(func=_diagnose)
     co = sub.add_parser("compare", help="two runs of the same seeds, compared seed by seed per window")
     co.add_argument("run_a", help="run folder A (with a checkpoint)")
     co.add_argument("run_b", help="run folder B, the same seeds")

@@ -1,4 +1,5 @@
 """TorchRL environments of the paper's two tasks."""
+from ._grid import write_gif
 from .minefield import OUTCOMES, PRESETS, MinefieldEnv, rollout_gif
 from .prey import PREY_POLICIES, EscapePrey, PreyPolicy, RandomPrey, StationaryPrey
 from .pursuit import OUTCOMES as PURSUIT_OUTCOMES
@@ -6,7 +7,7 @@ from .pursuit import STATES as PURSUIT_STATES
 from .pursuit import PursuitEnv
 
 __all__ = [
-    "MinefieldEnv", "OUTCOMES", "PRESETS", "rollout_gif",
+    "MinefieldEnv", "OUTCOMES", "PRESETS", "rollout_gif", "write_gif",
     "PursuitEnv", "PURSUIT_OUTCOMES", "PURSUIT_STATES",
     "PREY_POLICIES", "PreyPolicy", "EscapePrey", "RandomPrey", "StationaryPrey",
 ]

@@ -90,10 +90,14 @@ class Board:
         shaped = 1.0 / (1.0 + chebyshev(pos, prey[:, None]).float())
         return shaped / (1.0 + self.cat(pos, prey)[1][:, None]) if cooperative else shaped
 
+    def held(self, occ: torch.Tensor, prey: torch.Tensor) -> torch.Tensor:
+        """``[n]``: how many of the prey's 8 neighbour cells hold a predator (``occ`` from
+        :meth:`occupancy`)."""
+        return (occ.gather(1, self.around(prey)[:, :STAY]) > 0).sum(-1)
+
     def captured(self, occ: torch.Tensor, prey: torch.Tensor, need: int) -> torch.Tensor:
-        """``[n]``: at least ``need`` of the prey's 8 neighbour cells hold a predator (``occ``
-        from :meth:`occupancy`)."""
-        return (occ.gather(1, self.around(prey)[:, :STAY]) > 0).sum(-1) >= need
+        """``[n]``: at least ``need`` of the prey's 8 neighbour cells hold a predator."""
+        return self.held(occ, prey) >= need
 
     def state(self, state: str, pos: torch.Tensor, prey: torch.Tensor, occ: torch.Tensor,
               others: torch.Tensor, nearest: bool, dims: dict[str, int]) -> tuple[torch.Tensor, dict]:

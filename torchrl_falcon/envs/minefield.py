@@ -346,6 +346,19 @@ class MinefieldEnv(BatchedGridEnv):
         self._turn[ids] = 0
         self._shortest[ids] = chebyshev(positions, target[:, None])
 
+    def target_distance(self) -> torch.Tensor:
+        """``[B, K]``: each vehicle's Chebyshev distance to its field's target now (where an
+        ended vehicle stopped, until its field is reset).
+
+        Examples:
+            >>> env = MinefieldEnv(num_agents=2, batch_size=[3], seed=0)
+            >>> _ = env.reset()
+            >>> d = env.target_distance()
+            >>> d.shape, bool((d >= 1).all())
+            (torch.Size([3, 2]), True)
+        """
+        return chebyshev(self._pos, self._target[:, None])
+
     def reset_from_layout(
         self,
         *,

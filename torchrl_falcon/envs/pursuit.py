@@ -515,6 +515,19 @@ class PursuitEnv(BatchedGridEnv):
                     terminated=terminated, truncated=truncated)
         return agents, root
 
+    def ring_held(self) -> torch.Tensor:
+        """``[B]``: how many of the prey's 8 neighbour cells hold a predator now (a capture
+        needs ``capture_neighbours`` of them).
+
+        Examples:
+            >>> env = PursuitEnv(batch_size=[2], seed=0)
+            >>> _ = env.reset()
+            >>> held = env.ring_held()
+            >>> held.shape, bool(((held >= 0) & (held <= 8)).all())
+            (torch.Size([2]), True)
+        """
+        return self._board.held(self._occ, self._prey)
+
     def _captured(self) -> torch.Tensor:
         """``[B]``: at least ``capture_neighbours`` of the prey's 8 neighbour cells hold a predator."""
         return self._board.captured(self._occ, self._prey, self.capture_neighbours)
