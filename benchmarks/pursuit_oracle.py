@@ -56,8 +56,8 @@ Usage::
     python benchmarks/pursuit_oracle.py --grid          # the table in docs/results/pursuit.md
 
 Extra ``key=value`` arguments are ``PursuitEnv`` options (``prey_policy=random``,
-``vacated_prey_cell=free``, ``prey_move_prob=0.9`` wraps the escape prey so that it stays put
-with probability 0.1, ``prey_metric=manhattan`` swaps its distance).
+``vacated_prey_cell=free``, ``prey_pause=0.1``: the prey stays put at a tenth of its moves),
+plus ``prey_metric=manhattan``, which swaps the escape prey's distance.
 """
 from __future__ import annotations
 
@@ -88,14 +88,11 @@ def distance(a: torch.Tensor, b: torch.Tensor, metric: str) -> torch.Tensor:
 
 
 class VariantPrey:
-    """The escape prey with another distance and/or a probability of moving at all.
+    """The escape prey with another distance. Ties break uniformly at random, as in
+    :class:`~torchrl_falcon.envs.prey.EscapePrey`."""
 
-    ``move_prob < 1``: with probability ``1 - move_prob`` the prey stays put this step.
-    Ties break uniformly at random, as in :class:`~torchrl_falcon.envs.prey.EscapePrey`.
-    """
-
-    def __init__(self, metric: str = "chebyshev", move_prob: float = 1.0):
-        self.metric, self.move_prob = metric, move_prob
+    def __init__(self, metric: str = "chebyshev"):
+        self.metric = metric
 
     def scores(self, prey, predators):
         cells = prey[:, None] + MOVES.to(prey.device)
@@ -104,14 +101,10 @@ class VariantPrey:
     def __call__(self, prey, predators, legal, generator):
         score = self.scores(prey, predators)
         score = score + 1e-3 * torch.rand(score.shape, generator=generator, device=score.device)
-        act = torch.where(legal, score, -1.0).argmax(-1)
-        if self.move_prob < 1.0:
-            still = torch.rand(act.shape, generator=generator, device=act.device) >= self.move_prob
-            act = torch.where(still, STAY, act)
-        return act
+        return torch.where(legal, score, -1.0).argmax(-1)
 
     def __repr__(self):
-        return f"VariantPrey(metric={self.metric!r}, move_prob={self.move_prob})"
+        return f"VariantPrey(metric={self.metric!r})"
 
 
 # ---------------------------------------------------------------- census
@@ -421,9 +414,8 @@ def rules(env: PursuitEnv, pos, prey, action, rng):
 def make_env(fields: int, seed: int, options: dict) -> PursuitEnv:
     options = dict(options)
     metric = options.pop("prey_metric", "chebyshev")
-    move_prob = float(options.pop("prey_move_prob", 1.0))
-    if metric != "chebyshev" or move_prob < 1.0:
-        options["prey_policy"] = VariantPrey(metric, move_prob)
+    if metric != "chebyshev":
+        options["prey_policy"] = VariantPrey(metric)
     return PursuitEnv(num_predators=8, size=16, state="cat", batch_size=[fields], seed=seed, **options)
 
 
@@ -471,7 +463,10 @@ def parse_options(items: list[str]) -> dict:
             try:
                 out[key] = int(value)
             except ValueError:
-                out[key] = value
+                try:
+                    out[key] = float(value)
+                except ValueError:
+                    out[key] = value
     return out
 
 
@@ -501,10 +496,34 @@ GRID = [
     ("random,local,greedy,slots", "move_order=turns prey_policy=stationary"),
     ("slots", "prey_metric=manhattan"), ("slots", "move_order=predators_first prey_metric=manhattan"),
     ("slots", "prey_metric=euclidean"), ("slots", "move_order=predators_first prey_metric=euclidean"),
-    ("slots", "prey_move_prob=0.9"), ("slots", "move_order=predators_first prey_move_prob=0.9"),
-    ("slots", "prey_move_prob=0.8"), ("slots", "move_order=predators_first prey_move_prob=0.8"),
-    ("slots", "prey_move_prob=0.5"), ("slots", "move_order=predators_first prey_move_prob=0.5"),
+    ("slots", "prey_pause=0.1"), ("slots", "move_order=predators_first prey_pause=0.1"),
+    ("slots", "prey_pause=0.2"), ("slots", "move_order=predators_first prey_pause=0.2"),
+    ("slots", "prey_pause=0.5"), ("slots", "move_order=predators_first prey_pause=0.5"),
 ]
+
+#: the catchable stand-in's pause share (``--pauses``): each share under each move order, the
+#: full-knowledge ``slots`` team against masked-random predators.
+PAUSES = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
+
+
+def pause_table(fields: int, seed: int, options: dict) -> str:
+    """The stand-in's criterion 1 at each pause share of :data:`PAUSES`, under turns and with
+    the predators moving after the prey: ``slots`` must capture at least 95% and masked-random
+    predators less than 5%; the smallest share that meets both is marked per move order."""
+    lines = ["| move order | prey pause | slots success | random success | slots steps to capture | meets criterion 1 |",
+             "|---|---:|---:|---:|---:|---|"]
+    for order in ("turns", "predators_first"):
+        chosen = None
+        for pause in PAUSES:
+            opts = {**options, "move_order": order, "prey_pause": pause}
+            slots, rand = run_team("slots", fields, seed, **opts), run_team("random", fields, seed, **opts)
+            ok = slots["success"] >= 0.95 and rand["success"] < 0.05
+            mark = "yes" + (" (smallest)" if ok and chosen is None else "") if ok else "no"
+            chosen = pause if ok and chosen is None else chosen
+            lines.append(f"| {order} | {pause:.1f} | {slots['success']:.1%} | {rand['success']:.1%} | "
+                         f"{slots['steps_to_capture']:.2f} | {mark} |")
+            print(f"# {order} pause {pause}: slots {slots['success']:.1%}, random {rand['success']:.1%}", flush=True)
+    return "\n".join(lines)
 
 
 def main() -> None:
@@ -513,6 +532,8 @@ def main() -> None:
     p.add_argument("--metric", default="chebyshev", help="prey distance in the census")
     p.add_argument("--teams", default="greedy,slots", help="comma-separated: greedy, slots, planner")
     p.add_argument("--grid", action="store_true", help="every row of the results table")
+    p.add_argument("--pauses", action="store_true",
+                   help="the stand-in's pause share: slots and random at each share of PAUSES, per move order")
     p.add_argument("--fields", type=int, default=1000)
     p.add_argument("--planner-fields", type=int, default=256, help="--grid: fields of the planner rows")
     p.add_argument("--samples", type=int, default=256, help="planner: joint moves tried per field and step")
@@ -540,6 +561,9 @@ def main() -> None:
                 rows.append((team + (f" ({fields} fields)" if fields != args.fields else ""), opts, r))
                 print(f"# {team} {opts}: {r['success']:.1%} in {r['seconds']:.1f} s", flush=True)
         print(table(rows))
+        return
+    if args.pauses:
+        print(pause_table(args.fields, args.seed, parse_options(args.options)))
         return
     options = parse_options(args.options)
     HORIZON[0] = args.horizon

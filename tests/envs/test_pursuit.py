@@ -559,6 +559,10 @@ def test_bad_action_raises(action, match):
     (dict(num_predators=3, capture_neighbours=4), "capture_neighbours"),
     (dict(capture_neighbours=9), "capture_neighbours"),
     (dict(capture_neighbours=2.0), "capture_neighbours"),
+    (dict(prey_pause=1.0), "prey_pause"),
+    (dict(prey_pause=-0.1), "prey_pause"),
+    (dict(prey_pause=True), "prey_pause"),
+    (dict(prey_pause="half"), "prey_pause"),
     (dict(batch_size=[2, 3]), "batch_size"),
 ])
 def test_bad_options_raise(kwargs, name):
@@ -655,3 +659,25 @@ def test_part_dims_name_the_observation_in_order(state):
     assert sum(env.part_dims.values()) == env.observation_dim
     parts = torch.cat([td["next", "agents", name] for name in env.part_dims], -1)
     assert torch.equal(parts, td["next", "agents", "observation"])
+
+
+def test_a_pausing_prey_stays_put_at_its_share_of_moves():
+    """``prey_pause`` keeps the escape prey in place at about that share of the moves it would
+    make, with its own seeded draws; 0 is the paper's prey, draw for draw."""
+    def stays(pause, steps=20):
+        env = PursuitEnv(batch_size=[256], seed=4, prey_pause=pause, move_order="predators_first")
+        td, moved, still = env.reset(), 0, 0
+        for _ in range(steps):
+            before = env._prey.clone()
+            td = env.step(env.rand_action(td))
+            alive = ~td["next", "done"][:, 0]
+            same = (env._prey == before).all(-1)
+            still, moved = still + int((same & alive).sum()), moved + int(alive.sum())
+            td = env.maybe_reset(td["next"])
+        return still / max(moved, 1)
+
+    free, half = stays(0.0), stays(0.5)
+    assert free < 0.2 and 0.4 < half < 0.7  # the escape prey almost always moves; paused, about half less
+    a = PursuitEnv(batch_size=[8], seed=1).rollout(30, break_when_any_done=False)
+    b = PursuitEnv(batch_size=[8], seed=1, prey_pause=0.0).rollout(30, break_when_any_done=False)
+    assert (a["next", "agents", "observation"] == b["next", "agents", "observation"]).all()

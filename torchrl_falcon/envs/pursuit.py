@@ -150,6 +150,9 @@ class PursuitEnv(BatchedGridEnv):
         state: ``"non_cooperative"``, ``"all_bearing"`` or ``"cat"`` (Table II).
         prey_policy: a name in :data:`~torchrl_falcon.envs.prey.PREY_POLICIES` or a callable
             (default ``"escape"``).
+        prey_pause: the probability, drawn per prey move from the prey generator, that the
+            prey stays put whatever its policy chose: a float in ``[0, 1)`` (default 0, the
+            paper's prey). The catchable stand-in's escape prey pauses a share of its moves.
         move_order: ``"simultaneous"`` (default), ``"predators_first"`` or ``"turns"``.
         prey_start: ``"center"`` (default) or ``"random"``.
         predator_start: ``"spread"`` (default) or ``"random"``.
@@ -196,6 +199,7 @@ class PursuitEnv(BatchedGridEnv):
         max_steps: int = 30,
         state: Literal["non_cooperative", "all_bearing", "cat"] = "non_cooperative",
         prey_policy: Literal["escape", "random", "stationary"] | PreyPolicy = "escape",
+        prey_pause: float = 0.0,
         move_order: Literal["simultaneous", "predators_first", "turns"] = "simultaneous",
         prey_start: Literal["center", "random"] = "center",
         predator_start: Literal["spread", "random"] = "spread",
@@ -256,6 +260,9 @@ class PursuitEnv(BatchedGridEnv):
                              "(the farthest Chebyshev distance on the field)")
         if not isinstance(mask_occupied, bool):
             raise ValueError(f"mask_occupied={mask_occupied!r} must be a bool")
+        if isinstance(prey_pause, bool) or not isinstance(prey_pause, (int, float)) or not 0 <= prey_pause < 1:
+            raise ValueError(f"prey_pause={prey_pause!r} must be a float in [0, 1): the probability that the prey "
+                             f"stays put at a move")
         if isinstance(prey_policy, str):
             if prey_policy not in PREY_POLICIES:
                 raise ValueError(f"prey_policy={prey_policy!r} is not valid; expected one of "
@@ -269,6 +276,7 @@ class PursuitEnv(BatchedGridEnv):
         super().__init__(device=device, batch_size=batch_size)
         self.num_predators, self.size, self.max_steps, self.state = num_predators, size, max_steps, state
         self.prey_policy, self.move_order, self.swap_collision = prey_policy, move_order, swap_collision
+        self.prey_pause = float(prey_pause)
         self.prey_start, self.predator_start, self.bearing_rule = prey_start, predator_start, bearing_rule
         self.cat_position, self.vacated_prey_cell = cat_position, vacated_prey_cell
         self.capture_neighbours = 8 if capture_neighbours is None else capture_neighbours
@@ -488,6 +496,9 @@ class PursuitEnv(BatchedGridEnv):
         if ((act < 0) | (act >= NUM_ACTIONS)).any() or not legal.gather(1, act[:, None]).all():
             raise ValueError(f"prey_policy={self.prey_policy!r} chose an illegal move (off the field, onto a "
                              f"predator, or outside 0..{NUM_ACTIONS - 1})")
+        if self.prey_pause > 0:
+            still = torch.rand(act.shape, generator=self._prey_rng, device=self._prey_rng.device) < self.prey_pause
+            act = torch.where(still, STAY, act)
         return dest.gather(1, act[:, None, None].expand(-1, 1, 2)).squeeze(1)
 
     # ------------------------------------------------------------------ observation
