@@ -41,6 +41,7 @@ Usage::
 
     python examples/pursuit_figs12_14.py --jobs 2          # the three strategies
     python examples/pursuit_figs12_14.py --variant turns --trials 1800   # the named deviations
+    python examples/pursuit_figs12_14.py --variant catchable --jobs 2     # the catchable stand-in
     python examples/pursuit_figs12_14.py --states cat      # one strategy
     python examples/pursuit_figs12_14.py --report-only     # tabulate what is on disk
     python examples/pursuit_figs12_14.py --tiny            # smoke run in a temporary folder
@@ -98,7 +99,9 @@ TURNS = ["env.move_order=turns", "env.prey_policy=stationary", "learner.rho=0.95
          "learner.readout_fallback_keep=sonar[@?],prey_bearing,distance_bins", "env.distance_bins=4"]
 #: added for the states whose reward is the hybrid one (the non-cooperative reward has no team term).
 TURNS_HYBRID = ["env.cat_position=mean"]
-VARIANTS = ("paper", "turns")
+#: ``--variant catchable``: each state's named stand-in config, ``config=pursuit_<state>_catchable``
+#: (turns and an escape prey that pauses at 40% of its moves, with the learner switches).
+VARIANTS = ("paper", "turns", "catchable")
 
 
 def tag(variant: str) -> str:
@@ -113,11 +116,14 @@ def deviations(variant: str, state: str) -> list[str]:
     """The env and learner overrides of ``variant`` for ``state``."""
     if not tag(variant):
         return list(ENV)
+    if variant == "catchable":  # the named config carries them
+        return []
     return [*TURNS, *(TURNS_HYBRID if state != "non_cooperative" else [])]
 
 
 def overrides(args: Args, state: str) -> list[str]:
-    return [f"config=pursuit_{state}", *deviations(args.variant, state), f"trials={args.trials}",
+    config = f"pursuit_{state}_catchable" if args.variant == "catchable" else f"pursuit_{state}"
+    return [f"config={config}", *deviations(args.variant, state), f"trials={args.trials}",
             f"seeds={args.seeds}", f"seed={args.seed}", f"window={args.window}", "threads=1", "progress=false",
             f"out={run_dir(args, state)}", *args.extra]
 
@@ -185,7 +191,10 @@ def write_table(args: Args, states, summaries, results: Path) -> None:
              f"Last {args.window}-trial window, mean ± std over seeds; steps are those of captures (– when there were "
              f"none). Command: `{command}`.", ""]
     rows = [table_row(args.variant, s, summ, r) for s, summ, r in zip(states, summaries, reach, strict=True)]
-    if args.variant != "paper":
+    if args.variant == "catchable":
+        lines += ["The `catchable` rows run each state's stand-in, `config=pursuit_<state>_catchable` (the predators "
+                  "take turns; the escape prey pauses at 40% of its moves; docs/deviations.md).", ""]
+    elif args.variant != "paper":
         lines += [f"The `{args.variant}` rows add these switches to each state's config "
                   f"(`TURNS` in the script; the cooperative states also `{' '.join(TURNS_HYBRID)}`):", "",
                   "`" + " ".join(TURNS) + "`", ""]
@@ -231,7 +240,8 @@ def parse() -> Args:
         parser.add_argument(f"--{name}", type=int, default=getattr(d, name))
     parser.add_argument("--states", default=",".join(d.states), help=f"comma-separated subset of {STATES}")
     parser.add_argument("--variant", choices=VARIANTS, default=d.variant,
-                        help="paper: the paper's rules and parameters; turns: the named deviations (TURNS)")
+                        help="paper: the paper's rules and parameters; turns: the named deviations (TURNS); "
+                             "catchable: the stand-in configs pursuit_<state>_catchable")
     parser.add_argument("--runs", default=None, help="folder of the run folders (default runs/pursuit_figs12_14, "
                         "or runs/pursuit_figs12_14_<variant>)")
     parser.add_argument("--results", default=d.results)

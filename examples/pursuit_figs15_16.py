@@ -21,9 +21,16 @@ baseline (state + action in, one Q out, 21 hidden units, full-batch RPROP over a
 pursuit-specific network. Env: ``env.move_order=predators_first``, for the reason given in
 ``examples/pursuit_figs12_14.py``.
 
+``--variant catchable`` runs both learners on the catchable stand-in instead
+(``config=pursuit_cat_catchable`` and ``config=pursuit_rprop_catchable``: the predators take
+turns and the escape prey pauses at 40% of its moves), into ``pursuit_figs12_14_catchable/cat``
+(shared with that script's variant) and ``pursuit_figs15_16_catchable/rprop_cat``, its files
+named ``figs15_16_catchable*`` and ``fig15_catchable_success.png`` / ``fig16_catchable_steps.png``.
+
 Usage::
 
     python examples/pursuit_figs15_16.py --jobs 2
+    python examples/pursuit_figs15_16.py --variant catchable --jobs 2
     python examples/pursuit_figs15_16.py --report-only     # tabulate what is on disk
     python examples/pursuit_figs15_16.py --tiny            # smoke run in a temporary folder
 """
@@ -63,17 +70,27 @@ class Args:
     window: int = 100
     extra: list[str] = field(default_factory=list)
     report_only: bool = False
+    variant: str = "paper"       # or "catchable": the stand-in configs
+
+    @property
+    def tag(self) -> str:
+        """``""`` for the paper's rules, ``"_catchable"`` for the stand-in."""
+        return "" if self.variant == "paper" else f"_{self.variant}"
 
 
 def run_dir(args: Args, learner: str) -> Path:
     """The TD-FALCON run is the CAT run of examples/pursuit_figs12_14.py (same tag for overrides)."""
     tag = "" if not args.extra else "_" + hashlib.sha1(" ".join(args.extra).encode()).hexdigest()[:8]
-    return Path(args.runs) / (f"pursuit_figs12_14/cat{tag}" if learner == "td_falcon" else
-                              f"pursuit_figs15_16/rprop_cat{tag}")
+    return Path(args.runs) / (f"pursuit_figs12_14{args.tag}/cat{tag}" if learner == "td_falcon" else
+                              f"pursuit_figs15_16{args.tag}/rprop_cat{tag}")
 
 
 def overrides(args: Args, learner: str) -> list[str]:
-    return ["config=pursuit_cat", *ENV, *(RPROP if learner == "rprop" else []), f"trials={args.trials}",
+    if args.variant == "catchable":  # the named configs carry the env and RPROP's setting
+        setting = [f"config=pursuit_{'rprop' if learner == 'rprop' else 'cat'}_catchable"]
+    else:
+        setting = ["config=pursuit_cat", *ENV, *(RPROP if learner == "rprop" else [])]
+    return [*setting, f"trials={args.trials}",
             f"seeds={args.seeds}", f"seed={args.seed}", f"window={args.window}", "threads=1", "progress=false",
             f"out={run_dir(args, learner)}", *args.extra]
 
@@ -90,7 +107,7 @@ def main(args: Args) -> None:
     write_table(args, learners, summaries, results)
     from torchrl_falcon.trainers.plots import write_curves
 
-    curves = write_curves(results / "figs15_16_curves.csv", {x: run_dir(args, x) for x in learners}, key="learner")
+    curves = write_curves(results / f"figs15_16{args.tag}_curves.csv", {x: run_dir(args, x) for x in learners}, key="learner")
     write_figures(args, curves, results)
 
 
@@ -101,7 +118,7 @@ def fmt(mean, std, digits: int) -> str:
 def write_table(args: Args, learners, summaries, results: Path) -> None:
     cols = ["success", "success_std", "steps", "steps_std", "collision", "escape", "timeout", "wall_time_s",
             "agent_steps_per_s"]
-    with open(results / "figs15_16_summary.csv", "w", newline="") as f:
+    with open(results / f"figs15_16{args.tag}_summary.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["learner", *cols, "trials_reached"])
         for x, s in zip(learners, summaries):
@@ -110,6 +127,7 @@ def write_table(args: Args, learners, summaries, results: Path) -> None:
              f"{args.seeds} seeds)", "",
              f"Last {args.window}-trial window, mean ± std over seeds; steps are those of captures (– when there "
              "were none). Command: `python examples/pursuit_figs15_16.py`"
+             + (f" --variant {args.variant}" if args.tag else "")
              + (f" {' '.join(args.extra)}" if args.extra else "") + ".", "",
              "| learner | success | steps to capture | collision | escape | time-out | wall s | agent-steps/s "
              "| paper | note |",
@@ -119,7 +137,7 @@ def write_table(args: Args, learners, summaries, results: Path) -> None:
                      f"{s['collision']:.3f} | {s['escape']:.3f} | {s['timeout']:.3f} | {s['wall_time_s']:.0f} | "
                      f"{s['agent_steps_per_s']:,.0f} | {PAPER[x]} | "
                      + (f"stopped at trial {s['partial']} |" if "partial" in s else "|"))
-    (results / "figs15_16.md").write_text("\n".join(lines) + "\n")
+    (results / f"figs15_16{args.tag}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 
@@ -135,11 +153,13 @@ def write_figures(args: Args, curves: dict[str, dict[str, list[float]]], results
         fig, ax = plt.subplots(figsize=(6, 4))
         for x, d in curves.items():
             draw_curve(ax, d, metric, {"td_falcon": "TD-FALCON", "rprop": "RPROP"}[x])
-        ax.set_title(f"CAT, 8 predators, 16×16, {args.seeds} seeds", fontsize=10)
+        ax.set_title(f"CAT, 8 predators, 16×16, {args.seeds} seeds" + (f", {args.variant}" if args.tag else ""),
+                     fontsize=10)
         if ax.lines:
             ax.legend(fontsize=8)
         fig.tight_layout()
-        fig.savefig(results / f"{name}.png", dpi=110)
+        num, _, metric_name = name.partition("_")
+        fig.savefig(results / f"{num}{args.tag}_{metric_name}.png", dpi=110)
         plt.close(fig)
 
 
@@ -149,6 +169,8 @@ def parse() -> Args:
     add_backend_arguments(parser)
     for name in ("trials", "seeds", "seed", "jobs"):
         parser.add_argument(f"--{name}", type=int, default=getattr(d, name))
+    parser.add_argument("--variant", choices=("paper", "catchable"), default=d.variant,
+                        help="paper: the rules as printed; catchable: the stand-in configs")
     parser.add_argument("--runs", default=d.runs, help="folder holding pursuit_figs12_14/ and pursuit_figs15_16/")
     parser.add_argument("--results", default=d.results)
     parser.add_argument("--tiny", action="store_true", help="a smoke run in a temporary folder")
@@ -159,11 +181,11 @@ def parse() -> Args:
         if getattr(a, name) < 1:
             parser.error(f"--{name}={getattr(a, name)} must be >= 1")
     args = Args(trials=a.trials, seeds=a.seeds, seed=a.seed, jobs=a.jobs, backend=a.backend, ray_address=a.ray_address, runs=a.runs, results=a.results,
-                extra=a.overrides, report_only=a.report_only)
+                extra=a.overrides, report_only=a.report_only, variant=a.variant)
     if a.tiny:
         tmp = Path(tempfile.mkdtemp(prefix="pursuit_"))
         args = Args(trials=3, seeds=2, window=1, runs=str(tmp / "runs"), results=str(tmp / "results"),
-                    extra=["logging.figures=false", "env.num_predators=3", *a.overrides])
+                    extra=["logging.figures=false", "env.num_predators=3", *a.overrides], variant=a.variant)
     return args
 
 

@@ -120,3 +120,30 @@ def test_figs12_14_turns_variant_runs_its_switches_beside_the_paper_rows(tmp_pat
     assert "env.move_order=turns" not in (results / "figs12_14.md").read_text()
     with pytest.raises(ValueError, match="variant='turn' is not one of"):
         figs.overrides(figs.Args(variant="turn"), "cat")
+
+
+def test_the_catchable_variants_run_the_stand_in_configs(tmp_path, monkeypatch):
+    """``--variant catchable`` of both pursuit scripts runs the named stand-in configs (turns, the
+    pausing escape prey, RPROP's pursuit setting) into their own folders and files, and Figs.
+    15-16 reuse the Figs. 12-14 CAT run."""
+    import json
+
+    figs, rprop = load_example("pursuit_figs12_14", monkeypatch), load_example("pursuit_figs15_16", monkeypatch)
+    results = tmp_path / "results"
+    common = dict(trials=2, seeds=2, window=1, results=str(results), extra=["logging.figures=false",
+                                                                            "env.num_predators=3"])
+    a = figs.Args(runs=str(tmp_path / "runs" / "pursuit_figs12_14_catchable"), states=("cat",), variant="catchable",
+                  **common)
+    figs.main(a)
+    cfg = json.loads((figs.run_dir(a, "cat") / "config.json").read_text())
+    assert (cfg["env"]["state"], cfg["env"]["move_order"], cfg["env"]["prey_pause"]) == ("cat", "turns", 0.4)
+    b = rprop.Args(runs=str(tmp_path / "runs"), variant="catchable", **common)
+    assert rprop.run_dir(b, "td_falcon") == figs.run_dir(a, "cat")  # the CAT run is shared
+    rprop.main(b)
+    cfg = json.loads((rprop.run_dir(b, "rprop") / "config.json").read_text())
+    assert cfg["learner"]["name"] == "rprop" and cfg["learner"]["epsilon_decay"] == 0.0004
+    assert cfg["env"]["prey_pause"] == 0.4 and cfg["env"]["move_order"] == "turns"
+    for name in ("figs12_14_catchable.md", "fig12_catchable_success.png", "figs15_16_catchable.md",
+                 "fig15_catchable_success.png", "fig16_catchable_steps.png"):
+        assert (results / name).exists(), name
+    assert "--variant catchable" in (results / "figs15_16_catchable.md").read_text()
