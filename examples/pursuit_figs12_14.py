@@ -24,18 +24,17 @@ channel, ε = 0.6 decaying by 0.0004 per trial, α_Q = 0.5, γ_Q = 0.01), ``lear
 Extra ``key=value`` arguments are applied to every run (e.g. ``env.move_order=predators_first``);
 a run with overrides gets its own folder, so the paper-parameter runs are never overwritten.
 
-Variant ``--variant turns``: the named deviations under which a learned team does capture
-(``docs/results/pursuit.md``, "Recommendation for the 10,000-trial reproduction",
-revised), run for the same three strategies into ``runs/pursuit_figs12_14_turns/`` and written
-to ``figs12_14_turns.md`` (beside the paper-parameter rows of ``figs12_14_summary.csv`` when
-those are on disk), ``figs12_14_turns_summary.csv``, ``figs12_14_turns_curves.csv`` and
-``fig12_turns_success.png`` / ``fig13_turns_steps.png`` / ``fig14_turns_nodes.png``. Each
-deviation is a switch of the trainer (:data:`TURNS`): predators take turns and sense after the
-one before moved, the prey stays put (the escape prey caps a team with full knowledge at
-9-18%), the state vigilance is 0.95, the sonar and the prey's bearing and distance bin are
-parts of their own that a move's readout keeps, a node stores its new Q and learns it as a
-sample mean, and the cooperative states' hybrid reward uses the exact team centre. The paper's
-ε schedule, α, β and γ are kept.
+Variants: ``--variant catchable`` runs each state's catchable stand-in,
+``config=pursuit_<state>_catchable``: the predators take turns and sense after the one before
+moved, the escape prey pauses at 40% of its moves (``docs/deviations.md``), the state vigilance
+is 0.95, the sonar and the prey's bearing and distance bin are parts of their own that a move's
+readout keeps, a node stores its new Q and learns it as a sample mean, and the cooperative
+states' hybrid reward uses the exact team centre; the paper's ε schedule, α, β and γ are kept.
+``--variant turns`` runs the same configs with a stationary prey (:data:`TURNS`). A variant
+runs into ``runs/pursuit_figs12_14_<variant>/`` and writes ``figs12_14_<variant>.md`` (beside
+the paper-parameter rows of ``figs12_14_summary.csv`` when those are on disk),
+``figs12_14_<variant>_summary.csv``, ``figs12_14_<variant>_curves.csv`` and
+``fig12_<variant>_success.png`` / ``fig13_<variant>_steps.png`` / ``fig14_<variant>_nodes.png``.
 
 Usage::
 
@@ -91,16 +90,11 @@ def run_dir(args: Args, state: str) -> Path:
 #: applied to every run of the paper variant (see the module docstring).
 ENV = ["env.move_order=predators_first"]
 
-#: the named deviations of ``--variant turns``, every one a trainer switch (module docstring).
-TURNS = ["env.move_order=turns", "env.prey_policy=stationary", "learner.rho=0.95,0.9,0.9",
-         "learner.value_learning=replace", "learner.td_learning_schedule=visits", "learner.td_learning_rate=0.05",
-         "learner.part_vigilance=sonar[*]:1.0,prey_bearing:1.0,distance_bins:1.0",
-         "learner.readout_action_vigilance=true", "learner.readout_part_fallback=true",
-         "learner.readout_fallback_keep=sonar[@?],prey_bearing,distance_bins", "env.distance_bins=4"]
-#: added for the states whose reward is the hybrid one (the non-cooperative reward has no team term).
-TURNS_HYBRID = ["env.cat_position=mean"]
-#: ``--variant catchable``: each state's named stand-in config, ``config=pursuit_<state>_catchable``
-#: (turns and an escape prey that pauses at 40% of its moves, with the learner switches).
+#: ``--variant turns``: each state's catchable config (``config=pursuit_<state>_catchable``: turns
+#: and the learner switches) with a stationary prey in place of the pausing escape prey.
+TURNS = ["env.prey_policy=stationary", "env.prey_pause=0.0"]
+#: ``--variant catchable``: each state's catchable config as it is (the escape prey pausing at
+#: 40% of its moves).
 VARIANTS = ("paper", "turns", "catchable")
 
 
@@ -116,13 +110,11 @@ def deviations(variant: str, state: str) -> list[str]:
     """The env and learner overrides of ``variant`` for ``state``."""
     if not tag(variant):
         return list(ENV)
-    if variant == "catchable":  # the named config carries them
-        return []
-    return [*TURNS, *(TURNS_HYBRID if state != "non_cooperative" else [])]
+    return [] if variant == "catchable" else list(TURNS)  # on the catchable config
 
 
 def overrides(args: Args, state: str) -> list[str]:
-    config = f"pursuit_{state}_catchable" if args.variant == "catchable" else f"pursuit_{state}"
+    config = f"pursuit_{state}" if args.variant == "paper" else f"pursuit_{state}_catchable"
     return [f"config={config}", *deviations(args.variant, state), f"trials={args.trials}",
             f"seeds={args.seeds}", f"seed={args.seed}", f"window={args.window}", "threads=1", "progress=false",
             f"out={run_dir(args, state)}", *args.extra]
@@ -195,9 +187,8 @@ def write_table(args: Args, states, summaries, results: Path) -> None:
         lines += ["The `catchable` rows run each state's stand-in, `config=pursuit_<state>_catchable` (the predators "
                   "take turns; the escape prey pauses at 40% of its moves; docs/deviations.md).", ""]
     elif args.variant != "paper":
-        lines += [f"The `{args.variant}` rows add these switches to each state's config "
-                  f"(`TURNS` in the script; the cooperative states also `{' '.join(TURNS_HYBRID)}`):", "",
-                  "`" + " ".join(TURNS) + "`", ""]
+        lines += [f"The `{args.variant}` rows run each state's `config=pursuit_<state>_catchable` with "
+                  f"`{' '.join(TURNS)}` (a stationary prey; docs/deviations.md).", ""]
         paper = results / "figs12_14_summary.csv"
         if paper.exists():
             with open(paper, newline="") as f:

@@ -114,10 +114,10 @@ def test_figs12_14_turns_variant_runs_its_switches_beside_the_paper_rows(tmp_pat
     rows = [line for line in table.splitlines() if line.startswith(("| paper |", "| turns |"))]
     assert [r.split(" | ")[:2] for r in rows] == [["| paper", s] for s in turns.states] + \
         [["| turns", s] for s in turns.states]
-    assert "--variant turns" in table and "env.move_order=turns" in table
+    assert "--variant turns" in table and "env.prey_policy=stationary" in table
     with open(results / "figs12_14_turns_summary.csv", newline="") as f:
         assert [r["state"] for r in csv.DictReader(f)] == list(turns.states)
-    assert "env.move_order=turns" not in (results / "figs12_14.md").read_text()
+    assert "env.prey_policy=stationary" not in (results / "figs12_14.md").read_text()
     with pytest.raises(ValueError, match="variant='turn' is not one of"):
         figs.overrides(figs.Args(variant="turn"), "cat")
 
