@@ -6,7 +6,8 @@ exploration, no learning) on fresh fields, and counts:
 
 * every learner: the trials' metrics (success, mine, collision, ... or return and steps),
   per seed and over the seeds; the agent-steps where the greedy move was tied with another
-  allowed move on Q (ties are broken at random), and where every allowed move was tied;
+  allowed move on Q (ties are broken at random), and where every allowed move was tied (and
+  at Q = 0: nothing learned tells the moves apart);
 * TD-FALCON on the project's envs: the moves whose Q was read from the uncommitted node
   (no node of that move had resonated with the state: a move never learned there);
 * the minefield: per mine hit, whether the sonar showed the mine on the chosen ray and a
@@ -158,7 +159,9 @@ def _count_choices(counts: Counter, agents: TensorDictBase, action: torch.Tensor
     top = qm.gather(-1, action[..., None])[..., 0]
     tied = ((qm == top[..., None]) & mask).sum(-1)
     counts["agent-steps: the greedy move tied on Q with another allowed move"] += int((active & (tied > 1)).sum())
-    counts["agent-steps: every allowed move tied on Q"] += int((active & (tied == mask.sum(-1)) & (tied > 1)).sum())
+    every = active & (tied == mask.sum(-1)) & (tied > 1)
+    counts["agent-steps: every allowed move tied on Q"] += int(every.sum())
+    counts["agent-steps: every allowed move tied on Q: at Q = 0"] += int((every & (top == 0)).sum())
     return tied > 1
 
 
