@@ -39,6 +39,8 @@ def test_minefield_counts_agree_with_the_trial_metrics(minefield_run):
                               + c["time-outs: stopped farther"])
     _details_within_parents(c)
     assert c["agent-steps"] > 0 and "agent-steps: every allowed move tied on Q" in c
+    moves = [key for key in c if key.startswith("agent-steps: the greedy move was ")]
+    assert len(moves) == 5 and sum(c[key] for key in moves) == c["agent-steps"]
     table = d.table()
     assert "| success |" in table and "| mine hits |" in table and "run 1" in table
 

@@ -8,6 +8,8 @@ exploration, no learning) on fresh fields, and counts:
   per seed and over the seeds; the agent-steps where the greedy move was tied with another
   allowed move on Q (ties are broken at random), and where every allowed move was tied (and
   at Q = 0: nothing learned tells the moves apart);
+* the project's envs: the share of the greedy moves that took each action (a team stuck on
+  one move shows here);
 * TD-FALCON on the project's envs: the moves whose Q was read from the uncommitted node
   (no node of that move had resonated with the state: a move never learned there);
 * the minefield: per mine hit, whether the sonar showed the mine on the chosen ray and a
@@ -37,6 +39,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
+from ..envs.minefield import TURNS
 from .metrics import TrialRecorder
 
 #: the metrics shown as percentages
@@ -96,6 +99,7 @@ def diagnose(run: str | Path, trials: int = 100, seed: int = 0) -> Diagnosis:
     recorder = TrialRecorder(n, trials, trials, entry.summarize, entry.group)
     counts: Counter = Counter()
     probe = _EnvProbe.of(env, counts)
+    names = probe.action_names if probe else ()
     env.set_seed(seed)
     td = env.reset()
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -106,6 +110,8 @@ def diagnose(run: str | Path, trials: int = 100, seed: int = 0) -> Diagnosis:
             action = _action_index(agents)
             active = _active(agents, live, action)
             tie = _count_choices(counts, agents, action, active)
+            for a, name in enumerate(names):
+                counts[f"agent-steps: the greedy move was {name}"] += int((active & (action == a)).sum())
             _count_fresh(counts, policy, agents, action, active)
             before = probe.before(td, action, tie) if probe else None
             td = env.step(td)
@@ -199,6 +205,7 @@ class _EnvProbe:
 
 
 class _MinefieldProbe(_EnvProbe):
+    action_names = tuple(f"{45 * t:+d}°" if t else "0°" for t in TURNS)  # the heading change of each action
     def before(self, td, action, tie):
         agents = td.get("agents")
         sonar = agents.get("mine_sonar")  # [B, K, 5]: 1 / distance to the nearest mine on each ray (1: next cell)
@@ -230,6 +237,7 @@ class _MinefieldProbe(_EnvProbe):
 
 
 class _PursuitProbe(_EnvProbe):
+    action_names = ("N", "NE", "E", "SE", "S", "SW", "W", "NW", "stay")  # prey.MOVES, then staying
     def before(self, td, action, tie):
         return None
 
