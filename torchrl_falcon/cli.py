@@ -80,9 +80,25 @@ def _options_help() -> str:
     sections += [(f"learner ({name})", entry.config) for name, entry in sorted(LEARNERS.items())]
     for title, cls in sections:
         lines += ["", f"  {title}:"]
-        for f in dataclasses.fields(cls):
-            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-            lines.append(f"    {title.split()[0]}.{f.name}={default!r}")
+        fields = dataclasses.fields(cls)
+        if title == "learner (td_falcon)":  # the set's own options, then the paper's, then the extensions
+            from .modules.td_falcon_config import PAPER_OPTIONS, TDFalconConfig
+
+            own = {f.name for f in fields} - {f.name for f in dataclasses.fields(TDFalconConfig)}
+            groups = [("", [f for f in fields if f.name in own]),
+                      ("the paper's options (None: the value of learner.params' set)",
+                       [f for f in fields if f.name in PAPER_OPTIONS]),
+                      ("extensions beyond the paper (None: the set's value; docs/deviations.md has those the "
+                       "default set uses)",
+                       [f for f in fields if f.name not in own and f.name not in PAPER_OPTIONS])]
+        else:
+            groups = [("", fields)]
+        for heading, group in groups:
+            if heading:
+                lines.append(f"    {heading}:")
+            for f in group:
+                default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+                lines.append(f"    {'  ' if heading else ''}{title.split()[0]}.{f.name}={default!r}")
     return "\n".join(lines)
 
 

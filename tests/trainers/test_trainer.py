@@ -315,6 +315,16 @@ def test_cli_train_plot_and_errors(tmp_path, capsys):
     assert exit_info.value.code == 0
     out = capsys.readouterr().out
     assert "env.num_mines" in out and "learner.rho" in out and "trainer.checkpoint_every" in out
+    # TD-FALCON's options: each once, the paper's before the extensions
+    import dataclasses
+
+    from torchrl_falcon.modules.td_falcon_config import PAPER_OPTIONS, TDFalconConfig
+    section = out[out.index("learner (td_falcon):"):].split("\n\n")[0]
+    paper, extensions = section.index("the paper's options"), section.index("extensions beyond the paper")
+    for f in dataclasses.fields(TDFalconConfig):
+        at = section.index(f"learner.{f.name}=")
+        assert section.count(f"learner.{f.name}=") == 1
+        assert (paper < at < extensions) if f.name in PAPER_OPTIONS else at > extensions, f.name
 
 def test_lookahead_aid_runs_for_the_learners_that_apply_it(tmp_path):
     for learner in sorted(LEARNERS):

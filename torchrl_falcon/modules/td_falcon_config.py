@@ -192,6 +192,12 @@ class TDFalconConfig:
                 raise ValueError(f"{name}={v!r} must be a (state, action, reward) triple")
 
 
+#: the options that the paper's equations and Section V-C set (eqs. 1-8, the initial Q and the
+#: decayed ε-greedy policy); every other field is an extension, off (or at the paper's reading)
+#: in the ``paper`` set; docs/deviations.md describes those the default set turns on.
+PAPER_OPTIONS = ("alpha", "beta", "gamma", "rho", "td_learning_rate", "td_discount", "initial_q", "epsilon",
+                 "epsilon_decay", "td_rule", "td_update")
+
 FALCON_CONFIGS: dict[str, TDFalconConfig] = {
     # Section V-C, minefield.
     "paper": TDFalconConfig(),
