@@ -82,8 +82,11 @@ def child(config: str, params: str, nodes: list[int], steps: int) -> None:
             time_calls(spent, "env", trainer.env, "step_and_maybe_reset")
             it = iter(trainer.collector)
 
+            handoff = getattr(trainer, "_handoff", None)  # the collector writes each step there
+
             def step():
                 batch = next(it)
+                batch = handoff.pop() if handoff is not None else batch
                 start = time.perf_counter()
                 trainer.learner.update(batch)
                 spent["learn"] = spent.get("learn", 0.0) + time.perf_counter() - start

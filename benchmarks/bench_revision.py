@@ -12,9 +12,10 @@ Cases, each ``--trials`` trials from trial 0 on 10 seeds (``--cases`` picks them
 ``fresh``):
 
 * ``fresh``: a pursuit turns command (8 CAT predators, stationary prey, :data:`TURNS`); few nodes.
-* ``lab``, ``paper``, ``best``: 4 vehicles on the 16×16 minefield, immediate reward, with the
-  authors' lab set, the paper's set and the best set (``rays_near``,
-  :data:`~torchrl_falcon.trainers.sweep.MINEFIELD_VARIANTS`); ``best8``: the best set with 8.
+* ``lab``, ``paper``, ``default``, ``best``: 4 vehicles on the 16×16 minefield, immediate reward,
+  with the authors' lab set, the paper's set, the default experiment (``config=minefield``, the
+  best set) and ``rays_near`` (:data:`~torchrl_falcon.trainers.sweep.MINEFIELD_VARIANTS`);
+  ``best8``: ``rays_near`` with 8.
 * ``pursuit``: the paper-rule pursuit, 8 CAT predators (``config=pursuit_cat``).
 * ``bp``, ``rprop``: the BP and RPROP Q-learners on the lab-set minefield task.
 * ``--extend RUN ...``: a copy of each finished run folder is extended by ``--trials``
@@ -58,6 +59,7 @@ TURNS = ("pursuit_cat", ["learner.params=pursuit", "learner.complement_dims=none
 CASES = {
     "lab": ("minefield 16×16, 4 AV, immediate, lab set", lambda: _minefield("lab")),
     "paper": ("minefield 16×16, 4 AV, immediate, paper set", lambda: _minefield("paper")),
+    "default": ("minefield 16×16, 4 AV, immediate, the default (best) set", lambda: ("minefield", ["agents=4"])),
     "best": ("minefield 16×16, 4 AV, immediate, best set (rays_near)", lambda: _minefield("rays_near")),
     "best8": ("minefield 16×16, 8 AV, immediate, best set (rays_near)", lambda: _minefield("rays_near", 8)),
     "pursuit": ("pursuit 16×16, 8 CAT predators, paper rules", lambda: ("pursuit_cat", [])),

@@ -1,7 +1,7 @@
 """The fixed cost of one env step through TorchRL's ``Collector``, against an earlier revision.
 
-Every learner runs behind the same ``Collector`` (one env step per batch, with the trial
-loop's ``COLLECTOR_KWARGS``), so its per-step
+Every learner runs behind the same ``Collector`` (one env step per batch, built as the trial
+loop builds it: ``step_collector``, or an earlier revision's ``COLLECTOR_KWARGS``), so its per-step
 bookkeeping and the env's step are a floor under every training. This benchmark times, with
 a masked random policy on the 16×16 minefield:
 
@@ -34,15 +34,21 @@ SIZES = ((1, 1), (10, 1), (10, 4), (10, 8), (64, 4))
 
 
 def _collector(env, seed: int = 0):
-    """The trial loop's collector over ``env`` (with the settings of the revision imported)."""
+    """One step of the trial loop's collector over ``env`` (built as the revision imported
+    builds it), as a function."""
     from torchrl.collectors import Collector
 
     from torchrl_falcon.trainers import trial_loop
     from torchrl_falcon.trainers.learner import _MaskedRandomPolicy
 
     policy = _MaskedRandomPolicy(env.n_actions, "agents", seed)
-    return Collector(env, policy, frames_per_batch=env.batch_size[0], total_frames=-1,
-                     auto_register_policy_transforms=False, **getattr(trial_loop, "COLLECTOR_KWARGS", {}))
+    if hasattr(trial_loop, "step_collector"):  # the collector writes each step to a hand-off
+        collector, handoff = trial_loop.step_collector(env, policy, env.batch_size[0])
+        it = iter(collector)
+        return lambda: (next(it), handoff.pop())
+    it = iter(Collector(env, policy, frames_per_batch=env.batch_size[0], total_frames=-1,
+                        auto_register_policy_transforms=False, **getattr(trial_loop, "COLLECTOR_KWARGS", {})))
+    return lambda: next(it)
 
 
 def _per_step_ms(step, steps: int, repeats: int = 3) -> float:
@@ -103,8 +109,7 @@ def child(steps: int) -> None:
     out = {}
     for B, K in SIZES:
         env = MinefieldEnv(num_agents=K, batch_size=[B], seed=0)
-        it = iter(_collector(env))
-        row = {"collector": _per_step_ms(lambda: next(it), steps)}
+        row = {"collector": _per_step_ms(_collector(env), steps)}
         td = env.reset()
 
         def raw():
@@ -119,10 +124,8 @@ def child(steps: int) -> None:
         floor = FloorEnv(num_agents=K, batch_size=[B], seed=0)
         floor._prepared_reset = MinefieldEnv._reset(floor)
         floor._prepared_step = MinefieldEnv._step(floor, floor.rand_action(floor._prepared_reset.clone()))
-        it = iter(_collector(floor))
-        row["floor"] = _per_step_ms(lambda: next(it), steps)
-        it = iter(_collector(MinimalEnv(B, K)))
-        row["floor4"] = _per_step_ms(lambda: next(it), steps)
+        row["floor"] = _per_step_ms(_collector(floor), steps)
+        row["floor4"] = _per_step_ms(_collector(MinimalEnv(B, K)), steps)
         out[f"{B}x{K}"] = row
     print(json.dumps({"rows": out, "package": os.path.dirname(torchrl_falcon.__file__)}))
 

@@ -397,3 +397,44 @@ def test_the_default_experiment_is_the_best_set(reward):
     assert all(getattr(paper.env_options, k) == env_defaults[k] for k in ("move_order", "initial_heading",
                                                                           "target_range", "target_range_cap"))
     assert paper.learner_options.params == "paper"
+
+
+def test_the_loop_collector_hands_over_the_steps_a_stacking_collector_gives():
+    """``step_collector`` writes each step to its hand-off instead of stacking a ``[B, 1]`` batch,
+    and calls the policy once as a stacking collector does while it builds its buffers: the
+    steps are those of TorchRL's stacking ``Collector``, key for key and value for value."""
+    from torchrl.collectors import Collector
+
+    from torchrl_falcon.envs import MinefieldEnv
+    from torchrl_falcon.modules import TDFalconPolicy
+    from torchrl_falcon.trainers.trial_loop import StepHandoff, step_collector
+
+    def stacked():
+        env = MinefieldEnv(num_agents=3, batch_size=[4], seed=2)
+        policy = TDFalconPolicy.for_env(env, "lab", seed=5)
+        it = iter(Collector(env, policy, frames_per_batch=4, total_frames=-1, auto_register_policy_transforms=False,
+                            track_traj_ids=False, return_same_td=True))
+        return policy, lambda: next(it)[:, 0].clone()
+
+    def handed():
+        env = MinefieldEnv(num_agents=3, batch_size=[4], seed=2)
+        policy = TDFalconPolicy.for_env(env, "lab", seed=5)
+        collector, handoff = step_collector(env, policy, 4)
+        it = iter(collector)
+        return policy, lambda: (next(it), handoff.pop())[1].clone()
+
+    (pa, a), (pb, b) = stacked(), handed()
+    for _ in range(60):  # learning between steps, as the loop does
+        x, y = a(), b()
+        assert set(x.keys(True, True)) == set(y.keys(True, True))
+        for key in x.keys(True, True):
+            assert x[key].dtype == y[key].dtype and torch.equal(x[key], y[key]), key
+        pa.update(x)
+        pb.update(y)
+    h = StepHandoff()
+    with pytest.raises(RuntimeError, match="without writing a step"):
+        h.pop()
+    env = MinefieldEnv(num_agents=2, batch_size=[3], seed=0)
+    h.add(env.reset())
+    h.add(env.reset())
+    assert h.pop().batch_size == (3, 2)  # a learner of two steps per batch gets them stacked [B, T]

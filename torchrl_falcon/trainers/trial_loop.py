@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 import torch
+from tensordict import TensorDictBase
 from torchrl.checkpoint import Checkpoint, GlobalRNGState
 from torchrl.collectors import Collector
 
@@ -31,10 +32,52 @@ from .config import ExperimentConfig, read_config, save_config
 from .metrics import TrialRecorder, headline_metric
 from .registry import ENVS, LEARNERS
 
-#: the ``Collector`` settings of the loop: no learner reads ``("collector", "traj_ids")``, and
-#: each batch is consumed before the next is collected, so no trajectory ids are kept and the
-#: batch is handed over without a copy (two costs per step).
-COLLECTOR_KWARGS = dict(track_traj_ids=False, return_same_td=True)
+class StepHandoff:
+    """Where the loop's ``Collector`` writes each step: the collector's direct-write path
+    (``replay_buffer`` with ``extend_buffer=False``) calls :meth:`add` once per env step and
+    yields nothing, so a one-step batch is handed over as the step's own tensordict ``[B]``,
+    neither stacked into ``[B, 1]`` nor copied; the loop consumes it before the next step is
+    collected. A learner of ``steps_per_batch > 1`` gets its steps stacked, ``[B, T]``."""
+
+    def __init__(self):
+        self._steps: list[TensorDictBase] = []
+
+    def add(self, tensordict: TensorDictBase) -> None:
+        self._steps.append(tensordict)
+
+    def pop(self) -> TensorDictBase:
+        steps, self._steps = self._steps, []
+        if not steps:
+            raise RuntimeError("the collector yielded without writing a step")
+        return steps[0] if len(steps) == 1 else torch.stack(steps, -1)
+
+
+def step_collector(env, policy, frames_per_batch: int) -> tuple[Collector, StepHandoff]:
+    """The loop's ``Collector`` over ``env`` and ``policy`` and the hand-off it writes each step
+    to: iterate the collector, then :meth:`StepHandoff.pop` the step. No learner reads
+    ``("collector", "traj_ids")``, so none are kept.
+
+    Examples:
+        >>> from torchrl_falcon.envs import MinefieldEnv
+        >>> from torchrl_falcon.trainers.learner import RandomConfig, RandomLearner
+        >>> env = MinefieldEnv(num_agents=2, batch_size=[3], seed=0)
+        >>> collector, handoff = step_collector(env, RandomLearner(env, RandomConfig(), 0).policy, 3)
+        >>> _ = next(iter(collector))
+        >>> handoff.pop().batch_size
+        torch.Size([3])
+        >>> collector.shutdown()
+    """
+    handoff = StepHandoff()
+    collector = Collector(env, policy, frames_per_batch=frames_per_batch, total_frames=-1,
+                          auto_register_policy_transforms=False, track_traj_ids=False, replay_buffer=handoff,
+                          extend_buffer=False)
+    # A collector that stacks its batches calls the policy once on its first observation while it
+    # builds them, to learn the policy's output keys; this one reads them from `out_keys` instead.
+    # The same call here keeps every exploration draw where the stacking collector had it, so a
+    # seed's run is the same, step for step.
+    with torch.no_grad():
+        policy(collector._carrier.copy())
+    return collector, handoff
 
 
 class _Progress:
@@ -157,9 +200,8 @@ class Trainer:
         if t.resume and entry.restores_env:
             # the env first: the collector's initial reset then resumes its interrupted trials.
             Checkpoint(env=self.env).load(ckpt)
-        self.collector = Collector(self.env, self.learner.policy,
-                                   frames_per_batch=t.seeds * self.learner.steps_per_batch, total_frames=-1,
-                                   auto_register_policy_transforms=False, **COLLECTOR_KWARGS)
+        self.collector, self._handoff = step_collector(self.env, self.learner.policy,
+                                                       t.seeds * self.learner.steps_per_batch)
         self.checkpoint = Checkpoint(**env_state, learner=self.learner, recorder=self.recorder,
                                      progress=self.progress, rng=GlobalRNGState())
         if t.resume:
@@ -212,7 +254,8 @@ class Trainer:
         try:
             last_ckpt = int(self.recorder.completed().min()) // max(t.checkpoint_every, 1)
             start = time.perf_counter() - self.progress.wall
-            for batch in self.collector:
+            for _ in self.collector:
+                batch = self._handoff.pop()  # one step [B] of every field
                 self.learner.update(batch)
                 ended = self.recorder.record(batch["next"], self.learner.nodes(), self.learner.epsilon())
                 self.learner.end_trials(ended)
