@@ -14,8 +14,7 @@ from pathlib import Path
 
 import torch
 
-#: metrics shown as percentages
-RATES = ("success", "mine", "collision", "escape", "timeout")
+from .metrics import RATES
 
 
 def per_seed(run: str | Path, metric: str) -> tuple[torch.Tensor, int, dict]:

@@ -39,11 +39,8 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
-from ..envs.minefield import TURNS
-from .metrics import TrialRecorder
-
-#: the metrics shown as percentages
-RATES = ("success", "mine", "collision", "escape", "timeout")
+from ..envs import minefield, pursuit
+from .metrics import RATES, TrialRecorder
 
 
 @dataclass
@@ -194,18 +191,17 @@ class _EnvProbe:
 
     @staticmethod
     def of(env, counts: Counter):
-        from ..envs import MinefieldEnv, PursuitEnv
-
         base = getattr(env, "base_env", env)
-        if isinstance(base, MinefieldEnv):
+        if isinstance(base, minefield.MinefieldEnv):
             return _MinefieldProbe(base, counts)
-        if isinstance(base, PursuitEnv):
+        if isinstance(base, pursuit.PursuitEnv):
             return _PursuitProbe(base, counts)
         return None
 
 
 class _MinefieldProbe(_EnvProbe):
-    action_names = tuple(f"{45 * t:+d}°" if t else "0°" for t in TURNS)  # the heading change of each action
+    action_names = tuple(f"{45 * t:+d}°" if t else "0°" for t in minefield.TURNS)  # each action's heading change
+
     def before(self, td, action, tie):
         agents = td.get("agents")
         sonar = agents.get("mine_sonar")  # [B, K, 5]: 1 / distance to the nearest mine on each ray (1: next cell)
@@ -214,8 +210,7 @@ class _MinefieldProbe(_EnvProbe):
         return dict(safe=safe, cars=cars, tie=tie)
 
     def after(self, nxt, active, before, live):
-        from ..envs.minefield import COLLISION, MINE, TIMEOUT
-
+        COLLISION, MINE, TIMEOUT = minefield.COLLISION, minefield.MINE, minefield.TIMEOUT
         c = self.counts
         outcome = nxt.get(("agents", "outcome"))[..., 0]
         hit = (outcome == MINE) & active
@@ -238,12 +233,12 @@ class _MinefieldProbe(_EnvProbe):
 
 class _PursuitProbe(_EnvProbe):
     action_names = ("N", "NE", "E", "SE", "S", "SW", "W", "NW", "stay")  # prey.MOVES, then staying
+
     def before(self, td, action, tie):
         return None
 
     def after(self, nxt, active, before, live):
-        from ..envs.pursuit import COLLISION, ESCAPE, SUCCESS, TIMEOUT
-
+        COLLISION, ESCAPE, SUCCESS, TIMEOUT = pursuit.COLLISION, pursuit.ESCAPE, pursuit.SUCCESS, pursuit.TIMEOUT
         c = self.counts
         done = nxt.get("done")[..., 0] & live
         outcome = nxt.get("outcome")[..., 0]

@@ -59,6 +59,9 @@ def return_trial_summary(final: TensorDictBase, group: str = "agents") -> dict[s
     return {"return": ret, "steps": final.get("step_count").reshape(n, -1)[:, 0].float()}
 
 
+#: the trial metrics that are shares of the team's trials or vehicles, shown as percentages
+RATES = ("success", "mine", "collision", "escape", "timeout")
+
 #: what a window row or a run's summary holds beside its metrics
 BOOKKEEPING = ("trial", "env", "learner", "trials", "seeds", "window")
 
