@@ -149,7 +149,7 @@ def write_figures(args: Args, curves: dict[str, dict[str, list[float]]], results
 
     from torchrl_falcon.trainers.plots import draw_curve
 
-    for name, metric in (("fig15_success", "success"), ("fig16_steps", "steps")):
+    for num, metric in ((15, "success"), (16, "steps")):
         fig, ax = plt.subplots(figsize=(6, 4))
         for x, d in curves.items():
             draw_curve(ax, d, metric, {"td_falcon": "TD-FALCON", "rprop": "RPROP"}[x])
@@ -158,8 +158,7 @@ def write_figures(args: Args, curves: dict[str, dict[str, list[float]]], results
         if ax.lines:
             ax.legend(fontsize=8)
         fig.tight_layout()
-        num, _, metric_name = name.partition("_")
-        fig.savefig(results / f"{num}{args.tag}_{metric_name}.png", dpi=110)
+        fig.savefig(results / f"fig{num}{args.tag}_{metric}.png", dpi=110)
         plt.close(fig)
 
 
