@@ -41,7 +41,7 @@ def trial_kind(env_name: str, final) -> list[str]:
     """What each ended field's trial was, from its ``("next", ...)`` output: ``success`` or
     the failure's kind."""
     if env_name == "pursuit":
-        return ["success" if c == "success" else c for c in (PURSUIT_OUTCOMES[int(o)] for o in final["outcome"][:, 0])]
+        return [PURSUIT_OUTCOMES[int(o)] for o in final["outcome"][:, 0]]  # the team's outcome
     kinds = []
     for row in final["agents", "outcome"][..., 0]:  # [K] per field: each vehicle's outcome
         met = {OUTCOMES[int(o)] for o in row}
