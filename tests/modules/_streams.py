@@ -7,8 +7,16 @@ import torch
 from torchrl_falcon.modules import FusionART
 
 
+def torch_ops(net: FusionART) -> FusionART:
+    """``net`` running its torch code on the CPU too, instead of the compiled kernels."""
+    net._compiled = lambda: False
+    return net
+
+
 def uncached(net: FusionART) -> FusionART:
-    """``net`` with every cache emptied before each read or learn, and a search that sorts all candidates."""
+    """``net`` on its torch code with every cache emptied before each read or learn, and a
+    search that sorts all candidates."""
+    torch_ops(net)
     net.search_steps = 0
 
     def fresh(method):

@@ -6,6 +6,7 @@ import torch
 
 from torchrl_falcon.modules import FusionART
 from torchrl_falcon.modules import fusion_art_readout as readouts
+from torchrl_falcon.modules.fusion_art_readout import total
 
 T = torch.tensor
 
@@ -155,7 +156,7 @@ def test_part_matches_equal_a_separate_min_and_sum_per_part(layout):
             for (dims, _), got in zip(parts, readouts.part_matches(net, xs, rows, nets)):
                 idx = T(dims)
                 xp, wp = xv[..., idx], w[..., idx]
-                want = torch.minimum(xp[:, :, None], wp[:, None]).sum(-1) / xp.sum(-1, keepdim=True)
+                want = total(torch.minimum(xp[:, :, None], wp[:, None])) / total(xp, keepdim=True)
                 assert torch.equal(got, want if xs.ndim == 3 else want[:, 0])
 
 
@@ -201,8 +202,8 @@ def test_part_matches_of_one_hot_parts_are_gathered_with_the_same_values():
             slow = []
             for dims, _ in parts:
                 xp, wp = xs[..., T(dims)], w[..., T(dims)]
-                norm = xp.sum(-1, keepdim=True)
-                ov = torch.minimum(xp[:, :, None], wp[:, None]).sum(-1)
+                norm = total(xp, keepdim=True)
+                ov = total(torch.minimum(xp[:, :, None], wp[:, None]))
                 slow.append(torch.where(norm > 0, ov / norm.clamp_min(1e-30), 1.0))
             assert len(fast) == len(slow) == len(parts)
             assert all(torch.equal(f, s) for f, s in zip(fast, slow))

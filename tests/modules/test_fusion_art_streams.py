@@ -1,4 +1,4 @@
-"""FusionART's caches and stepwise search change no value: on random streams, for every switch
+"""FusionART's caches and stepwise search (its torch code) change no value: on random streams, for every switch
 the named configs use, a network equals one that recomputes everything, bit for bit (growth past
 the initial capacity, reads of a subset of networks, the node cap and a resume included)."""
 from __future__ import annotations
@@ -8,7 +8,7 @@ import torch
 
 from torchrl_falcon.modules import FusionART
 
-from ._streams import assert_same_on_stream, uncached
+from ._streams import assert_same_on_stream, torch_ops, uncached
 
 D, A = 14, 5
 RAYS = tuple(((i, i + 5), 0.6) for i in range(5))  # five complement-coded pairs, as the minefield's sonar rays
@@ -51,11 +51,11 @@ def make(cfg: dict, G: int) -> FusionART:
 def test_caches_change_nothing_on_random_streams(name):
     G = 6
     gen = torch.Generator().manual_seed(7)
-    fast, slow = make(CONFIGS[name], G), uncached(make(CONFIGS[name], G))
+    fast, slow = torch_ops(make(CONFIGS[name], G)), uncached(make(CONFIGS[name], G))
     fast.search_steps, fast.sort_rows = 2, 0  # searches past two candidates go to the sort: both paths run
     assert_same_on_stream(fast, slow, query, gen, G, A, name, steps=25)
     assert int(fast.num_committed.max()) > 2  # grown past the initial capacity
-    resumed = make(CONFIGS[name], G)  # a resume: the same weights in a network with no caches
+    resumed = torch_ops(make(CONFIGS[name], G))  # a resume: the same weights in a network with no caches
     resumed.load_state_dict(fast.state_dict())
     resumed.overwrites.copy_(fast.overwrites)  # a diagnostic counter, not saved
     assert_same_on_stream(resumed, slow, query, gen, G, A, name, steps=10)
@@ -81,7 +81,7 @@ def test_binary_overlaps_are_the_min_and_sum(name, monkeypatch):
 
     G = 6
     gen = torch.Generator().manual_seed(11)
-    fast, slow = make(CONFIGS[name], G), uncached(make(CONFIGS[name], G))
+    fast, slow = torch_ops(make(CONFIGS[name], G)), uncached(make(CONFIGS[name], G))
     products = []
     real = overlaps.overlap
     monkeypatch.setattr(overlaps, "BLOCK", 1)

@@ -7,10 +7,10 @@ from typing import Literal
 import torch
 from torch import nn
 
-from . import fusion_art_checks as checks, fusion_art_readout as readout
+from . import fusion_art_checks as checks, fusion_art_kernels as kernels, fusion_art_readout as readout
 from .fusion_art_checks import Inputs
 from .fusion_art_overlaps import StateOverlaps, binary, binary_weights, overlap as _overlap
-from .fusion_art_readout import NEG, first_max, kept, pick as _pick, weights_key
+from .fusion_art_readout import NEG, first_max, kept, pick as _pick, total, weights_key
 
 
 class FusionART(nn.Module):
@@ -92,7 +92,7 @@ class FusionART(nn.Module):
         self._norm_cache: dict[int, tuple] = {}  # channel -> (weights key, |w_jk| [G, capacity])
         self._binary: dict[int, tuple] = {}  # channel -> (weights key, whether every template value is 0 or 1)
         self._overlaps, self._winners = StateOverlaps(), None  # the last readout: (key, nets, x, J, rows)
-        self._part_w = self._terms_a = self._scratch = None  # the readout's caches (fusion_art_readout)
+        self._part_w = self._terms_a = self._scratch = self._kernel_settings = None  # the readout's and kernels' caches
         self._part_cache: list = []
 
     # ------------------------------------------------------------------ storage
@@ -101,11 +101,14 @@ class FusionART(nn.Module):
 
     capacity = property(lambda self: self.weights_0.shape[1], doc="Rows allocated per network.")
 
+    def _compiled(self) -> bool:  # the readout and learn run as compiled CPU kernels (fusion_art_kernels)
+        return kernels.applies(self)
+
     def _norms(self, k: int) -> torch.Tensor:  # |w_jk| [G, capacity], kept (and patched by learn)
         w = getattr(self, f"weights_{k}")
         hit = self._norm_cache.get(k)
         if hit is None or hit[0] != weights_key(w):
-            hit = self._norm_cache[k] = (weights_key(w), w.sum(-1))
+            hit = self._norm_cache[k] = (weights_key(w), total(w))
         return hit[1]
 
     def _resize(self, capacity: int) -> None:
@@ -151,7 +154,7 @@ class FusionART(nn.Module):
                 term = (self.gamma[k] * overlap).div_(self.alpha[k] + norm_w)
                 T = term if T is None else T.add_(term) if T.shape == term.shape else T + term
             if need_match:
-                norm_x = x.sum(-1, keepdim=True)
+                norm_x = total(x, keepdim=True)
                 ratio = overlap / norm_x.clamp_min(1e-30)
                 matches.append(ratio if bool((norm_x > 0).all()) else torch.where(norm_x > 0, ratio, 1.0))
         if T is None:  # every γ_k is 0 on these channels: no node is preferred
@@ -229,7 +232,8 @@ class FusionART(nn.Module):
             nets = checks.networks(nets, self.num_networks, self.num_committed.device)
             inputs = checks.inputs(inputs, self.channel_dims, self.num_networks if nets is None else nets.numel(),
                                    True, self.weights_0.dtype, subset=nets is not None)
-        return (*readout.cached_winners(self, inputs, action_channel, value_channel, num_actions, nets), nets)
+        compute = kernels.winners if self._compiled() else readout.winners
+        return (*readout.cached_winners(self, inputs, action_channel, value_channel, num_actions, nets, compute), nets)
 
     def lacks_action(self, winners: torch.Tensor, action_channel: int = 1,
                      networks: torch.Tensor | None = None) -> torch.Tensor:
@@ -365,6 +369,8 @@ class FusionART(nn.Module):
         self._ensure_capacity(int(self.num_committed.max()) + 2)  # the uncommitted node always exists
         if G == 0:
             return torch.zeros(0, dtype=torch.long, device=dev)
+        if self._compiled():  # the same search and eq. (5) as below, compiled (fusion_art_kernels)
+            return kernels.learn(self, inputs, mask, nets)
         rows = self._rows(extra=1, nets=nets)
         n = _pick(self.num_committed, nets)
         stopped, J, overwrite = self._search(inputs, rows, nets, n)
@@ -386,7 +392,7 @@ class FusionART(nn.Module):
                                    torch.tensor(self.beta[k], dtype=w.dtype, device=w.device))[:, None]
                 upd = (1 - beta) * old + beta * fuzzy
             upd = torch.where(found[:, None], torch.where(overwrite[:, None], x, upd), old)
-            norms, row_norms = self._norms(k), upd.sum(-1)
+            norms, row_norms = self._norms(k), total(upd)
             w.index_put_((g, idx), upd)
             norms.index_put_((g, idx), row_norms)
             self._norm_cache[k] = (weights_key(w), norms)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import torch
 
-from .fusion_art_readout import pick, weights_key
+from .fusion_art_readout import pick, total, weights_key
 
 
 #: the most elements of the ``[S, M, n, D]`` minimum (or ``[S, n, D]`` copy of a subset's
@@ -46,13 +46,13 @@ def overlap(x: torch.Tensor, w: torch.Tensor, nets: torch.Tensor | None = None, 
             return torch.matmul(x, w.transpose(1, 2))
         if D == 2:
             return torch.minimum(x[:, :, None, 0], w[:, None, :, 0]) + torch.minimum(x[:, :, None, 1], w[:, None, :, 1])
-        return torch.minimum(x[:, :, None, :], w[:, None]).sum(-1)
+        return total(torch.minimum(x[:, :, None, :], w[:, None]))
     step = max(1, BLOCK // max(1, S * D * (1 if exact01 else M)))
     out = x.new_empty(S, M, w.shape[1])
     for a in range(0, w.shape[1], step):
         wb = w[:, a:a + step] if nets is None else w[:, a:a + step].index_select(0, nets)
         out[:, :, a:a + step] = torch.matmul(x, wb.transpose(1, 2)) if exact01 else \
-            overlap(x, wb) if D == 2 else torch.minimum(x[:, :, None, :], wb[:, None]).sum(-1)
+            overlap(x, wb) if D == 2 else total(torch.minimum(x[:, :, None, :], wb[:, None]))
     return out
 
 

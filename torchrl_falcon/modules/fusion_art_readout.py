@@ -33,6 +33,20 @@ def weights_key(w: torch.Tensor) -> tuple:
     return w.data_ptr(), w._version, tuple(w.shape), w.device
 
 
+def total(t: torch.Tensor, keepdim: bool = False) -> torch.Tensor:
+    """The sum over the last dim, accumulated in float64 and rounded to ``t``'s dtype: every
+    overlap ``|x ∧ w|`` and norm ``|x|`` of the core is one. For float32 terms whose nonzero
+    values span less than 2^53 / D in magnitude (those of the envs here do), the float64 sum is
+    exact, so its value does not depend on the order of the terms, and the compiled CPU kernels
+    (:mod:`~.fusion_art_kernels`) give the same bits.
+
+    >>> t = torch.tensor([1.0, 2.0 ** -24, 2.0 ** -24])  # float32 sums: 1 in this order, 1 + 2^-23 reversed
+    >>> total(t).item() == total(t.flip(0)).item() == 1 + 2.0 ** -23
+    True
+    """
+    return t.sum(-1, keepdim=keepdim, dtype=torch.float64).to(t.dtype)
+
+
 def pick(t: torch.Tensor, nets: torch.Tensor | None, rows: int | None = None) -> torch.Tensor:
     """Networks ``nets`` (None: all) of ``t`` ``[G, ...]``, and its first ``rows`` nodes if given."""
     t = t if rows is None else t[:, :rows]
@@ -174,8 +188,8 @@ def _fresh_matches(net, xv: torch.Tensor, rows: int, nets: torch.Tensor | None) 
     out = []
     for a, size, k in runs(slices):  # k consecutive parts of one size: one sum for all
         block = mins[..., a:a + k * size].unflatten(-1, (k, size))  # [G, M, rows, k, size]
-        ov = block[..., 0] + block[..., 1] if size == 2 else block.sum(-1)  # [G, M, rows, k]
-        norm = xp[..., a:a + k * size].unflatten(-1, (k, size)).sum(-1)[:, :, None]  # [G, M, 1, k]
+        ov = block[..., 0] + block[..., 1] if size == 2 else total(block)  # [G, M, rows, k]
+        norm = total(xp[..., a:a + k * size].unflatten(-1, (k, size)))[:, :, None]  # [G, M, 1, k]
         out.extend(torch.where(norm > 0, ov / norm.clamp_min(1e-30), 1.0).unbind(-1))
     return out
 
@@ -188,12 +202,18 @@ def passes(matches: list, parts) -> torch.Tensor:
     return ok
 
 
-def _keep_pass(net, matches: list, num_actions: int) -> torch.Tensor:
-    """Whether each node passes, for each action, the parts ``readout_fallback_keep`` names for it: ``[G, (M,) A, rows]``."""
+def check_keep(net, num_actions: int) -> tuple:
+    """``readout_fallback_keep``, with one entry per action."""
     keep = net.readout_fallback_keep
     if len(keep) != num_actions:
         raise ValueError(f"readout_fallback_keep has {len(keep)} entries; the action channel has {num_actions} "
                          f"dims (one entry per action)")
+    return keep
+
+
+def _keep_pass(net, matches: list, num_actions: int) -> torch.Tensor:
+    """Whether each node passes, for each action, the parts ``readout_fallback_keep`` names for it: ``[G, (M,) A, rows]``."""
+    keep = check_keep(net, num_actions)
     fails, out = {}, []
     for idx in keep:  # one OR per kept part: no [G, (M,) rows, P, A] tensor
         f = None
@@ -206,8 +226,8 @@ def _keep_pass(net, matches: list, num_actions: int) -> torch.Tensor:
 
 
 def cached_winners(net, inputs: list, k: int, value_channel: int, num_actions: int | None,
-                   nets: torch.Tensor | None) -> tuple[torch.Tensor, int]:
-    """:func:`winners`, or those of the last readout where the query, the networks, the weights,
+                   nets: torch.Tensor | None, compute=None) -> tuple[torch.Tensor, int]:
+    """``compute`` (:func:`winners` or its compiled twin, the same signature), or the winners of the last readout where the query, the networks, the weights,
     the committed counts and every setting read are the same (TD-FALCON reads ``Q(s, a)`` of the
     state it acted on)."""
     x = inputs[net.state_channel]
@@ -219,7 +239,10 @@ def cached_winners(net, inputs: list, k: int, value_channel: int, num_actions: i
             and (nets is None or torch.equal(hit[1], nets)) and hit[2].shape == x.shape and torch.equal(hit[2], x)
             and all(v is None for i, v in enumerate(inputs) if i != net.state_channel)):
         return hit[3].clone(), hit[4]
-    J, rows = winners(net, inputs, k, num_actions, nets)
+    A = net.channel_dims[k]
+    if num_actions is not None and num_actions != A:
+        raise ValueError(f"num_actions={num_actions} differs from the action channel's {A} dims")
+    J, rows = (compute or winners)(net, inputs, k, num_actions, nets)
     if x is not None:
         net._winners = (key, None if nets is None else nets.clone(), x.clone(), J.clone(), rows)
     return J, rows
@@ -269,7 +292,7 @@ def winners(net, inputs: list, k: int, num_actions: int | None, nets: torch.Tens
         xv = x if x.ndim == 3 else x[:, None]
         overlap = net._state_overlap(xv, rows, nets)
         overlap = overlap if x.ndim == 3 else overlap[:, 0]
-        fails = overlap.gather(-1, J) / x.sum(-1, keepdim=True).clamp_min(1e-30) < net.rho[net.state_channel] - 1e-6
+        fails = overlap.gather(-1, J) / total(x, keepdim=True).clamp_min(1e-30) < net.rho[net.state_channel] - 1e-6
         J = torch.where(fails, n.expand_as(J), J)
     return J, rows
 

@@ -1,0 +1,56 @@
+"""The compiled CPU kernels (fusion_art_kernels) compute what FusionART's torch code computes,
+bit for bit: on random streams for every switch the named configs use, a CPU network equals
+one that runs the torch code with every cache emptied (growth, subsets, the node cap, several
+queries at once, and searches past the stepwise candidates included)."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+from torchrl_falcon.modules import FusionART
+
+from ._streams import assert_same_on_stream, torch_ops, uncached
+from .test_fusion_art_streams import CONFIGS, A, binary_query, make, query
+
+
+@pytest.mark.parametrize("name", list(CONFIGS))
+@pytest.mark.parametrize("stream", [query, binary_query])
+def test_kernels_equal_the_torch_code_on_random_streams(name, stream):
+    G = 6
+    gen = torch.Generator().manual_seed(3)
+    compiled, plain = make(CONFIGS[name], G), uncached(make(CONFIGS[name], G))
+    compiled.search_steps, compiled.sort_rows = 1, 0  # searches past one candidate go to the sort
+    assert compiled._compiled() and not plain._compiled()
+    assert_same_on_stream(compiled, plain, stream, gen, G, A, name, steps=25)
+    assert int(compiled.num_committed.max()) > 2  # grown past the initial capacity
+    if CONFIGS[name].get("max_nodes"):
+        assert int(compiled.num_committed.max()) == CONFIGS[name]["max_nodes"]  # at the cap, skipping
+
+
+def test_the_node_cap_raises_before_any_write():
+    net = FusionART((2, 2), 0.1, 1.0, (0.5, 0.5), 0.9, num_networks=2, max_nodes=1)
+    x = [torch.tensor([[1.0, 0.0], [1.0, 0.0]]), torch.tensor([[1.0, 0.0], [0.0, 1.0]])]
+    net.learn(x)
+    before = [w.clone() for w in net.weights]
+    with pytest.raises(RuntimeError, match="max_nodes=1"):
+        net.learn([x[0], x[1].flip(-1)])
+    assert net.num_committed.tolist() == [1, 1]
+    assert all(torch.equal(a, b) for a, b in zip(before, net.weights))
+
+
+def test_only_float32_networks_on_the_cpu_run_compiled():
+    assert FusionART((2, 2), 0.1, 1.0, (0.5, 0.5), 0.5)._compiled()
+    assert not FusionART((2, 2), 0.1, 1.0, (0.5, 0.5), 0.5, dtype=torch.float64)._compiled()
+    assert not torch_ops(FusionART((2, 2), 0.1, 1.0, (0.5, 0.5), 0.5))._compiled()
+
+
+def test_a_compiled_learn_renews_the_caches_keyed_on_the_weights():
+    """The kernels write through numpy, which leaves a tensor's version alone: the learn bumps
+    it, so a torch read after it (activation) and a cached readout see the new weights."""
+    net = FusionART((2, 2, 2), 0.1, 1.0, (0.5, 0.5, 0.0), 0.9)
+    x = torch.tensor([[1.0, 0.0]])
+    assert net.action_winners([x, None, None]).tolist() == [[0, 0]]  # kept for this state
+    net.learn([x, torch.tensor([[1.0, 0.0]]), torch.tensor([[0.25, 0.75]])])
+    assert net.action_winners([x, None, None]).tolist() == [[0, 1]]  # node 0 holds action 0 now
+    assert net.activation([x, None, None]).shape == (1, 2)
+    assert torch.equal(net.activation([x, None, None]), torch_ops(net).activation([x, None, None]))
