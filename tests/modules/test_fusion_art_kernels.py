@@ -28,20 +28,23 @@ def test_kernels_equal_the_torch_code_on_random_streams(name, stream):
 
 
 def test_the_node_cap_raises_before_any_write():
-    net = FusionART((2, 2), 0.1, 1.0, (0.5, 0.5), 0.9, num_networks=2, max_nodes=1)
-    x = [torch.tensor([[1.0, 0.0], [1.0, 0.0]]), torch.tensor([[1.0, 0.0], [0.0, 1.0]])]
+    net = FusionART((2, 2, 2), 0.1, 1.0, (0.5, 0.5, 0.0), 0.9, num_networks=2, max_nodes=1)
+    assert net._compiled()
+    v = torch.tensor([[0.5, 0.5], [0.5, 0.5]])
+    x = [torch.tensor([[1.0, 0.0], [1.0, 0.0]]), torch.tensor([[1.0, 0.0], [0.0, 1.0]]), v]
     net.learn(x)
     before = [w.clone() for w in net.weights]
     with pytest.raises(RuntimeError, match="max_nodes=1"):
-        net.learn([x[0], x[1].flip(-1)])
+        net.learn([x[0], x[1].flip(-1), v])
     assert net.num_committed.tolist() == [1, 1]
     assert all(torch.equal(a, b) for a, b in zip(before, net.weights))
 
 
-def test_only_float32_networks_on_the_cpu_run_compiled():
-    assert FusionART((2, 2), 0.1, 1.0, (0.5, 0.5), 0.5)._compiled()
-    assert not FusionART((2, 2), 0.1, 1.0, (0.5, 0.5), 0.5, dtype=torch.float64)._compiled()
-    assert not torch_ops(FusionART((2, 2), 0.1, 1.0, (0.5, 0.5), 0.5))._compiled()
+def test_only_three_channel_float32_networks_on_the_cpu_run_compiled():
+    assert FusionART((2, 2, 2), 0.1, 1.0, (0.5, 0.5, 0.0), 0.5)._compiled()
+    assert not FusionART((2, 2), 0.1, 1.0, (0.5, 0.5), 0.5)._compiled()
+    assert not FusionART((2, 2, 2), 0.1, 1.0, (0.5, 0.5, 0.0), 0.5, dtype=torch.float64)._compiled()
+    assert not torch_ops(FusionART((2, 2, 2), 0.1, 1.0, (0.5, 0.5, 0.0), 0.5))._compiled()
 
 
 def test_a_compiled_learn_renews_the_caches_keyed_on_the_weights():

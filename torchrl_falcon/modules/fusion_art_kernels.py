@@ -24,203 +24,255 @@ from numba import njit
 from .fusion_art_readout import check_keep, weights_key
 
 NEG = -np.inf
+#: the most parts (``part_vigilance`` and ``readout_prefer`` together) the kernels test: each
+#: row's failed parts are one bit mask.
+MAX_PARTS = 62
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _pick(k, a0, a1, a2):  # channel k's array of a network's three (outside the row loops: no views inside)
+    if k == 0:
+        return a0
+    if k == 1:
+        return a1
+    return a2
 
 
 @njit(cache=True, nogil=True)
-def _total(x):  # Σ x in float64, rounded to float32 (fusion_art_readout.total)
+def _total(x, s):  # Σ x[s] in float64, rounded to float32 (fusion_art_readout.total)
     acc = 0.0
-    for d in range(x.shape[0]):
-        acc += x[d]
+    for d in range(x.shape[1]):
+        acc += x[s, d]
     return np.float32(acc)
 
 
-@njit(cache=True, nogil=True)
-def _overlap(x, w):  # |x ∧ w| of two rows
-    acc = 0.0
-    for d in range(x.shape[0]):
-        acc += min(x[d], w[d])
-    return np.float32(acc)
+@njit(cache=True, nogil=True, inline="always")
+def _overlap(x, s, w, g, j):
+    """``|x[s] ∧ w[g, j]|``: four float64 sums, exact (so equal to :func:`total`) where that is."""
+    D = x.shape[1]
+    a0 = a1 = a2 = a3 = 0.0
+    d = 0
+    while d + 4 <= D:
+        a0 += min(x[s, d], w[g, j, d])
+        a1 += min(x[s, d + 1], w[g, j, d + 1])
+        a2 += min(x[s, d + 2], w[g, j, d + 2])
+        a3 += min(x[s, d + 3], w[g, j, d + 3])
+        d += 4
+    while d < D:
+        a0 += min(x[s, d], w[g, j, d])
+        d += 1
+    return np.float32((a0 + a1) + (a2 + a3))
 
 
 @njit(cache=True, nogil=True)
-def _part_match(x, w, union, a, b):  # |x_p ∧ w_p| / |x_p| on dims union[a:b] (1 where |x_p| = 0)
-    if b - a == 2:  # fusion_art_readout._fresh_matches adds two minima in float32
-        ov = min(x[union[a]], w[union[a]]) + min(x[union[a + 1]], w[union[a + 1]])
-        nx = x[union[a]] + x[union[a + 1]]
-    else:
-        acc, nacc = 0.0, 0.0
-        for i in range(a, b):
-            acc += min(x[union[i]], w[union[i]])
-            nacc += x[union[i]]
-        ov, nx = np.float32(acc), np.float32(nacc)
-    if nx > 0:
-        return ov / max(nx, np.float32(1e-30))
-    return np.float32(1.0)
+def _query_parts(x, s, union, pstart, pend, xu, nxp):
+    """Query ``x[s]``'s part dims ``xu`` and each part's ``max(|x_p|, 1e-30)`` (0 for an empty part)."""
+    for i in range(union.shape[0]):
+        xu[i] = x[s, union[i]]
+    for p in range(pstart.shape[0]):
+        a, b = pstart[p], pend[p]
+        if b - a == 2:  # fusion_art_readout._fresh_matches adds two values in float32
+            nx = xu[a] + xu[a + 1]
+        else:
+            acc = 0.0
+            for i in range(a, b):
+                acc += xu[i]
+            nx = np.float32(acc)
+        nxp[p] = max(nx, np.float32(1e-30)) if nx > 0 else np.float32(0.0)
 
 
-@njit(cache=True, nogil=True)
-def _first_max(v):  # the first index of the largest value (torch's max(-1).indices)
+@njit(cache=True, nogil=True, inline="always")
+def _failed_parts(xu, nxp, w, g, j, union, pstart, pend, prho, upto, first_only):
+    """The bit mask of the parts ``p < upto`` whose match ``|x_p ∧ w_p| / |x_p|`` is below ``ρ_p``
+    (with ``first_only``, up to the first)."""
+    fail = 0
+    for p in range(upto):
+        if nxp[p] == 0:  # an empty part matches 1
+            continue
+        a, b = pstart[p], pend[p]
+        if b - a == 2:
+            ov = min(xu[a], w[g, j, union[a]]) + min(xu[a + 1], w[g, j, union[a + 1]])
+        else:
+            acc = 0.0
+            for i in range(a, b):
+                acc += min(xu[i], w[g, j, union[i]])
+            ov = np.float32(acc)
+        if ov / nxp[p] < prho[p]:
+            fail |= 1 << p
+            if first_only:
+                return fail
+    return fail
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _first_max_of(v, rows):  # the first index of the largest of v[:rows] (torch's max(-1).indices)
     best, at = v[0], 0
-    for j in range(1, v.shape[0]):
+    for j in range(1, rows):
         if v[j] > best:
             best, at = v[j], j
     return at
 
 
 @njit(cache=True, nogil=True)
-def readout(ws, norms, xs, given, nets, n, rows, cap_at, alpha, gamma, use, ka, ks, union, pstart, pend, prho,
-            P, action_vig, rho_a, fallback, keep, has_keep, readout_vig, rho_s, out):
-    """The node that answers each action, ``out`` ``[S, M, A]`` (int64), for queries ``xs[k]``
-    ``[S, M, D_k]`` of the channels ``given`` (the action channel ``ka`` is not), networks
-    ``nets`` ``[S]``: :func:`~.fusion_art_readout.winners`. ``cap_at``: the node cap under
-    ``on_full="skip"`` (-1: none); parts ``union[pstart[p]:pend[p]]`` of the state channel
-    ``ks``, the first ``P`` vigilance parts and the rest preferred; ``keep[a, p]``: the parts
-    the fallback keeps for action ``a``."""
+def readout(w0, w1, w2, n0, n1, n2, x0, x1, x2, given, nets, n, rows, cap_at, alpha, gamma, use, ka, ks, union,
+            pstart, pend, prho, P, action_vig, rho_a, fallback, keep_bits, readout_vig, rho_s, out):
+    """The node that answers each action, ``out`` ``[S, M, A]`` (int64), for queries ``x_k``
+    ``[S·M, D_k]`` (query ``m`` of network ``s`` at row ``s·M + m``) of the channels ``given``
+    (the action channel ``ka`` is not), networks ``nets`` ``[S]``:
+    :func:`~.fusion_art_readout.winners`. ``w_k`` ``[G, cap, D_k]`` and ``n_k`` ``[G, cap]``
+    are the templates and their norms; ``cap_at``: the node cap under ``on_full="skip"`` (-1:
+    none); parts ``union[pstart[p]:pend[p]]`` of the state channel ``ks``, the first ``P``
+    vigilance parts and the rest preferred; ``keep_bits[a]``: the parts the fallback keeps for
+    action ``a``."""
     S, M, A = out.shape
-    C = len(ws)
     Q = pstart.shape[0]
+    kv = 3 - ka - ks  # the third channel
     parts = given[ks] and Q > 0
-    pm = np.empty(max(Q, 1), np.float32)
-    ta = np.empty(A, np.float32)
-    best, bestp, bestl = np.empty(A, np.float32), np.empty(A, np.float32), np.empty(A, np.float32)
-    J, Jp, Jl = np.empty(A, np.int64), np.empty(A, np.int64), np.empty(A, np.int64)
-    wa, na = ws[ka], norms[ka]
+    vig_mask = (1 << P) - 1
+    ws, wa, wv = _pick(ks, w0, w1, w2), _pick(ka, w0, w1, w2), _pick(kv, w0, w1, w2)
+    ns, na, nv = _pick(ks, n0, n1, n2), _pick(ka, n0, n1, n2), _pick(kv, n0, n1, n2)
+    xs_, xv_ = _pick(ks, x0, x1, x2), _pick(kv, x0, x1, x2)
+    xu, nxp = np.empty(union.shape[0], np.float32), np.empty(max(Q, 1), np.float32)
+    base, loose, recip = np.empty(rows, np.float32), np.empty(rows, np.float32), np.empty(rows, np.float32)
+    fails = np.zeros(rows, np.int64)
+    gs, ga, gv, al_s, al_a, al_v = gamma[ks], gamma[ka], gamma[kv], alpha[ks], alpha[ka], alpha[kv]
+    neg = np.float32(NEG)
     for s in range(S):
         g = nets[s]
         ng = n[g]
         for m in range(M):
-            bestp[:] = NEG
-            Jp[:] = 0
-            for j in range(rows):
-                valid = j <= ng and not (cap_at >= 0 and j == ng and ng >= cap_at)
+            q = s * M + m
+            if parts:
+                _query_parts(xs_, q, union, pstart, pend, xu, nxp)
+            for j in range(rows):  # each node's choice without the action term, and its failed parts
                 T = np.float32(0.0)
-                first = True
-                for k in range(C):
-                    if k == ka or not use[k]:
-                        continue
-                    nw = norms[k][g, j]
-                    ov = _overlap(xs[k][s, m], ws[k][g, j]) if given[k] else nw
-                    term = (gamma[k] * ov) / (alpha[k] + nw)
-                    T = term if first else T + term
-                    first = False
-                base = T if valid else np.float32(NEG)
-                loose = base
-                passed, preferred = True, j < ng
-                if parts:
-                    xs_s, ws_s = xs[ks][s, m], ws[ks][g, j]
-                    for p in range(Q):
-                        pm[p] = _part_match(xs_s, ws_s, union, pstart[p], pend[p])
-                        if pm[p] < prho[p]:
-                            if p < P:
-                                passed = False
-                            else:
-                                preferred = False
-                    if P > 0 and not passed:
-                        base = np.float32(NEG)
-                recip = np.float32(1.0) / (alpha[ka] + na[g, j])
-                for a in range(A):
-                    t = recip * gamma[ka] * wa[g, j, a]
-                    if action_vig and wa[g, j, a] < rho_a:
-                        t = np.float32(NEG)
-                    v = base + t
-                    if j == 0 or v > best[a]:
-                        best[a], J[a] = v, j
-                    if parts and Q > P and preferred and v > bestp[a]:
-                        bestp[a], Jp[a] = v, j
-                    if fallback and parts:
-                        vl = loose + t
-                        if has_keep:
-                            for p in range(P):
-                                if keep[a, p] and pm[p] < prho[p]:
-                                    vl = np.float32(NEG)
-                        if j == 0 or vl > bestl[a]:
-                            bestl[a], Jl[a] = vl, j
+                if use[ks]:
+                    ov = _overlap(xs_, q, ws, g, j) if given[ks] else ns[g, j]
+                    T = (gs * ov) / (al_s + ns[g, j])
+                if use[kv]:  # two terms: their sum is the same in either order
+                    ov = _overlap(xv_, q, wv, g, j) if given[kv] else nv[g, j]
+                    tv = (gv * ov) / (al_v + nv[g, j])
+                    T = T + tv if use[ks] else tv
+                valid = j <= ng and not (cap_at >= 0 and j == ng and ng >= cap_at)
+                loose[j] = T if valid else neg
+                fails[j] = _failed_parts(xu, nxp, ws, g, j, union, pstart, pend, prho, Q, False) if parts else 0
+                base[j] = neg if fails[j] & vig_mask else loose[j]
+                recip[j] = np.float32(1.0) / (al_a + na[g, j])
             for a in range(A):
-                Ja = J[a]
-                if parts and Q > P and bestp[a] > NEG:
-                    Ja = Jp[a]
-                if fallback and parts and Ja == ng and Jl[a] != ng:
-                    Ja = Jl[a]
+                Ja, bv = 0, neg
+                for j in range(rows):
+                    t = recip[j] * ga * wa[g, j, a]
+                    if action_vig and wa[g, j, a] < rho_a:
+                        t = neg
+                    v = base[j] + t
+                    if j == 0 or v > bv:
+                        Ja, bv = j, v
+                if parts and Q > P:  # a committed node that passes the preferred parts, where one exists
+                    Jp, bp = 0, neg
+                    for j in range(min(rows, ng)):
+                        if (fails[j] >> P) == 0:
+                            t = recip[j] * ga * wa[g, j, a]
+                            if action_vig and wa[g, j, a] < rho_a:
+                                t = neg
+                            v = base[j] + t
+                            if v > bp:
+                                Jp, bp = j, v
+                    if bp > neg:
+                        Ja = Jp
+                if fallback and parts and Ja == ng:  # the action's best node without the parts (but those kept)
+                    Jl, bl = 0, neg
+                    for j in range(rows):
+                        t = recip[j] * ga * wa[g, j, a]
+                        if action_vig and wa[g, j, a] < rho_a:
+                            t = neg
+                        v = loose[j] + t if (fails[j] & keep_bits[a]) == 0 else neg
+                        if j == 0 or v > bl:
+                            Jl, bl = j, v
+                    if Jl != ng:
+                        Ja = Jl
                 if readout_vig and given[ks]:
-                    ratio = _overlap(xs[ks][s, m], ws[ks][g, Ja]) / max(_total(xs[ks][s, m]), np.float32(1e-30))
-                    if ratio < rho_s:
+                    if _overlap(xs_, q, ws, g, Ja) / max(_total(xs_, q), np.float32(1e-30)) < rho_s:
                         Ja = ng
                 out[s, m, a] = Ja
     return out
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _channel(x, s, nx, w, nw, g, j, gamma, alpha):  # one channel's (choice term, match) at node j
+    ov = _overlap(x, s, w, g, j)
+    return (gamma * ov) / (alpha + nw[g, j]), (ov / max(nx, np.float32(1e-30)) if nx > 0 else np.float32(1.0))
+
+
 @njit(cache=True, nogil=True)
-def learn_rows(ws, norms, xs, nets, mask, n, overwrites, rows, cap_at, error_at, alpha, gamma, use, rho, ks, union,
-          pstart, pend, prho, tracking, step, overwrite, ow, beta, fuzzy, search_steps, won):
-    """Present ``xs[k]`` ``[S, D_k]`` to networks ``nets`` ``[S]`` and learn: the resonance search
+def learn_rows(w0, w1, w2, n0, n1, n2, x0, x1, x2, nets, mask, n, overwrites, rows, cap_at, error_at, alpha, gamma,
+               use, rho, ks, union, pstart, pend, prho, tracking, step, overwrite, ow, beta, fuzzy, search_steps,
+               won):
+    """Present ``x_k`` ``[S, D_k]`` to networks ``nets`` ``[S]`` and learn: the resonance search
     (:meth:`FusionART._search`) and eq. (5), writing the weights, their norms, ``n`` and
     ``overwrites`` in place. ``won`` ``[S]`` gets the node learned into (-1: masked, or no node
     resonated). ``cap_at``: the node cap under ``on_full="skip"``, ``error_at`` under
     ``"error"`` (-1: none); returns False, writing nothing, where a network needs a node past
     ``error_at``."""
     S = nets.shape[0]
-    C = len(ws)
-    P = pstart.shape[0]
     T = np.empty(rows, np.float32)
     local = np.empty(rows, np.bool_)
     perfect = np.empty(rows, np.bool_)
     ms = np.empty(rows, np.float32)
     tried = np.empty(rows, np.bool_)
-    norm_x = np.empty(C, np.float32)
     over = np.zeros(S, np.bool_)
     found = np.zeros(S, np.bool_)
-    one = np.float32(1.0)
+    P = pstart.shape[0]
+    xu, nxp = np.empty(union.shape[0], np.float32), np.empty(max(P, 1), np.float32)
+    one, exact_at, neg = np.float32(1.0), np.float32(1.0 - 1e-6), np.float32(NEG)
+    ws, xs_ = _pick(ks, w0, w1, w2), _pick(ks, x0, x1, x2)
+    m = np.empty(3, np.float32)
     for s in range(S):
         g = nets[s]
         ng = n[g]
-        for k in range(C):
-            norm_x[k] = _total(xs[k][s])
+        nx0, nx1, nx2 = _total(x0, s), _total(x1, s), _total(x2, s)
+        if P > 0:
+            _query_parts(xs_, s, union, pstart, pend, xu, nxp)
         for j in range(rows):
-            valid = j <= ng and not (cap_at >= 0 and j == ng and ng >= cap_at)
-            Tj = np.float32(0.0)
+            t0, m[0] = _channel(x0, s, nx0, w0, n0, g, j, gamma[0], alpha[0])
+            t1, m[1] = _channel(x1, s, nx1, w1, n1, g, j, gamma[1], alpha[1])
+            t2, m[2] = _channel(x2, s, nx2, w2, n2, g, j, gamma[2], alpha[2])
+            Tj = np.float32(0.0)  # the terms of the channels with γ > 0, added in channel order
             first = True
-            ok, exact = True, j < ng
-            for k in range(C):
-                nw = norms[k][g, j]
-                ov = _overlap(xs[k][s], ws[k][g, j])
+            for k, t in ((0, t0), (1, t1), (2, t2)):
                 if use[k]:
-                    term = (gamma[k] * ov) / (alpha[k] + nw)
-                    Tj = term if first else Tj + term
+                    Tj = t if first else Tj + t
                     first = False
-                mk = ov / max(norm_x[k], np.float32(1e-30)) if norm_x[k] > 0 else one
-                if k == ks:
-                    ms[j] = mk
-                elif mk < rho[k]:
+            ok, exact = True, j < ng
+            for k in range(3):
+                if k != ks and m[k] < rho[k]:
                     ok = False
-                if ow[k] and not mk >= np.float32(1.0 - 1e-6):
+                if ow[k] and not m[k] >= exact_at:
                     exact = False
+            valid = j <= ng and not (cap_at >= 0 and j == ng and ng >= cap_at)
             if not valid:
-                Tj = np.float32(NEG)
-            if P > 0 and ok:
-                for p in range(P):
-                    if _part_match(xs[ks][s], ws[ks][g, j], union, pstart[p], pend[p]) < prho[p]:
-                        ok = False
-                        break
-            T[j] = Tj
-            local[j] = ok and Tj > NEG
-            perfect[j] = overwrite and exact and Tj > NEG
+                Tj = neg
+            if P > 0 and ok and _failed_parts(xu, nxp, ws, g, j, union, pstart, pend, prho, P, True) != 0:
+                ok = False
+            T[j], ms[j] = Tj, m[ks]
+            local[j] = ok and Tj > neg
+            perfect[j] = overwrite and exact and Tj > neg
         if not tracking:  # every test is local: the resonant node of highest T
-            at, bestv = 0, np.float32(NEG)
+            at, bestv = 0, neg
             for j in range(rows):
-                v = T[j] if (local[j] and ms[j] >= rho[ks]) or perfect[j] else np.float32(NEG)
+                v = T[j] if (local[j] and ms[j] >= rho[ks]) or perfect[j] else neg
                 if j == 0 or v > bestv:
                     at, bestv = j, v
             acc = local[at] and ms[at] >= rho[ks]
             found[s], won[s], over[s] = acc or perfect[at], at, not acc
         else:  # candidates in descending T order (ties: the lower index), the vigilance raised by each failure
-            at = _first_max(T)
+            at = _first_max_of(T, rows)
             won[s], over[s] = at, not (local[at] and ms[at] >= rho[ks])
             vig = rho[ks]
             tried[:] = False
             order = np.empty(0, np.int64)
             for i in range(rows):
                 if i < search_steps:
-                    c, bestv = -1, np.float32(NEG)
+                    c, bestv = -1, neg
                     for j in range(rows):
                         if not tried[j] and (c < 0 or T[j] > bestv):
                             c, bestv = j, T[j]
@@ -229,7 +281,7 @@ def learn_rows(ws, norms, xs, nets, mask, n, overwrites, rows, cap_at, error_at,
                     if i == search_steps:
                         order = np.argsort(-T, kind="mergesort")
                     c = order[i]
-                if T[c] == NEG:
+                if T[c] == neg:
                     break
                 acc = local[c] and ms[c] >= vig
                 if acc or perfect[c]:
@@ -245,17 +297,9 @@ def learn_rows(ws, norms, xs, nets, mask, n, overwrites, rows, cap_at, error_at,
             continue
         g, J = nets[s], won[s]
         new = J == n[g]
-        for k in range(C):
-            w, x = ws[k][g, J], xs[k][s]
-            for d in range(x.shape[0]):
-                f = min(x[d], w[d]) if fuzzy[k] else x[d]
-                if over[s]:
-                    f = x[d]
-                elif beta[k] != 1.0:
-                    b = one if new else beta[k]
-                    f = (one - b) * w[d] + b * f
-                w[d] = f
-            norms[k][g, J] = _total(w)
+        for k in range(3):
+            _write(_pick(k, x0, x1, x2), s, _pick(k, w0, w1, w2), _pick(k, n0, n1, n2), g, J, fuzzy[k], over[s],
+                   beta[k], new)
         if new:
             n[g] += 1
         if over[s]:
@@ -263,12 +307,30 @@ def learn_rows(ws, norms, xs, nets, mask, n, overwrites, rows, cap_at, error_at,
     return True
 
 
+@njit(cache=True, nogil=True)
+def _write(x, s, w, nw, g, J, fuzzy, overwrite, beta, new):  # eq. (5) (or the overwrite) at node J, and its norm
+    one = np.float32(1.0)
+    acc = 0.0
+    for d in range(x.shape[1]):
+        f = min(x[s, d], w[g, J, d]) if fuzzy else x[s, d]
+        if overwrite:
+            f = x[s, d]
+        elif beta != 1.0:
+            b = one if new else beta
+            f = (one - b) * w[g, J, d] + b * f
+        w[g, J, d] = f
+        acc += f
+    nw[g, J] = np.float32(acc)
+
+
 # ---------------------------------------------------------------------- from FusionART's tensors
 def applies(net) -> bool:
-    """Whether ``net`` runs on these kernels: float32 networks on the CPU (any other device or
-    dtype runs the torch code)."""
+    """Whether ``net`` runs on these kernels: float32 networks of three channels (TD-FALCON's
+    state, action and value) on the CPU, with at most :data:`MAX_PARTS` parts. Any other
+    network runs the torch code."""
     w = net.weights_0
-    return w.device.type == "cpu" and w.dtype == torch.float32
+    return (w.device.type == "cpu" and w.dtype == torch.float32 and net.num_channels == 3
+            and len(net.part_vigilance) + len(net.readout_prefer) <= MAX_PARTS)
 
 
 def _settings(net) -> tuple:
@@ -284,9 +346,10 @@ def _settings(net) -> tuple:
     union, slices = net._part_layout
     every = net.part_vigilance + net.readout_prefer
     P = len(net.part_vigilance)
-    keep = np.zeros((max(1, len(net.readout_fallback_keep)), max(1, P)), np.bool_)
+    keep_bits = np.zeros(len(net.readout_fallback_keep), np.int64)  # one entry per action (check_keep)
     for a, idx in enumerate(net.readout_fallback_keep):
-        keep[a, list(idx)] = True
+        for p in idx:
+            keep_bits[a] |= 1 << p
     cap = -1 if net.max_nodes is None else net.max_nodes
     ow = np.zeros(net.num_channels, np.bool_)
     if net.overwrite_on_state_match:
@@ -295,8 +358,8 @@ def _settings(net) -> tuple:
     out = dict(alpha=f32(net.alpha), gamma=f32(net.gamma), use=np.asarray([g > 0 for g in net.gamma]),
                rho=f32(net.rho), beta=f32(net.beta), fuzzy=np.asarray([r == "fuzzy_and" for r in net.learning_rule]),
                union=union.cpu().numpy().astype(np.int64), pstart=np.asarray([a for a, _ in slices], np.int64),
-               pend=np.asarray([b for _, b in slices], np.int64), prho=f32([r for _, r in every]), P=P, keep=keep,
-               has_keep=bool(net.readout_fallback_keep), skip_at=cap if net.on_full == "skip" else -1,
+               pend=np.asarray([b for _, b in slices], np.int64), prho=f32([r for _, r in every]), P=P,
+               keep_bits=keep_bits, skip_at=cap if net.on_full == "skip" else -1,
                error_at=cap if net.on_full == "error" else -1, ow=ow, step=np.float32(net.match_tracking_step),
                rho_s=np.float32(net.rho[s] - 1e-6))
     net._kernel_settings = (key, out)
@@ -307,9 +370,10 @@ def _nets(net, nets: torch.Tensor | None) -> np.ndarray:
     return np.arange(net.num_networks, dtype=np.int64) if nets is None else nets.numpy()
 
 
-def _queries(x: torch.Tensor, M: int) -> np.ndarray:  # [S, M, D], a 2-dim query repeated beside 3-dim ones
+def _queries(x: torch.Tensor, M: int) -> np.ndarray:  # [S·M, D], a 2-dim query repeated beside 3-dim ones
     a = (x if x.ndim == 3 else x[:, None]).contiguous().numpy()
-    return a if a.shape[1] == M else np.repeat(a, M, axis=1)
+    a = a if a.shape[1] == M else np.repeat(a, M, axis=1)
+    return a.reshape(-1, a.shape[-1])
 
 
 def winners(net, inputs: list, k: int, num_actions: int | None, nets: torch.Tensor | None) -> tuple[torch.Tensor, int]:
@@ -323,13 +387,13 @@ def winners(net, inputs: list, k: int, num_actions: int | None, nets: torch.Tens
     xs = tuple(_EMPTY if x is None else _queries(x, max(M, 1)) for x in inputs)
     S = net.num_networks if nets is None else nets.numel()
     out = np.empty((S, max(M, 1), net.channel_dims[k]), np.int64)
-    s = net.state_channel
+    s = net.state_channel % 3
     given = np.asarray([x is not None for x in inputs])
-    readout(tuple(net.weights[i].numpy() for i in range(net.num_channels)),
-            tuple(net._norms(i).numpy() for i in range(net.num_channels)), xs, given, _nets(net, nets),
-            net.num_committed.numpy(), rows, c["skip_at"], c["alpha"], c["gamma"], c["use"], k, s, c["union"],
-            c["pstart"], c["pend"], c["prho"], c["P"], net.readout_action_vigilance, c["rho"][k],
-            net.readout_part_fallback, c["keep"], c["has_keep"], net.readout_vigilance, c["rho_s"], out)
+    keep_bits = c["keep_bits"] if net.readout_fallback_keep else np.zeros(out.shape[-1], np.int64)
+    readout(*[w.numpy() for w in net.weights], *[net._norms(i).numpy() for i in range(3)], *xs, given,
+            _nets(net, nets), net.num_committed.numpy(), rows, c["skip_at"], c["alpha"], c["gamma"], c["use"], k,
+            s, c["union"], c["pstart"], c["pend"], c["prho"], c["P"], net.readout_action_vigilance, c["rho"][k],
+            net.readout_part_fallback, keep_bits, net.readout_vigilance, c["rho_s"], out)
     J = torch.from_numpy(out)
     return (J if M else J[:, 0]), rows
 
@@ -341,10 +405,10 @@ def learn(net, inputs: list, mask: torch.Tensor, nets: torch.Tensor | None) -> t
     norms = [net._norms(i) for i in range(net.num_channels)]
     won = np.empty(net.num_networks if nets is None else nets.numel(), np.int64)
     rows = net._rows(extra=1, nets=nets)
-    ok = learn_rows(tuple(w.numpy() for w in weights), tuple(t.numpy() for t in norms),
-                tuple(x.contiguous().numpy() for x in inputs), _nets(net, nets), mask.numpy(),
+    ok = learn_rows(*[w.numpy() for w in weights], *[t.numpy() for t in norms],
+                *[x.contiguous().numpy() for x in inputs], _nets(net, nets), mask.numpy(),
                 net.num_committed.numpy(), net.overwrites.numpy(), rows, c["skip_at"],
-                c["error_at"], c["alpha"], c["gamma"], c["use"], c["rho"], net.state_channel, c["union"],
+                c["error_at"], c["alpha"], c["gamma"], c["use"], c["rho"], net.state_channel % 3, c["union"],
                 c["pstart"][:c["P"]], c["pend"][:c["P"]], c["prho"][:c["P"]], net.match_tracking, c["step"],
                 net.overwrite_on_state_match, c["ow"], c["beta"], c["fuzzy"],
                 net.search_steps if rows > net.sort_rows else 0, won)
@@ -358,4 +422,4 @@ def learn(net, inputs: list, mask: torch.Tensor, nets: torch.Tensor | None) -> t
     return torch.from_numpy(won)
 
 
-_EMPTY = np.empty((0, 0, 0), np.float32)
+_EMPTY = np.empty((0, 0), np.float32)
