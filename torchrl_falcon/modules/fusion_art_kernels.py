@@ -46,58 +46,67 @@ def _total(x, s):  # Σ x[s] in float64, rounded to float32 (fusion_art_readout.
     return np.float32(acc)
 
 
+@njit(cache=True, nogil=True)
+def _support(x, s, dims, vals):
+    """The dims of query ``x[s]`` that hold a value above 0, into ``dims`` and ``vals``; their count.
+    A dim at 0 adds an exact 0 to ``|x ∧ w|`` (templates lie in [0, 1]), so the sums skip it."""
+    c = 0
+    for d in range(x.shape[1]):
+        if x[s, d] > 0:
+            dims[c], vals[c] = d, x[s, d]
+            c += 1
+    return c
+
+
 @njit(cache=True, nogil=True, inline="always")
-def _overlap(x, s, w, g, j):
-    """``|x[s] ∧ w[g, j]|``: four float64 sums, exact (so equal to :func:`total`) where that is."""
-    D = x.shape[1]
+def _overlap(dims, vals, c, w, g, j):
+    """``|x ∧ w[g, j]|`` over the query's support: four float64 sums, exact (so equal to
+    :func:`~.fusion_art_readout.total` of the minima) where that is."""
     a0 = a1 = a2 = a3 = 0.0
-    d = 0
-    while d + 4 <= D:
-        a0 += min(x[s, d], w[g, j, d])
-        a1 += min(x[s, d + 1], w[g, j, d + 1])
-        a2 += min(x[s, d + 2], w[g, j, d + 2])
-        a3 += min(x[s, d + 3], w[g, j, d + 3])
-        d += 4
-    while d < D:
-        a0 += min(x[s, d], w[g, j, d])
-        d += 1
+    i = 0
+    while i + 4 <= c:
+        a0 += min(vals[i], w[g, j, dims[i]])
+        a1 += min(vals[i + 1], w[g, j, dims[i + 1]])
+        a2 += min(vals[i + 2], w[g, j, dims[i + 2]])
+        a3 += min(vals[i + 3], w[g, j, dims[i + 3]])
+        i += 4
+    while i < c:
+        a0 += min(vals[i], w[g, j, dims[i]])
+        i += 1
     return np.float32((a0 + a1) + (a2 + a3))
 
 
 @njit(cache=True, nogil=True)
-def _query_parts(x, s, union, pstart, pend, xu, nxp):
-    """Query ``x[s]``'s part dims ``xu`` and each part's ``max(|x_p|, 1e-30)`` (0 for an empty part)."""
-    for i in range(union.shape[0]):
-        xu[i] = x[s, union[i]]
+def _query_parts(x, s, union, pstart, pend, pd, pv, pa, pb, nxp):
+    """Query ``x[s]``'s parts: each part ``p``'s dims above 0 at ``pd[pa[p]:pb[p]]`` (values
+    ``pv``), and its ``max(|x_p|, 1e-30)`` (0 for an empty part, which matches 1)."""
+    c = 0
     for p in range(pstart.shape[0]):
-        a, b = pstart[p], pend[p]
-        if b - a == 2:  # fusion_art_readout._fresh_matches adds two values in float32
-            nx = xu[a] + xu[a + 1]
-        else:
-            acc = 0.0
-            for i in range(a, b):
-                acc += xu[i]
-            nx = np.float32(acc)
+        pa[p] = c
+        acc = 0.0
+        for i in range(pstart[p], pend[p]):
+            v = x[s, union[i]]
+            if v > 0:
+                pd[c], pv[c] = union[i], v
+                acc += v
+                c += 1
+        pb[p] = c
+        nx = np.float32(acc)  # a part of two dims: the float32 sum the torch code forms
         nxp[p] = max(nx, np.float32(1e-30)) if nx > 0 else np.float32(0.0)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _failed_parts(xu, nxp, w, g, j, union, pstart, pend, prho, upto, first_only):
+def _failed_parts(pd, pv, pa, pb, nxp, w, g, j, prho, upto, first_only):
     """The bit mask of the parts ``p < upto`` whose match ``|x_p ∧ w_p| / |x_p|`` is below ``ρ_p``
     (with ``first_only``, up to the first)."""
     fail = 0
     for p in range(upto):
-        if nxp[p] == 0:  # an empty part matches 1
+        if nxp[p] == 0:
             continue
-        a, b = pstart[p], pend[p]
-        if b - a == 2:
-            ov = min(xu[a], w[g, j, union[a]]) + min(xu[a + 1], w[g, j, union[a + 1]])
-        else:
-            acc = 0.0
-            for i in range(a, b):
-                acc += min(xu[i], w[g, j, union[i]])
-            ov = np.float32(acc)
-        if ov / nxp[p] < prho[p]:
+        acc = 0.0
+        for i in range(pa[p], pb[p]):
+            acc += min(pv[i], w[g, j, pd[i]])
+        if np.float32(acc) / nxp[p] < prho[p]:
             fail |= 1 << p
             if first_only:
                 return fail
@@ -132,7 +141,11 @@ def readout(w0, w1, w2, n0, n1, n2, x0, x1, x2, given, nets, n, rows, cap_at, al
     ws, wa, wv = _pick(ks, w0, w1, w2), _pick(ka, w0, w1, w2), _pick(kv, w0, w1, w2)
     ns, na, nv = _pick(ks, n0, n1, n2), _pick(ka, n0, n1, n2), _pick(kv, n0, n1, n2)
     xs_, xv_ = _pick(ks, x0, x1, x2), _pick(kv, x0, x1, x2)
-    xu, nxp = np.empty(union.shape[0], np.float32), np.empty(max(Q, 1), np.float32)
+    pd, pv = np.empty(union.shape[0], np.int64), np.empty(union.shape[0], np.float32)
+    pa, pb, nxp = np.empty(max(Q, 1), np.int64), np.empty(max(Q, 1), np.int64), np.empty(max(Q, 1), np.float32)
+    sd, sv = np.empty(xs_.shape[1], np.int64), np.empty(xs_.shape[1], np.float32)
+    vd, vv = np.empty(xv_.shape[1], np.int64), np.empty(xv_.shape[1], np.float32)
+    cs = cv = 0
     base, loose, recip = np.empty(rows, np.float32), np.empty(rows, np.float32), np.empty(rows, np.float32)
     fails = np.zeros(rows, np.int64)
     gs, ga, gv, al_s, al_a, al_v = gamma[ks], gamma[ka], gamma[kv], alpha[ks], alpha[ka], alpha[kv]
@@ -142,20 +155,24 @@ def readout(w0, w1, w2, n0, n1, n2, x0, x1, x2, given, nets, n, rows, cap_at, al
         ng = n[g]
         for m in range(M):
             q = s * M + m
+            if given[ks]:
+                cs = _support(xs_, q, sd, sv)
+            if given[kv]:
+                cv = _support(xv_, q, vd, vv)
             if parts:
-                _query_parts(xs_, q, union, pstart, pend, xu, nxp)
+                _query_parts(xs_, q, union, pstart, pend, pd, pv, pa, pb, nxp)
             for j in range(rows):  # each node's choice without the action term, and its failed parts
                 T = np.float32(0.0)
                 if use[ks]:
-                    ov = _overlap(xs_, q, ws, g, j) if given[ks] else ns[g, j]
+                    ov = _overlap(sd, sv, cs, ws, g, j) if given[ks] else ns[g, j]
                     T = (gs * ov) / (al_s + ns[g, j])
                 if use[kv]:  # two terms: their sum is the same in either order
-                    ov = _overlap(xv_, q, wv, g, j) if given[kv] else nv[g, j]
+                    ov = _overlap(vd, vv, cv, wv, g, j) if given[kv] else nv[g, j]
                     tv = (gv * ov) / (al_v + nv[g, j])
                     T = T + tv if use[ks] else tv
                 valid = j <= ng and not (cap_at >= 0 and j == ng and ng >= cap_at)
                 loose[j] = T if valid else neg
-                fails[j] = _failed_parts(xu, nxp, ws, g, j, union, pstart, pend, prho, Q, False) if parts else 0
+                fails[j] = _failed_parts(pd, pv, pa, pb, nxp, ws, g, j, prho, Q, False) if parts else 0
                 base[j] = neg if fails[j] & vig_mask else loose[j]
                 recip[j] = np.float32(1.0) / (al_a + na[g, j])
             for a in range(A):
@@ -191,16 +208,17 @@ def readout(w0, w1, w2, n0, n1, n2, x0, x1, x2, given, nets, n, rows, cap_at, al
                     if Jl != ng:
                         Ja = Jl
                 if readout_vig and given[ks]:
-                    if _overlap(xs_, q, ws, g, Ja) / max(_total(xs_, q), np.float32(1e-30)) < rho_s:
+                    if _overlap(sd, sv, cs, ws, g, Ja) / max(_total(xs_, q), np.float32(1e-30)) < rho_s:
                         Ja = ng
                 out[s, m, a] = Ja
     return out
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _channel(x, s, nx, w, nw, g, j, gamma, alpha):  # one channel's (choice term, match) at node j
-    ov = _overlap(x, s, w, g, j)
-    return (gamma * ov) / (alpha + nw[g, j]), (ov / max(nx, np.float32(1e-30)) if nx > 0 else np.float32(1.0))
+def _match(dims, vals, c, nx, w, g, j):  # one channel's match (eq. 4) at node j; 1 for an empty input
+    if nx > 0:
+        return _overlap(dims, vals, c, w, g, j) / max(nx, np.float32(1e-30))
+    return np.float32(1.0)
 
 
 @njit(cache=True, nogil=True)
@@ -212,82 +230,85 @@ def learn_rows(w0, w1, w2, n0, n1, n2, x0, x1, x2, nets, mask, n, overwrites, ro
     ``overwrites`` in place. ``won`` ``[S]`` gets the node learned into (-1: masked, or no node
     resonated). ``cap_at``: the node cap under ``on_full="skip"``, ``error_at`` under
     ``"error"`` (-1: none); returns False, writing nothing, where a network needs a node past
-    ``error_at``."""
+    ``error_at``.
+
+    Every node's choice ``T`` is formed; the tests (eq. 4 on every channel and part, the
+    overwrite rule's perfect match) are formed only for the candidates the search reaches, in
+    descending ``T`` order (ties: the lower index): the first :attr:`FusionART.search_steps`
+    by a scan for the next largest, the rest from a sort. Without match tracking the search
+    stops at the first candidate that resonates, as the masked ``argmax`` of the torch code does."""
     S = nets.shape[0]
     T = np.empty(rows, np.float32)
-    local = np.empty(rows, np.bool_)
-    perfect = np.empty(rows, np.bool_)
-    ms = np.empty(rows, np.float32)
     tried = np.empty(rows, np.bool_)
     over = np.zeros(S, np.bool_)
     found = np.zeros(S, np.bool_)
     P = pstart.shape[0]
-    xu, nxp = np.empty(union.shape[0], np.float32), np.empty(max(P, 1), np.float32)
+    pd, pv = np.empty(union.shape[0], np.int64), np.empty(union.shape[0], np.float32)
+    pa, pb, nxp = np.empty(max(P, 1), np.int64), np.empty(max(P, 1), np.int64), np.empty(max(P, 1), np.float32)
+    d0, v0 = np.empty(x0.shape[1], np.int64), np.empty(x0.shape[1], np.float32)
+    d1, v1 = np.empty(x1.shape[1], np.int64), np.empty(x1.shape[1], np.float32)
+    d2, v2 = np.empty(x2.shape[1], np.int64), np.empty(x2.shape[1], np.float32)
     one, exact_at, neg = np.float32(1.0), np.float32(1.0 - 1e-6), np.float32(NEG)
-    ws, xs_ = _pick(ks, w0, w1, w2), _pick(ks, x0, x1, x2)
+    ws = _pick(ks, w0, w1, w2)
     m = np.empty(3, np.float32)
     for s in range(S):
         g = nets[s]
         ng = n[g]
         nx0, nx1, nx2 = _total(x0, s), _total(x1, s), _total(x2, s)
+        c0, c1, c2 = _support(x0, s, d0, v0), _support(x1, s, d1, v1), _support(x2, s, d2, v2)
         if P > 0:
-            _query_parts(xs_, s, union, pstart, pend, xu, nxp)
-        for j in range(rows):
-            t0, m[0] = _channel(x0, s, nx0, w0, n0, g, j, gamma[0], alpha[0])
-            t1, m[1] = _channel(x1, s, nx1, w1, n1, g, j, gamma[1], alpha[1])
-            t2, m[2] = _channel(x2, s, nx2, w2, n2, g, j, gamma[2], alpha[2])
-            Tj = np.float32(0.0)  # the terms of the channels with γ > 0, added in channel order
+            _query_parts(_pick(ks, x0, x1, x2), s, union, pstart, pend, pd, pv, pa, pb, nxp)
+        for j in range(rows):  # eq. (1): the terms of the channels with γ > 0, added in channel order
+            Tj = np.float32(0.0)
             first = True
-            for k, t in ((0, t0), (1, t1), (2, t2)):
-                if use[k]:
-                    Tj = t if first else Tj + t
-                    first = False
-            ok, exact = True, j < ng
+            if use[0]:
+                Tj = (gamma[0] * _overlap(d0, v0, c0, w0, g, j)) / (alpha[0] + n0[g, j])
+                first = False
+            if use[1]:
+                t = (gamma[1] * _overlap(d1, v1, c1, w1, g, j)) / (alpha[1] + n1[g, j])
+                Tj = t if first else Tj + t
+                first = False
+            if use[2]:
+                t = (gamma[2] * _overlap(d2, v2, c2, w2, g, j)) / (alpha[2] + n2[g, j])
+                Tj = t if first else Tj + t
+            valid = j <= ng and not (cap_at >= 0 and j == ng and ng >= cap_at)
+            T[j] = Tj if valid else neg
+        vig = rho[ks]
+        tried[:] = False
+        order = np.empty(0, np.int64)
+        for i in range(rows):
+            if i < search_steps:
+                c, bestv = -1, neg
+                for j in range(rows):
+                    if not tried[j] and (c < 0 or T[j] > bestv):
+                        c, bestv = j, T[j]
+                tried[c] = True
+            else:
+                if i == search_steps:
+                    order = np.argsort(-T, kind="mergesort")
+                c = order[i]
+            # candidate c's tests: eq. (4) on every channel, the parts, the overwrite rule's perfect match
+            m[0] = _match(d0, v0, c0, nx0, w0, g, c)
+            m[1] = _match(d1, v1, c1, nx1, w1, g, c)
+            m[2] = _match(d2, v2, c2, nx2, w2, g, c)
+            ok, exact = T[c] > neg, c < ng and T[c] > neg
             for k in range(3):
                 if k != ks and m[k] < rho[k]:
                     ok = False
                 if ow[k] and not m[k] >= exact_at:
                     exact = False
-            valid = j <= ng and not (cap_at >= 0 and j == ng and ng >= cap_at)
-            if not valid:
-                Tj = neg
-            if P > 0 and ok and _failed_parts(xu, nxp, ws, g, j, union, pstart, pend, prho, P, True) != 0:
+            if P > 0 and ok and _failed_parts(pd, pv, pa, pb, nxp, ws, g, c, prho, P, True) != 0:
                 ok = False
-            T[j], ms[j] = Tj, m[ks]
-            local[j] = ok and Tj > neg
-            perfect[j] = overwrite and exact and Tj > neg
-        if not tracking:  # every test is local: the resonant node of highest T
-            at, bestv = 0, neg
-            for j in range(rows):
-                v = T[j] if (local[j] and ms[j] >= rho[ks]) or perfect[j] else neg
-                if j == 0 or v > bestv:
-                    at, bestv = j, v
-            acc = local[at] and ms[at] >= rho[ks]
-            found[s], won[s], over[s] = acc or perfect[at], at, not acc
-        else:  # candidates in descending T order (ties: the lower index), the vigilance raised by each failure
-            at = _first_max_of(T, rows)
-            won[s], over[s] = at, not (local[at] and ms[at] >= rho[ks])
-            vig = rho[ks]
-            tried[:] = False
-            order = np.empty(0, np.int64)
-            for i in range(rows):
-                if i < search_steps:
-                    c, bestv = -1, neg
-                    for j in range(rows):
-                        if not tried[j] and (c < 0 or T[j] > bestv):
-                            c, bestv = j, T[j]
-                    tried[c] = True
-                else:
-                    if i == search_steps:
-                        order = np.argsort(-T, kind="mergesort")
-                    c = order[i]
-                if T[c] == neg:
-                    break
-                acc = local[c] and ms[c] >= vig
-                if acc or perfect[c]:
-                    found[s], won[s], over[s] = True, c, not acc
-                    break
-                vig = max(vig, min(ms[c] + step, one))
+            acc = ok and m[ks] >= vig
+            if i == 0:  # a search where nothing stops reports its first candidate
+                won[s], over[s] = c, not (ok and m[ks] >= rho[ks])
+            if T[c] == neg:
+                break
+            if acc or (overwrite and exact):
+                found[s], won[s], over[s] = True, c, not acc
+                break
+            if tracking:
+                vig = max(vig, min(m[ks] + step, one))
         found[s] = found[s] and mask[s]
         if error_at >= 0 and found[s] and won[s] == ng and ng >= error_at:
             return False
