@@ -92,7 +92,7 @@ class FusionART(nn.Module):
         self._norm_cache: dict[int, tuple] = {}  # channel -> (weights key, |w_jk| [G, capacity])
         self._binary: dict[int, tuple] = {}  # channel -> (weights key, whether every template value is 0 or 1)
         self._overlaps, self._winners = StateOverlaps(), None  # the last readout: (key, nets, x, J, rows)
-        self._part_w = self._terms_a = self._scratch = self._kernel_settings = None  # the readout's and kernels' caches
+        self._part_w = self._terms_a = self._scratch = self._kernel_settings = self._dims_first = None  # readout, kernels
         self._part_cache: list = []
 
     # ------------------------------------------------------------------ storage

@@ -77,6 +77,21 @@ def _overlap(dims, vals, c, w, g, j):
 
 
 @njit(cache=True, nogil=True)
+def _columns(dims, vals, c, wT, g, rows, acc):
+    """``acc[j] = |x ∧ w_j|`` (float64, exact where :func:`~.fusion_art_readout.total` is) for
+    every node ``j < rows``, from the dims-first templates ``wT[g, d, j]``: one pass over the
+    nodes per dim of the query's support, which the compiler vectorizes."""
+    for j in range(rows):
+        acc[j] = 0.0
+    for i in range(c):
+        v = vals[i]
+        col = wT[g, dims[i]]
+        for j in range(rows):
+            u = col[j]
+            acc[j] += v if v < u else u
+
+
+@njit(cache=True, nogil=True)
 def _query_parts(x, s, union, pstart, pend, pd, pv, pa, pb, nxp):
     """Query ``x[s]``'s parts: each part ``p``'s dims above 0 at ``pd[pa[p]:pb[p]]`` (values
     ``pv``), and its ``max(|x_p|, 1e-30)`` (0 for an empty part, which matches 1)."""
@@ -113,6 +128,43 @@ def _failed_parts(pd, pv, pa, pb, nxp, w, g, j, prho, upto, first_only):
     return fail
 
 
+@njit(cache=True, nogil=True)
+def _best_action_node(base, recip, ga, col, rows, action_vig, rho_a, keep, fails):
+    """The first ``j < rows`` of the largest ``base[j] + recip[j]·γ_a·col[j]`` (``-inf`` where
+    the action vigilance or, with ``keep`` > 0, a kept part ``keep & fails[j]`` fails):
+    torch's ``max(-1).indices``, in four interleaved lanes whose firsts are then merged."""
+    neg = np.float32(NEG)
+    b0 = b1 = b2 = b3 = neg
+    j0, j1, j2, j3 = 0, 1, 2, 3
+    j = 0
+    while j < rows:
+        for lane in range(4):
+            i = j + lane
+            if i >= rows:
+                break
+            t = recip[i] * ga * col[i]
+            if (action_vig and col[i] < rho_a) or (keep and (fails[i] & keep)):
+                t = neg
+            v = base[i] + t
+            if lane == 0:
+                if v > b0 or i == 0:
+                    b0, j0 = v, i
+            elif lane == 1:
+                if v > b1 or i == 1:
+                    b1, j1 = v, i
+            elif lane == 2:
+                if v > b2 or i == 2:
+                    b2, j2 = v, i
+            elif v > b3 or i == 3:
+                b3, j3 = v, i
+        j += 4
+    best, at = b0, j0
+    for v, i in ((b1, j1), (b2, j2), (b3, j3)):
+        if i < rows and (v > best or (v == best and i < at)):
+            best, at = v, i
+    return at
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _first_max_of(v, rows):  # the first index of the largest of v[:rows] (torch's max(-1).indices)
     best, at = v[0], 0
@@ -123,13 +175,13 @@ def _first_max_of(v, rows):  # the first index of the largest of v[:rows] (torch
 
 
 @njit(cache=True, nogil=True)
-def readout(w0, w1, w2, n0, n1, n2, x0, x1, x2, given, nets, n, rows, cap_at, alpha, gamma, use, ka, ks, union,
+def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, rows, cap_at, alpha, gamma, use, ka, ks, union,
             pstart, pend, prho, P, action_vig, rho_a, fallback, keep_bits, readout_vig, rho_s, out):
     """The node that answers each action, ``out`` ``[S, M, A]`` (int64), for queries ``x_k``
     ``[S·M, D_k]`` (query ``m`` of network ``s`` at row ``s·M + m``) of the channels ``given``
     (the action channel ``ka`` is not), networks ``nets`` ``[S]``:
-    :func:`~.fusion_art_readout.winners`. ``w_k`` ``[G, cap, D_k]`` and ``n_k`` ``[G, cap]``
-    are the templates and their norms; ``cap_at``: the node cap under ``on_full="skip"`` (-1:
+    :func:`~.fusion_art_readout.winners`. ``w_k`` ``[G, cap, D_k]``, ``t_k`` ``[G, D_k, cap]``
+    and ``n_k`` ``[G, cap]`` are the templates, dims first and their norms; ``cap_at``: the node cap under ``on_full="skip"`` (-1:
     none); parts ``union[pstart[p]:pend[p]]`` of the state channel ``ks``, the first ``P``
     vigilance parts and the rest preferred; ``keep_bits[a]``: the parts the fallback keeps for
     action ``a``."""
@@ -148,6 +200,8 @@ def readout(w0, w1, w2, n0, n1, n2, x0, x1, x2, given, nets, n, rows, cap_at, al
     cs = cv = 0
     base, loose, recip = np.empty(rows, np.float32), np.empty(rows, np.float32), np.empty(rows, np.float32)
     fails = np.zeros(rows, np.int64)
+    acc = np.empty(rows, np.float64)
+    tst, tat = _pick(ks, t0, t1, t2), _pick(ka, t0, t1, t2)
     gs, ga, gv, al_s, al_a, al_v = gamma[ks], gamma[ka], gamma[kv], alpha[ks], alpha[ka], alpha[kv]
     neg = np.float32(NEG)
     for s in range(S):
@@ -157,14 +211,15 @@ def readout(w0, w1, w2, n0, n1, n2, x0, x1, x2, given, nets, n, rows, cap_at, al
             q = s * M + m
             if given[ks]:
                 cs = _support(xs_, q, sd, sv)
+                _columns(sd, sv, cs, tst, g, rows, acc)
             if given[kv]:
                 cv = _support(xv_, q, vd, vv)
             if parts:
                 _query_parts(xs_, q, union, pstart, pend, pd, pv, pa, pb, nxp)
-            for j in range(rows):  # each node's choice without the action term, and its failed parts
+            for j in range(rows):  # each node's choice without the action term
                 T = np.float32(0.0)
                 if use[ks]:
-                    ov = _overlap(sd, sv, cs, ws, g, j) if given[ks] else ns[g, j]
+                    ov = np.float32(acc[j]) if given[ks] else ns[g, j]
                     T = (gs * ov) / (al_s + ns[g, j])
                 if use[kv]:  # two terms: their sum is the same in either order
                     ov = _overlap(vd, vv, cv, wv, g, j) if given[kv] else nv[g, j]
@@ -172,24 +227,27 @@ def readout(w0, w1, w2, n0, n1, n2, x0, x1, x2, given, nets, n, rows, cap_at, al
                     T = T + tv if use[ks] else tv
                 valid = j <= ng and not (cap_at >= 0 and j == ng and ng >= cap_at)
                 loose[j] = T if valid else neg
-                fails[j] = _failed_parts(pd, pv, pa, pb, nxp, ws, g, j, prho, Q, False) if parts else 0
-                base[j] = neg if fails[j] & vig_mask else loose[j]
+                fails[j] = 0
                 recip[j] = np.float32(1.0) / (al_a + na[g, j])
+            if parts:  # each node's failed parts, as a bit mask
+                for p in range(Q):
+                    if nxp[p] == 0:  # an empty part matches 1
+                        continue
+                    _columns(pd[pa[p]:pb[p]], pv[pa[p]:pb[p]], pb[p] - pa[p], tst, g, rows, acc)
+                    for j in range(rows):
+                        if np.float32(acc[j]) / nxp[p] < prho[p]:
+                            fails[j] |= 1 << p
+            for j in range(rows):
+                base[j] = neg if fails[j] & vig_mask else loose[j]
             for a in range(A):
-                Ja, bv = 0, neg
-                for j in range(rows):
-                    t = recip[j] * ga * wa[g, j, a]
-                    if action_vig and wa[g, j, a] < rho_a:
-                        t = neg
-                    v = base[j] + t
-                    if j == 0 or v > bv:
-                        Ja, bv = j, v
+                col = tat[g, a]
+                Ja = _best_action_node(base, recip, ga, col, rows, action_vig, rho_a, 0, fails)
                 if parts and Q > P:  # a committed node that passes the preferred parts, where one exists
                     Jp, bp = 0, neg
                     for j in range(min(rows, ng)):
                         if (fails[j] >> P) == 0:
-                            t = recip[j] * ga * wa[g, j, a]
-                            if action_vig and wa[g, j, a] < rho_a:
+                            t = recip[j] * ga * tat[g, a, j]
+                            if action_vig and tat[g, a, j] < rho_a:
                                 t = neg
                             v = base[j] + t
                             if v > bp:
@@ -197,14 +255,7 @@ def readout(w0, w1, w2, n0, n1, n2, x0, x1, x2, given, nets, n, rows, cap_at, al
                     if bp > neg:
                         Ja = Jp
                 if fallback and parts and Ja == ng:  # the action's best node without the parts (but those kept)
-                    Jl, bl = 0, neg
-                    for j in range(rows):
-                        t = recip[j] * ga * wa[g, j, a]
-                        if action_vig and wa[g, j, a] < rho_a:
-                            t = neg
-                        v = loose[j] + t if (fails[j] & keep_bits[a]) == 0 else neg
-                        if j == 0 or v > bl:
-                            Jl, bl = j, v
+                    Jl = _best_action_node(loose, recip, ga, col, rows, action_vig, rho_a, keep_bits[a], fails)
                     if Jl != ng:
                         Ja = Jl
                 if readout_vig and given[ks]:
@@ -222,7 +273,7 @@ def _match(dims, vals, c, nx, w, g, j):  # one channel's match (eq. 4) at node j
 
 
 @njit(cache=True, nogil=True)
-def learn_rows(w0, w1, w2, n0, n1, n2, x0, x1, x2, nets, mask, n, overwrites, rows, cap_at, error_at, alpha, gamma,
+def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, overwrites, rows, cap_at, error_at, alpha, gamma,
                use, rho, ks, union, pstart, pend, prho, tracking, step, overwrite, ow, beta, fuzzy, search_steps,
                won):
     """Present ``x_k`` ``[S, D_k]`` to networks ``nets`` ``[S]`` and learn: the resonance search
@@ -239,6 +290,7 @@ def learn_rows(w0, w1, w2, n0, n1, n2, x0, x1, x2, nets, mask, n, overwrites, ro
     stops at the first candidate that resonates, as the masked ``argmax`` of the torch code does."""
     S = nets.shape[0]
     T = np.empty(rows, np.float32)
+    acc = np.empty(rows, np.float64)
     tried = np.empty(rows, np.bool_)
     over = np.zeros(S, np.bool_)
     found = np.zeros(S, np.bool_)
@@ -258,21 +310,22 @@ def learn_rows(w0, w1, w2, n0, n1, n2, x0, x1, x2, nets, mask, n, overwrites, ro
         c0, c1, c2 = _support(x0, s, d0, v0), _support(x1, s, d1, v1), _support(x2, s, d2, v2)
         if P > 0:
             _query_parts(_pick(ks, x0, x1, x2), s, union, pstart, pend, pd, pv, pa, pb, nxp)
-        for j in range(rows):  # eq. (1): the terms of the channels with γ > 0, added in channel order
-            Tj = np.float32(0.0)
-            first = True
-            if use[0]:
-                Tj = (gamma[0] * _overlap(d0, v0, c0, w0, g, j)) / (alpha[0] + n0[g, j])
-                first = False
-            if use[1]:
-                t = (gamma[1] * _overlap(d1, v1, c1, w1, g, j)) / (alpha[1] + n1[g, j])
-                Tj = t if first else Tj + t
-                first = False
-            if use[2]:
-                t = (gamma[2] * _overlap(d2, v2, c2, w2, g, j)) / (alpha[2] + n2[g, j])
-                Tj = t if first else Tj + t
-            valid = j <= ng and not (cap_at >= 0 and j == ng and ng >= cap_at)
-            T[j] = Tj if valid else neg
+        for j in range(rows):
+            T[j] = 0.0
+        first = True
+        for k in range(3):  # eq. (1): the terms of the channels with γ > 0, added in channel order
+            if not use[k]:
+                continue
+            dk, vk, ck = _pick(k, d0, d1, d2), _pick(k, v0, v1, v2), _pick(k, c0, c1, c2)
+            nk, gk, ak = _pick(k, n0, n1, n2), gamma[k], alpha[k]
+            _columns(dk, vk, ck, _pick(k, t0, t1, t2), g, rows, acc)
+            for j in range(rows):
+                t = (gk * np.float32(acc[j])) / (ak + nk[g, j])
+                T[j] = t if first else T[j] + t
+            first = False
+        for j in range(rows):
+            if not (j <= ng and not (cap_at >= 0 and j == ng and ng >= cap_at)):
+                T[j] = neg
         vig = rho[ks]
         tried[:] = False
         order = np.empty(0, np.int64)
@@ -299,13 +352,13 @@ def learn_rows(w0, w1, w2, n0, n1, n2, x0, x1, x2, nets, mask, n, overwrites, ro
                     exact = False
             if P > 0 and ok and _failed_parts(pd, pv, pa, pb, nxp, ws, g, c, prho, P, True) != 0:
                 ok = False
-            acc = ok and m[ks] >= vig
+            accepted = ok and m[ks] >= vig
             if i == 0:  # a search where nothing stops reports its first candidate
                 won[s], over[s] = c, not (ok and m[ks] >= rho[ks])
             if T[c] == neg:
                 break
-            if acc or (overwrite and exact):
-                found[s], won[s], over[s] = True, c, not acc
+            if accepted or (overwrite and exact):
+                found[s], won[s], over[s] = True, c, not accepted
                 break
             if tracking:
                 vig = max(vig, min(m[ks] + step, one))
@@ -319,8 +372,8 @@ def learn_rows(w0, w1, w2, n0, n1, n2, x0, x1, x2, nets, mask, n, overwrites, ro
         g, J = nets[s], won[s]
         new = J == n[g]
         for k in range(3):
-            _write(_pick(k, x0, x1, x2), s, _pick(k, w0, w1, w2), _pick(k, n0, n1, n2), g, J, fuzzy[k], over[s],
-                   beta[k], new)
+            _write(_pick(k, x0, x1, x2), s, _pick(k, w0, w1, w2), _pick(k, t0, t1, t2), _pick(k, n0, n1, n2), g, J,
+                   fuzzy[k], over[s], beta[k], new)
         if new:
             n[g] += 1
         if over[s]:
@@ -329,7 +382,7 @@ def learn_rows(w0, w1, w2, n0, n1, n2, x0, x1, x2, nets, mask, n, overwrites, ro
 
 
 @njit(cache=True, nogil=True)
-def _write(x, s, w, nw, g, J, fuzzy, overwrite, beta, new):  # eq. (5) (or the overwrite) at node J, and its norm
+def _write(x, s, w, wT, nw, g, J, fuzzy, overwrite, beta, new):  # eq. (5) (or the overwrite) at node J, its norm
     one = np.float32(1.0)
     acc = 0.0
     for d in range(x.shape[1]):
@@ -340,6 +393,7 @@ def _write(x, s, w, nw, g, J, fuzzy, overwrite, beta, new):  # eq. (5) (or the o
             b = one if new else beta
             f = (one - b) * w[g, J, d] + b * f
         w[g, J, d] = f
+        wT[g, d, J] = f
         acc += f
     nw[g, J] = np.float32(acc)
 
@@ -387,6 +441,16 @@ def _settings(net) -> tuple:
     return out
 
 
+def _dims_first(net) -> list:
+    """The templates dims first, ``[G, D_k, capacity]`` per channel, kept while the weights are
+    those they copy (a compiled learn writes both)."""
+    key = tuple(weights_key(w) for w in net.weights)
+    hit = net._dims_first
+    if hit is None or hit[0] != key:
+        hit = net._dims_first = (key, [w.transpose(1, 2).contiguous().numpy() for w in net.weights])
+    return hit[1]
+
+
 def _nets(net, nets: torch.Tensor | None) -> np.ndarray:
     return np.arange(net.num_networks, dtype=np.int64) if nets is None else nets.numpy()
 
@@ -411,7 +475,7 @@ def winners(net, inputs: list, k: int, num_actions: int | None, nets: torch.Tens
     s = net.state_channel % 3
     given = np.asarray([x is not None for x in inputs])
     keep_bits = c["keep_bits"] if net.readout_fallback_keep else np.zeros(out.shape[-1], np.int64)
-    readout(*[w.numpy() for w in net.weights], *[net._norms(i).numpy() for i in range(3)], *xs, given,
+    readout(*[w.numpy() for w in net.weights], *[net._norms(i).numpy() for i in range(3)], *_dims_first(net), *xs, given,
             _nets(net, nets), net.num_committed.numpy(), rows, c["skip_at"], c["alpha"], c["gamma"], c["use"], k,
             s, c["union"], c["pstart"], c["pend"], c["prho"], c["P"], net.readout_action_vigilance, c["rho"][k],
             net.readout_part_fallback, keep_bits, net.readout_vigilance, c["rho_s"], out)
@@ -426,7 +490,8 @@ def learn(net, inputs: list, mask: torch.Tensor, nets: torch.Tensor | None) -> t
     norms = [net._norms(i) for i in range(net.num_channels)]
     won = np.empty(net.num_networks if nets is None else nets.numel(), np.int64)
     rows = net._rows(extra=1, nets=nets)
-    ok = learn_rows(*[w.numpy() for w in weights], *[t.numpy() for t in norms],
+    columns = _dims_first(net)
+    ok = learn_rows(*[w.numpy() for w in weights], *[t.numpy() for t in norms], *columns,
                 *[x.contiguous().numpy() for x in inputs], _nets(net, nets), mask.numpy(),
                 net.num_committed.numpy(), net.overwrites.numpy(), rows, c["skip_at"],
                 c["error_at"], c["alpha"], c["gamma"], c["use"], c["rho"], net.state_channel % 3, c["union"],
@@ -438,8 +503,9 @@ def learn(net, inputs: list, mask: torch.Tensor, nets: torch.Tensor | None) -> t
                            f"raise max_nodes or use on_full='skip'")
     for t in (*weights, net.num_committed, net.overwrites):  # written through numpy: renew the caches keyed on them
         t.view(-1)[:0].zero_()
-    for i, (w, t) in enumerate(zip(weights, norms)):  # the norms were written with the rows
+    for i, (w, t) in enumerate(zip(weights, norms)):  # the norms and the dims-first copies were written with the rows
         net._norm_cache[i] = (weights_key(w), t)
+    net._dims_first = (tuple(weights_key(w) for w in weights), columns)
     return torch.from_numpy(won)
 
 
