@@ -25,9 +25,10 @@ class FusionART(nn.Module):
     with ``|x_k| = 0`` has match 1.
 
     ``weights[k]`` is a ``[G, capacity, D_k]`` buffer; rows at or past ``num_committed[g]`` hold
-    the uncommitted template; the capacity doubles when needed. Nothing loops over networks or
-    nodes. The state overlaps of recent queries (:mod:`~.fusion_art_overlaps`) and the last
-    readout's winners are kept, as learning writes one row per network.
+    the uncommitted template; the capacity doubles when needed. Overlaps and norms are float64
+    sums rounded once (:func:`~.fusion_art_readout.total`). A CPU float32 network of three channels
+    reads and learns through compiled kernels (:mod:`~.fusion_art_kernels`, the same bits); the
+    tensor code below runs elsewhere and keeps recent state overlaps (:mod:`~.fusion_art_overlaps`).
 
     **Switches** (all off is the paper, eqs. (1)-(5) verbatim): ``match_tracking`` (a candidate
     that fails any test raises the state vigilance to ``min(m_state + match_tracking_step, 1)``
@@ -58,8 +59,7 @@ class FusionART(nn.Module):
         [0, 0]
     """
 
-    #: candidates taken one at a time under match tracking before the rest are sorted, and the
-    #: rows up to which the candidates are sorted at once (a sort of so few costs less than a step).
+    #: candidates tried one at a time under match tracking before a sort, and the rows below which all are sorted.
     search_steps, sort_rows = 8, 64
 
     def __init__(self, channel_dims: Sequence[int], alpha: float | Sequence[float], beta: float | Sequence[float],
@@ -87,13 +87,11 @@ class FusionART(nn.Module):
             self.register_buffer(f"weights_{k}", torch.ones(num_networks, cap, d, dtype=dtype, device=device))
         self.register_buffer("num_committed", torch.zeros(num_networks, dtype=torch.long, device=device))
         #: learns per network that the overwrite rule stopped (a diagnostic; not saved).
-        self.register_buffer("overwrites", torch.zeros(num_networks, dtype=torch.long, device=device),
-                             persistent=False)
-        self._norm_cache: dict[int, tuple] = {}  # channel -> (weights key, |w_jk| [G, capacity])
-        self._binary: dict[int, tuple] = {}  # channel -> (weights key, whether every template value is 0 or 1)
-        self._overlaps, self._winners = StateOverlaps(), None  # the last readout: (key, nets, x, J, rows)
-        self._part_w = self._terms_a = self._scratch = self._kernel_settings = self._dims_first = None  # readout, kernels
-        self._part_cache: list = []
+        self.register_buffer("overwrites", torch.zeros_like(self.num_committed), persistent=False)
+        # channel -> (weights key, |w_jk| [G, capacity]) and (weights key, whether every template value is 0 or 1)
+        self._norm_cache, self._binary = {}, {}
+        self._overlaps, self._winners, self._part_cache = StateOverlaps(), None, []  # winners: (key, nets, x, J, rows)
+        self._part_w = self._terms_a = self._scratch = self._kernel_settings = self._dims_first = None
 
     # ------------------------------------------------------------------ storage
     weights = property(lambda self: [getattr(self, f"weights_{k}") for k in range(self.num_channels)],
@@ -101,8 +99,7 @@ class FusionART(nn.Module):
 
     capacity = property(lambda self: self.weights_0.shape[1], doc="Rows allocated per network.")
 
-    def _compiled(self) -> bool:  # the readout and learn run as compiled CPU kernels (fusion_art_kernels)
-        return kernels.applies(self)
+    _compiled = kernels.applies  # whether the readout and learn run as compiled CPU kernels
 
     def _norms(self, k: int) -> torch.Tensor:  # |w_jk| [G, capacity], kept (and patched by learn)
         w = getattr(self, f"weights_{k}")
@@ -263,8 +260,7 @@ class FusionART(nn.Module):
         terms plus ``γ_a w_j^a[a] / (α_a + |w_j^a|)``, one ``argmax`` over nodes per action. The
         value is the winner's (``uncommitted_value`` for the uncommitted node, if set). The action
         and value inputs must be None; ``networks`` ``[S]`` reads only those, from ``[S, (M,) D]``.
-        With ``upper`` also the winners' upper ends ``1 - w1``, with ``winners`` also the nodes read.
-        """
+        With ``upper`` also the winners' upper ends ``1 - w1``, with ``winners`` also the nodes read."""
         J, rows, nets = self._action_winners(inputs, action_channel, value_channel, num_actions, check, networks)
         wv = _pick(self.weights[value_channel], nets, rows)
         flat = J.flatten(1)
@@ -367,18 +363,15 @@ class FusionART(nn.Module):
             if check else [x.to(self.weights_0.dtype) for x in inputs]
         mask = checks.mask(mask, G, dev, nets is not None)
         self._ensure_capacity(int(self.num_committed.max()) + 2)  # the uncommitted node always exists
-        if G == 0:
-            return torch.zeros(0, dtype=torch.long, device=dev)
-        if self._compiled():  # the same search and eq. (5) as below, compiled (fusion_art_kernels)
-            return kernels.learn(self, inputs, mask, nets)
+        if G == 0 or self._compiled():  # the search and eq. (5) below, compiled
+            return kernels.learn(self, inputs, mask, nets) if G else torch.zeros(0, dtype=torch.long, device=dev)
         rows = self._rows(extra=1, nets=nets)
         n = _pick(self.num_committed, nets)
         stopped, J, overwrite = self._search(inputs, rows, nets, n)
         found = stopped & mask
         new = found & (J == n)
         if self.max_nodes is not None and self.on_full == "error" and bool((new & (n >= self.max_nodes)).any()):
-            raise RuntimeError(f"a network reached max_nodes={self.max_nodes} committed nodes and needs another; "
-                               f"raise max_nodes or use on_full='skip'")
+            raise checks.full(self.max_nodes)
         idx = J.clamp(max=self.capacity - 1)
         g = torch.arange(G, device=dev) if nets is None else nets
         for k, (x, w) in enumerate(zip(inputs, self.weights)):

@@ -150,6 +150,12 @@ def mask(value, G: int, device: torch.device, subset: bool) -> torch.Tensor:
     return value.to(device)
 
 
+def full(max_nodes: int) -> RuntimeError:
+    """The error of a learn that needs a node past ``max_nodes`` under ``on_full="error"``."""
+    return RuntimeError(f"a network reached max_nodes={max_nodes} committed nodes and needs another; "
+                        f"raise max_nodes or use on_full='skip'")
+
+
 def settings(channel_dims, alpha, beta, gamma, rho, num_networks, initial_capacity, max_nodes, on_full,
              match_tracking, match_tracking_step, overwrite_on_state_match, overwrite_channels, uncommitted_value,
              learning_rule, value_readout, readout_vigilance, part_vigilance, readout_action_vigilance,

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from numba import njit
 
+from .fusion_art_checks import full
 from .fusion_art_readout import check_keep, weights_key
 
 NEG = -np.inf
@@ -175,16 +176,16 @@ def _first_max_of(v, rows):  # the first index of the largest of v[:rows] (torch
 
 
 @njit(cache=True, nogil=True)
-def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, rows, cap_at, alpha, gamma, use, ka, ks, union,
-            pstart, pend, prho, P, action_vig, rho_a, fallback, keep_bits, readout_vig, rho_s, out):
+def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, rows, cap_at, alpha, gamma, use, ka, ks,
+            union, pstart, pend, prho, P, action_vig, rho_a, fallback, keep_bits, readout_vig, rho_s, out):
     """The node that answers each action, ``out`` ``[S, M, A]`` (int64), for queries ``x_k``
     ``[S·M, D_k]`` (query ``m`` of network ``s`` at row ``s·M + m``) of the channels ``given``
     (the action channel ``ka`` is not), networks ``nets`` ``[S]``:
     :func:`~.fusion_art_readout.winners`. ``w_k`` ``[G, cap, D_k]``, ``t_k`` ``[G, D_k, cap]``
-    and ``n_k`` ``[G, cap]`` are the templates, dims first and their norms; ``cap_at``: the node cap under ``on_full="skip"`` (-1:
-    none); parts ``union[pstart[p]:pend[p]]`` of the state channel ``ks``, the first ``P``
-    vigilance parts and the rest preferred; ``keep_bits[a]``: the parts the fallback keeps for
-    action ``a``."""
+    and ``n_k`` ``[G, cap]`` are the templates, the same dims first, and their norms; ``cap_at``:
+    the node cap under ``on_full="skip"`` (-1: none); parts ``union[pstart[p]:pend[p]]`` of the
+    state channel ``ks``, the first ``P`` vigilance parts and the rest preferred;
+    ``keep_bits[a]``: the parts the fallback keeps for action ``a``."""
     S, M, A = out.shape
     Q = pstart.shape[0]
     kv = 3 - ka - ks  # the third channel
@@ -273,9 +274,9 @@ def _match(dims, vals, c, nx, w, g, j):  # one channel's match (eq. 4) at node j
 
 
 @njit(cache=True, nogil=True)
-def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, overwrites, rows, cap_at, error_at, alpha, gamma,
-               use, rho, ks, union, pstart, pend, prho, tracking, step, overwrite, ow, beta, fuzzy, search_steps,
-               won):
+def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, overwrites, rows, cap_at, error_at,
+               alpha, gamma, use, rho, ks, union, pstart, pend, prho, tracking, step, overwrite, ow, beta, fuzzy,
+               search_steps, won):
     """Present ``x_k`` ``[S, D_k]`` to networks ``nets`` ``[S]`` and learn: the resonance search
     (:meth:`FusionART._search`) and eq. (5), writing the weights, their norms, ``n`` and
     ``overwrites`` in place. ``won`` ``[S]`` gets the node learned into (-1: masked, or no node
@@ -475,7 +476,8 @@ def winners(net, inputs: list, k: int, num_actions: int | None, nets: torch.Tens
     s = net.state_channel % 3
     given = np.asarray([x is not None for x in inputs])
     keep_bits = c["keep_bits"] if net.readout_fallback_keep else np.zeros(out.shape[-1], np.int64)
-    readout(*[w.numpy() for w in net.weights], *[net._norms(i).numpy() for i in range(3)], *_dims_first(net), *xs, given,
+    readout(*[w.numpy() for w in net.weights], *[net._norms(i).numpy() for i in range(3)], *_dims_first(net), *xs,
+            given,
             _nets(net, nets), net.num_committed.numpy(), rows, c["skip_at"], c["alpha"], c["gamma"], c["use"], k,
             s, c["union"], c["pstart"], c["pend"], c["prho"], c["P"], net.readout_action_vigilance, c["rho"][k],
             net.readout_part_fallback, keep_bits, net.readout_vigilance, c["rho_s"], out)
@@ -484,7 +486,7 @@ def winners(net, inputs: list, k: int, num_actions: int | None, nets: torch.Tens
 
 
 def learn(net, inputs: list, mask: torch.Tensor, nets: torch.Tensor | None) -> torch.Tensor:
-    """:meth:`FusionART.learn` of a CPU float32 ``net``, its checks and capacity done: the node each network learned into."""
+    """:meth:`FusionART.learn` of a compiled ``net``, its checks and capacity done: each network's node learned into."""
     c = _settings(net)
     weights = net.weights
     norms = [net._norms(i) for i in range(net.num_channels)]
@@ -499,8 +501,7 @@ def learn(net, inputs: list, mask: torch.Tensor, nets: torch.Tensor | None) -> t
                 net.overwrite_on_state_match, c["ow"], c["beta"], c["fuzzy"],
                 net.search_steps if rows > net.sort_rows else 0, won)
     if not ok:
-        raise RuntimeError(f"a network reached max_nodes={net.max_nodes} committed nodes and needs another; "
-                           f"raise max_nodes or use on_full='skip'")
+        raise full(net.max_nodes)
     for t in (*weights, net.num_committed, net.overwrites):  # written through numpy: renew the caches keyed on them
         t.view(-1)[:0].zero_()
     for i, (w, t) in enumerate(zip(weights, norms)):  # the norms and the dims-first copies were written with the rows
