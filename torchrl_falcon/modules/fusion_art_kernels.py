@@ -442,13 +442,20 @@ def _settings(net) -> tuple:
     return out
 
 
-def _dims_first(net) -> list:
-    """The templates dims first, ``[G, D_k, capacity]`` per channel, kept while the weights are
-    those they copy (a compiled learn writes both)."""
-    key = tuple(weights_key(w) for w in net.weights)
+def _arrays(net) -> tuple:
+    """``(weights, norm tensors, arrays)``: the arrays the kernels read and write (per channel
+    the templates, their norms and the templates dims first ``[G, D_k, capacity]``; the counts
+    and the overwrites), kept while the weights are the tensors and versions they were taken
+    from (a compiled learn writes them all, then keeps them for the weights' new versions)."""
+    weights = net.weights
+    key = tuple(weights_key(w) for w in weights)
     hit = net._dims_first
     if hit is None or hit[0] != key:
-        hit = net._dims_first = (key, [w.transpose(1, 2).contiguous().numpy() for w in net.weights])
+        norms = [net._norms(i) for i in range(3)]
+        arrays = (*[w.numpy() for w in weights], *[t.numpy() for t in norms],
+                  *[w.transpose(1, 2).contiguous().numpy() for w in weights], net.num_committed.numpy(),
+                  net.overwrites.numpy())
+        hit = net._dims_first = (key, (weights, norms, arrays))
     return hit[1]
 
 
@@ -463,24 +470,20 @@ def _queries(x: torch.Tensor, M: int) -> np.ndarray:  # [S·M, D], a 2-dim query
 
 
 def winners(net, inputs: list, k: int, num_actions: int | None, nets: torch.Tensor | None) -> tuple[torch.Tensor, int]:
-    """:func:`~.fusion_art_readout.winners` of a CPU float32 ``net``: ``(J, rows)``."""
+    """:func:`~.fusion_art_readout.winners` of a compiled ``net``: ``(J, rows)``."""
     c = _settings(net)
     if net.readout_part_fallback and net.readout_fallback_keep and inputs[net.state_channel] is not None:
         check_keep(net, net.channel_dims[k])
     rows = net._rows(nets=nets)
-    queries = [x for x in inputs if x is not None]
-    M = max((x.shape[1] for x in queries if x.ndim == 3), default=0)
+    M = max((x.shape[1] for x in inputs if x is not None and x.ndim == 3), default=0)
     xs = tuple(_EMPTY if x is None else _queries(x, max(M, 1)) for x in inputs)
-    S = net.num_networks if nets is None else nets.numel()
-    out = np.empty((S, max(M, 1), net.channel_dims[k]), np.int64)
-    s = net.state_channel % 3
+    out = np.empty((net.num_networks if nets is None else nets.numel(), max(M, 1), net.channel_dims[k]), np.int64)
     given = np.asarray([x is not None for x in inputs])
     keep_bits = c["keep_bits"] if net.readout_fallback_keep else np.zeros(out.shape[-1], np.int64)
-    readout(*[w.numpy() for w in net.weights], *[net._norms(i).numpy() for i in range(3)], *_dims_first(net), *xs,
-            given,
-            _nets(net, nets), net.num_committed.numpy(), rows, c["skip_at"], c["alpha"], c["gamma"], c["use"], k,
-            s, c["union"], c["pstart"], c["pend"], c["prho"], c["P"], net.readout_action_vigilance, c["rho"][k],
-            net.readout_part_fallback, keep_bits, net.readout_vigilance, c["rho_s"], out)
+    readout(*_arrays(net)[2][:9], *xs, given, _nets(net, nets), net.num_committed.numpy(), rows, c["skip_at"],
+            c["alpha"], c["gamma"], c["use"], k, net.state_channel % 3, c["union"], c["pstart"], c["pend"],
+            c["prho"], c["P"], net.readout_action_vigilance, c["rho"][k], net.readout_part_fallback, keep_bits,
+            net.readout_vigilance, c["rho_s"], out)
     J = torch.from_numpy(out)
     return (J if M else J[:, 0]), rows
 
@@ -488,25 +491,22 @@ def winners(net, inputs: list, k: int, num_actions: int | None, nets: torch.Tens
 def learn(net, inputs: list, mask: torch.Tensor, nets: torch.Tensor | None) -> torch.Tensor:
     """:meth:`FusionART.learn` of a compiled ``net``, its checks and capacity done: each network's node learned into."""
     c = _settings(net)
-    weights = net.weights
-    norms = [net._norms(i) for i in range(net.num_channels)]
+    weights, norms, arrays = _arrays(net)
     won = np.empty(net.num_networks if nets is None else nets.numel(), np.int64)
     rows = net._rows(extra=1, nets=nets)
-    columns = _dims_first(net)
-    ok = learn_rows(*[w.numpy() for w in weights], *[t.numpy() for t in norms], *columns,
-                *[x.contiguous().numpy() for x in inputs], _nets(net, nets), mask.numpy(),
-                net.num_committed.numpy(), net.overwrites.numpy(), rows, c["skip_at"],
-                c["error_at"], c["alpha"], c["gamma"], c["use"], c["rho"], net.state_channel % 3, c["union"],
-                c["pstart"][:c["P"]], c["pend"][:c["P"]], c["prho"][:c["P"]], net.match_tracking, c["step"],
-                net.overwrite_on_state_match, c["ow"], c["beta"], c["fuzzy"],
-                net.search_steps if rows > net.sort_rows else 0, won)
+    P = c["P"]
+    ok = learn_rows(*arrays[:9], *[x.contiguous().numpy() for x in inputs], _nets(net, nets), mask.numpy(),
+                    *arrays[9:], rows, c["skip_at"], c["error_at"], c["alpha"], c["gamma"], c["use"], c["rho"],
+                    net.state_channel % 3, c["union"], c["pstart"][:P], c["pend"][:P], c["prho"][:P],
+                    net.match_tracking, c["step"], net.overwrite_on_state_match, c["ow"], c["beta"], c["fuzzy"],
+                    net.search_steps if rows > net.sort_rows else 0, won)
     if not ok:
         raise full(net.max_nodes)
-    for t in (*weights, net.num_committed, net.overwrites):  # written through numpy: renew the caches keyed on them
+    for t in (*weights, net.num_committed):  # written through numpy: renew the caches keyed on them
         t.view(-1)[:0].zero_()
-    for i, (w, t) in enumerate(zip(weights, norms)):  # the norms and the dims-first copies were written with the rows
+    for i, (w, t) in enumerate(zip(weights, norms)):  # the norms were written with the rows
         net._norm_cache[i] = (weights_key(w), t)
-    net._dims_first = (tuple(weights_key(w) for w in weights), columns)
+    net._dims_first = (tuple(weights_key(w) for w in weights), (weights, norms, arrays))
     return torch.from_numpy(won)
 
 
