@@ -166,6 +166,14 @@ def _best_action_node(base, recip, ga, col, rows, action_vig, rho_a, keep, fails
     return at
 
 
+@njit(cache=True, nogil=True)
+def _rows_of(n, nets, extra, cap):  # the rows read: the largest count among the networks, plus extra (FusionART._rows)
+    top = 0
+    for s in range(nets.shape[0]):
+        top = max(top, n[nets[s]])
+    return min(top + extra, cap)
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _first_max_of(v, rows):  # the first index of the largest of v[:rows] (torch's max(-1).indices)
     best, at = v[0], 0
@@ -176,7 +184,7 @@ def _first_max_of(v, rows):  # the first index of the largest of v[:rows] (torch
 
 
 @njit(cache=True, nogil=True)
-def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, rows, cap_at, alpha, gamma, use, ka, ks,
+def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extra, cap_at, alpha, gamma, use, ka, ks,
             union, pstart, pend, prho, P, action_vig, rho_a, fallback, keep_bits, readout_vig, rho_s, out):
     """The node that answers each action, ``out`` ``[S, M, A]`` (int64), for queries ``x_k``
     ``[S·M, D_k]`` (query ``m`` of network ``s`` at row ``s·M + m``) of the channels ``given``
@@ -185,8 +193,10 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, rows
     and ``n_k`` ``[G, cap]`` are the templates, the same dims first, and their norms; ``cap_at``:
     the node cap under ``on_full="skip"`` (-1: none); parts ``union[pstart[p]:pend[p]]`` of the
     state channel ``ks``, the first ``P`` vigilance parts and the rest preferred;
-    ``keep_bits[a]``: the parts the fallback keeps for action ``a``."""
+    ``keep_bits[a]``: the parts the fallback keeps for action ``a``. Returns the rows read
+    (``extra`` past the largest count, as :meth:`FusionART._rows`)."""
     S, M, A = out.shape
+    rows = _rows_of(n, nets, extra, w0.shape[1])
     Q = pstart.shape[0]
     kv = 3 - ka - ks  # the third channel
     parts = given[ks] and Q > 0
@@ -263,7 +273,7 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, rows
                     if _overlap(sd, sv, cs, ws, g, Ja) / max(_total(xs_, q), np.float32(1e-30)) < rho_s:
                         Ja = ng
                 out[s, m, a] = Ja
-    return out
+    return rows
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -274,13 +284,14 @@ def _match(dims, vals, c, nx, w, g, j):  # one channel's match (eq. 4) at node j
 
 
 @njit(cache=True, nogil=True)
-def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, overwrites, rows, cap_at, error_at,
+def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, overwrites, extra, cap_at, error_at,
                alpha, gamma, use, rho, ks, union, pstart, pend, prho, tracking, step, overwrite, ow, beta, fuzzy,
-               search_steps, won):
+               search_steps, sort_rows, won):
     """Present ``x_k`` ``[S, D_k]`` to networks ``nets`` ``[S]`` and learn: the resonance search
     (:meth:`FusionART._search`) and eq. (5), writing the weights, their norms, ``n`` and
     ``overwrites`` in place. ``won`` ``[S]`` gets the node learned into (-1: masked, or no node
-    resonated). ``cap_at``: the node cap under ``on_full="skip"``, ``error_at`` under
+    resonated); the rows searched reach ``extra`` past the largest count (as
+    :meth:`FusionART._rows`). ``cap_at``: the node cap under ``on_full="skip"``, ``error_at`` under
     ``"error"`` (-1: none); returns False, writing nothing, where a network needs a node past
     ``error_at``.
 
@@ -290,6 +301,8 @@ def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, ov
     by a scan for the next largest, the rest from a sort. Without match tracking the search
     stops at the first candidate that resonates, as the masked ``argmax`` of the torch code does."""
     S = nets.shape[0]
+    rows = _rows_of(n, nets, extra, w0.shape[1])
+    search_steps = search_steps if rows > sort_rows else 0
     T = np.empty(rows, np.float32)
     acc = np.empty(rows, np.float64)
     tried = np.empty(rows, np.bool_)
@@ -444,26 +457,26 @@ def _settings(net) -> tuple:
 
 def _arrays(net) -> tuple:
     """``(weights, norm tensors, arrays)``: the arrays the kernels read and write (per channel
-    the templates, their norms and the templates dims first ``[G, D_k, capacity]``; the counts
-    and the overwrites), kept while the weights are the tensors and versions they were taken
-    from (a compiled learn writes them all, then keeps them for the weights' new versions)."""
-    weights = net.weights
-    key = tuple(weights_key(w) for w in weights)
+    the templates, their norms and the templates dims first ``[G, D_k, capacity]``; the counts,
+    the overwrites and every network's index), kept while the weights are the tensors and
+    versions they were taken from (a compiled learn writes them all, then keeps them for the
+    weights' new versions)."""
+    w0, w1, w2 = net.weights_0, net.weights_1, net.weights_2
     hit = net._dims_first
-    if hit is None or hit[0] != key:
-        norms = [net._norms(i) for i in range(3)]
-        arrays = (*[w.numpy() for w in weights], *[t.numpy() for t in norms],
-                  *[w.transpose(1, 2).contiguous().numpy() for w in weights], net.num_committed.numpy(),
-                  net.overwrites.numpy())
-        hit = net._dims_first = (key, (weights, norms, arrays))
-    return hit[1]
-
-
-def _nets(net, nets: torch.Tensor | None) -> np.ndarray:
-    return np.arange(net.num_networks, dtype=np.int64) if nets is None else nets.numpy()
+    if hit is not None and hit[0][0] is w0 and hit[0][1] is w1 and hit[0][2] is w2 and \
+            hit[1] == (w0._version, w1._version, w2._version):
+        return hit[2]
+    weights, norms = [w0, w1, w2], [net._norms(i) for i in range(3)]
+    arrays = (*[w.numpy() for w in weights], *[t.numpy() for t in norms],
+              *[w.transpose(1, 2).contiguous().numpy() for w in weights], net.num_committed.numpy(),
+              net.overwrites.numpy(), np.arange(net.num_networks, dtype=np.int64))
+    net._dims_first = (weights, (w0._version, w1._version, w2._version), (weights, norms, arrays))
+    return net._dims_first[2]
 
 
 def _queries(x: torch.Tensor, M: int) -> np.ndarray:  # [S·M, D], a 2-dim query repeated beside 3-dim ones
+    if x.ndim == 2 and M == 1 and x.is_contiguous():
+        return x.numpy()
     a = (x if x.ndim == 3 else x[:, None]).contiguous().numpy()
     a = a if a.shape[1] == M else np.repeat(a, M, axis=1)
     return a.reshape(-1, a.shape[-1])
@@ -474,16 +487,16 @@ def winners(net, inputs: list, k: int, num_actions: int | None, nets: torch.Tens
     c = _settings(net)
     if net.readout_part_fallback and net.readout_fallback_keep and inputs[net.state_channel] is not None:
         check_keep(net, net.channel_dims[k])
-    rows = net._rows(nets=nets)
     M = max((x.shape[1] for x in inputs if x is not None and x.ndim == 3), default=0)
     xs = tuple(_EMPTY if x is None else _queries(x, max(M, 1)) for x in inputs)
     out = np.empty((net.num_networks if nets is None else nets.numel(), max(M, 1), net.channel_dims[k]), np.int64)
     given = np.asarray([x is not None for x in inputs])
     keep_bits = c["keep_bits"] if net.readout_fallback_keep else np.zeros(out.shape[-1], np.int64)
-    readout(*_arrays(net)[2][:9], *xs, given, _nets(net, nets), net.num_committed.numpy(), rows, c["skip_at"],
-            c["alpha"], c["gamma"], c["use"], k, net.state_channel % 3, c["union"], c["pstart"], c["pend"],
-            c["prho"], c["P"], net.readout_action_vigilance, c["rho"][k], net.readout_part_fallback, keep_bits,
-            net.readout_vigilance, c["rho_s"], out)
+    arrays = _arrays(net)[2]
+    rows = readout(*arrays[:9], *xs, given, arrays[11] if nets is None else nets.numpy(), arrays[9], 1, c["skip_at"],
+                   c["alpha"], c["gamma"], c["use"], k, net.state_channel % 3, c["union"], c["pstart"], c["pend"],
+                   c["prho"], c["P"], net.readout_action_vigilance, c["rho"][k], net.readout_part_fallback,
+                   keep_bits, net.readout_vigilance, c["rho_s"], out)
     J = torch.from_numpy(out)
     return (J if M else J[:, 0]), rows
 
@@ -493,20 +506,20 @@ def learn(net, inputs: list, mask: torch.Tensor, nets: torch.Tensor | None) -> t
     c = _settings(net)
     weights, norms, arrays = _arrays(net)
     won = np.empty(net.num_networks if nets is None else nets.numel(), np.int64)
-    rows = net._rows(extra=1, nets=nets)
     P = c["P"]
-    ok = learn_rows(*arrays[:9], *[x.contiguous().numpy() for x in inputs], _nets(net, nets), mask.numpy(),
-                    *arrays[9:], rows, c["skip_at"], c["error_at"], c["alpha"], c["gamma"], c["use"], c["rho"],
-                    net.state_channel % 3, c["union"], c["pstart"][:P], c["pend"][:P], c["prho"][:P],
-                    net.match_tracking, c["step"], net.overwrite_on_state_match, c["ow"], c["beta"], c["fuzzy"],
-                    net.search_steps if rows > net.sort_rows else 0, won)
+    ok = learn_rows(*arrays[:9], *[x.contiguous().numpy() for x in inputs],
+                    arrays[11] if nets is None else nets.numpy(), mask.numpy(), arrays[9], arrays[10], 1,
+                    c["skip_at"], c["error_at"], c["alpha"], c["gamma"], c["use"], c["rho"], net.state_channel % 3,
+                    c["union"], c["pstart"][:P], c["pend"][:P], c["prho"][:P], net.match_tracking, c["step"],
+                    net.overwrite_on_state_match, c["ow"], c["beta"], c["fuzzy"], net.search_steps, net.sort_rows,
+                    won)
     if not ok:
         raise full(net.max_nodes)
     for t in (*weights, net.num_committed):  # written through numpy: renew the caches keyed on them
         t.view(-1)[:0].zero_()
     for i, (w, t) in enumerate(zip(weights, norms)):  # the norms were written with the rows
         net._norm_cache[i] = (weights_key(w), t)
-    net._dims_first = (tuple(weights_key(w) for w in weights), (weights, norms, arrays))
+    net._dims_first = (weights, tuple(w._version for w in weights), (weights, norms, arrays))
     return torch.from_numpy(won)
 
 
