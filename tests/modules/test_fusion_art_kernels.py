@@ -57,3 +57,10 @@ def test_a_compiled_learn_renews_the_caches_keyed_on_the_weights():
     assert net.action_winners([x, None, None]).tolist() == [[0, 1]]  # node 0 holds action 0 now
     assert net.activation([x, None, None]).shape == (1, 2)
     assert torch.equal(net.activation([x, None, None]), torch_ops(net).activation([x, None, None]))
+
+
+def test_a_query_that_requires_grad_reads_as_any_other():
+    net = FusionART((2, 2, 2), 0.1, 1.0, (0.5, 0.5, 0.0), 0.5)
+    x = torch.tensor([[1.0, 0.0]], requires_grad=True)
+    net.learn([x, torch.tensor([[1.0, 0.0]]), torch.tensor([[0.25, 0.75]])])
+    assert net.q_values([x, None, None]).tolist() == [[0.25, 1.0]]

@@ -475,6 +475,7 @@ def _arrays(net) -> tuple:
 
 
 def _queries(x: torch.Tensor, M: int) -> np.ndarray:  # [S·M, D], a 2-dim query repeated beside 3-dim ones
+    x = x.detach()
     if x.ndim == 2 and M == 1 and x.is_contiguous():
         return x.numpy()
     a = (x if x.ndim == 3 else x[:, None]).contiguous().numpy()
@@ -507,7 +508,7 @@ def learn(net, inputs: list, mask: torch.Tensor, nets: torch.Tensor | None) -> t
     weights, norms, arrays = _arrays(net)
     won = np.empty(net.num_networks if nets is None else nets.numel(), np.int64)
     P = c["P"]
-    ok = learn_rows(*arrays[:9], *[x.contiguous().numpy() for x in inputs],
+    ok = learn_rows(*arrays[:9], *[x.detach().contiguous().numpy() for x in inputs],
                     arrays[11] if nets is None else nets.numpy(), mask.numpy(), arrays[9], arrays[10], 1,
                     c["skip_at"], c["error_at"], c["alpha"], c["gamma"], c["use"], c["rho"], net.state_channel % 3,
                     c["union"], c["pstart"][:P], c["pend"][:P], c["prho"][:P], net.match_tracking, c["step"],
