@@ -11,9 +11,10 @@ channel, the action term ``(1 / (α + |w|))·γ·w[a]``, ratios for the matches,
 gives the bits the torch code gives (``tests/modules/test_fusion_art_kernels.py``). No
 ``fastmath``: a reassociated or contracted float op would change them.
 
-The arrays are the module's own buffers, seen through ``Tensor.numpy()``; a learn writes the
-rows, their norms and the counts in place, and :meth:`FusionART.learn` then marks the buffers
-changed (a version bump) so that every cache keyed on them is renewed.
+The arrays are the module's own buffers, seen through ``Tensor.numpy()``, and a dims-first copy
+of the templates kept beside them; a learn writes the rows (in both), their norms and the
+counts in place, and :func:`learn` then marks the buffers changed (a version bump) so that
+every cache keyed on them is renewed.
 """
 from __future__ import annotations
 
@@ -422,7 +423,7 @@ def applies(net) -> bool:
             and len(net.part_vigilance) + len(net.readout_prefer) <= MAX_PARTS)
 
 
-def _settings(net) -> tuple:
+def _settings(net) -> dict:
     """The kernels' view of ``net``'s settings, rebuilt when one of them changes."""
     key = (net.alpha, net.gamma, net.rho, net.beta, net.learning_rule, net.part_vigilance, net.readout_prefer,
            net.readout_fallback_keep, net.readout_action_vigilance, net.readout_vigilance, net.match_tracking,
