@@ -98,7 +98,6 @@ class FusionART(nn.Module):
                        doc="The per-channel ``[G, capacity, D_k]`` weight buffers.")
 
     capacity = property(lambda self: self.weights_0.shape[1], doc="Rows allocated per network.")
-
     _compiled = kernels.applies  # whether the readout and learn run as compiled CPU kernels
 
     def _norms(self, k: int) -> torch.Tensor:  # |w_jk| [G, capacity], kept (and patched by learn)
@@ -363,8 +362,10 @@ class FusionART(nn.Module):
             if check else [x.to(self.weights_0.dtype) for x in inputs]
         mask = checks.mask(mask, G, dev, nets is not None)
         self._ensure_capacity(int(self.num_committed.max()) + 2)  # the uncommitted node always exists
-        if G == 0 or self._compiled():  # the search and eq. (5) below, compiled
-            return kernels.learn(self, inputs, mask, nets) if G else torch.zeros(0, dtype=torch.long, device=dev)
+        if self._compiled():  # the search and eq. (5) below, compiled
+            return kernels.learn(self, inputs, mask, nets)
+        if G == 0:
+            return torch.zeros(0, dtype=torch.long, device=dev)
         rows = self._rows(extra=1, nets=nets)
         n = _pick(self.num_committed, nets)
         stopped, J, overwrite = self._search(inputs, rows, nets, n)

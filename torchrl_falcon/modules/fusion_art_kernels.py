@@ -113,27 +113,36 @@ def _query_parts(x, s, union, pstart, pend, pd, pv, pa, pb, nxp):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _failed_parts(pd, pv, pa, pb, nxp, w, g, j, prho, upto, first_only):
-    """The bit mask of the parts ``p < upto`` whose match ``|x_p ∧ w_p| / |x_p|`` is below ``ρ_p``
-    (with ``first_only``, up to the first)."""
-    fail = 0
-    for p in range(upto):
-        if nxp[p] == 0:
+def _any_part_fails(pd, pv, pa, pb, nxp, w, g, j, prho):
+    """Whether some part's match ``|x_p ∧ w_p| / |x_p|`` at node ``j`` is below ``ρ_p``."""
+    for p in range(pa.shape[0]):
+        if nxp[p] == 0:  # an empty part matches 1
             continue
         acc = 0.0
         for i in range(pa[p], pb[p]):
             acc += min(pv[i], w[g, j, pd[i]])
         if np.float32(acc) / nxp[p] < prho[p]:
-            fail |= 1 << p
-            if first_only:
-                return fail
-    return fail
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _action_term(recip, ga, col, j, action_vig, rho_a):
+    """Node ``j``'s action term ``γ_a w_j^a[a] / (α_a + |w_j^a|)``, ``-inf`` where it fails the action vigilance."""
+    if action_vig and col[j] < rho_a:
+        return np.float32(NEG)
+    return recip[j] * ga * col[j]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _valid(j, ng, cap_at):  # a committed node or the uncommitted one, unless the cap takes it out (on_full="skip")
+    return j <= ng and not (cap_at >= 0 and j == ng and ng >= cap_at)
 
 
 @njit(cache=True, nogil=True)
 def _best_action_node(base, recip, ga, col, rows, action_vig, rho_a, keep, fails):
-    """The first ``j < rows`` of the largest ``base[j] + recip[j]·γ_a·col[j]`` (``-inf`` where
-    the action vigilance or, with ``keep`` > 0, a kept part ``keep & fails[j]`` fails):
+    """The first ``j < rows`` of the largest ``base[j]`` plus the action term (``-inf`` where
+    the action vigilance or a kept part, ``keep & fails[j]``, fails):
     torch's ``max(-1).indices``, in four interleaved lanes whose firsts are then merged."""
     neg = np.float32(NEG)
     b0 = b1 = b2 = b3 = neg
@@ -144,10 +153,7 @@ def _best_action_node(base, recip, ga, col, rows, action_vig, rho_a, keep, fails
             i = j + lane
             if i >= rows:
                 break
-            t = recip[i] * ga * col[i]
-            if (action_vig and col[i] < rho_a) or (keep and (fails[i] & keep)):
-                t = neg
-            v = base[i] + t
+            v = base[i] + _action_term(recip, ga, col, i, action_vig, rho_a) if not (fails[i] & keep) else neg
             if lane == 0:
                 if v > b0 or i == 0:
                     b0, j0 = v, i
@@ -175,15 +181,6 @@ def _rows_of(n, nets, extra, cap):  # the rows read: the largest count among the
     return min(top + extra, cap)
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _first_max_of(v, rows):  # the first index of the largest of v[:rows] (torch's max(-1).indices)
-    best, at = v[0], 0
-    for j in range(1, rows):
-        if v[j] > best:
-            best, at = v[j], j
-    return at
-
-
 @njit(cache=True, nogil=True)
 def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extra, cap_at, alpha, gamma, use, ka, ks,
             union, pstart, pend, prho, P, action_vig, rho_a, fallback, keep_bits, readout_vig, rho_s, out):
@@ -202,11 +199,11 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extr
     kv = 3 - ka - ks  # the third channel
     parts = given[ks] and Q > 0
     vig_mask = (1 << P) - 1
-    ws, wa, wv = _pick(ks, w0, w1, w2), _pick(ka, w0, w1, w2), _pick(kv, w0, w1, w2)
+    ws, wv = _pick(ks, w0, w1, w2), _pick(kv, w0, w1, w2)
     ns, na, nv = _pick(ks, n0, n1, n2), _pick(ka, n0, n1, n2), _pick(kv, n0, n1, n2)
     xs_, xv_ = _pick(ks, x0, x1, x2), _pick(kv, x0, x1, x2)
     pd, pv = np.empty(union.shape[0], np.int64), np.empty(union.shape[0], np.float32)
-    pa, pb, nxp = np.empty(max(Q, 1), np.int64), np.empty(max(Q, 1), np.int64), np.empty(max(Q, 1), np.float32)
+    pa, pb, nxp = np.empty(Q, np.int64), np.empty(Q, np.int64), np.empty(Q, np.float32)
     sd, sv = np.empty(xs_.shape[1], np.int64), np.empty(xs_.shape[1], np.float32)
     vd, vv = np.empty(xv_.shape[1], np.int64), np.empty(xv_.shape[1], np.float32)
     cs = cv = 0
@@ -237,8 +234,7 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extr
                     ov = _overlap(vd, vv, cv, wv, g, j) if given[kv] else nv[g, j]
                     tv = (gv * ov) / (al_v + nv[g, j])
                     T = T + tv if use[ks] else tv
-                valid = j <= ng and not (cap_at >= 0 and j == ng and ng >= cap_at)
-                loose[j] = T if valid else neg
+                loose[j] = T if _valid(j, ng, cap_at) else neg
                 fails[j] = 0
                 recip[j] = np.float32(1.0) / (al_a + na[g, j])
             if parts:  # each node's failed parts, as a bit mask
@@ -258,10 +254,7 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extr
                     Jp, bp = 0, neg
                     for j in range(min(rows, ng)):
                         if (fails[j] >> P) == 0:
-                            t = recip[j] * ga * tat[g, a, j]
-                            if action_vig and tat[g, a, j] < rho_a:
-                                t = neg
-                            v = base[j] + t
+                            v = base[j] + _action_term(recip, ga, col, j, action_vig, rho_a)
                             if v > bp:
                                 Jp, bp = j, v
                     if bp > neg:
@@ -311,7 +304,7 @@ def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, ov
     found = np.zeros(S, np.bool_)
     P = pstart.shape[0]
     pd, pv = np.empty(union.shape[0], np.int64), np.empty(union.shape[0], np.float32)
-    pa, pb, nxp = np.empty(max(P, 1), np.int64), np.empty(max(P, 1), np.int64), np.empty(max(P, 1), np.float32)
+    pa, pb, nxp = np.empty(P, np.int64), np.empty(P, np.int64), np.empty(P, np.float32)
     d0, v0 = np.empty(x0.shape[1], np.int64), np.empty(x0.shape[1], np.float32)
     d1, v1 = np.empty(x1.shape[1], np.int64), np.empty(x1.shape[1], np.float32)
     d2, v2 = np.empty(x2.shape[1], np.int64), np.empty(x2.shape[1], np.float32)
@@ -339,7 +332,7 @@ def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, ov
                 T[j] = t if first else T[j] + t
             first = False
         for j in range(rows):
-            if not (j <= ng and not (cap_at >= 0 and j == ng and ng >= cap_at)):
+            if not _valid(j, ng, cap_at):
                 T[j] = neg
         vig = rho[ks]
         tried[:] = False
@@ -365,7 +358,7 @@ def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, ov
                     ok = False
                 if ow[k] and not m[k] >= exact_at:
                     exact = False
-            if P > 0 and ok and _failed_parts(pd, pv, pa, pb, nxp, ws, g, c, prho, P, True) != 0:
+            if P > 0 and ok and _any_part_fails(pd, pv, pa, pb, nxp, ws, g, c, prho):
                 ok = False
             accepted = ok and m[ks] >= vig
             if i == 0:  # a search where nothing stops reports its first candidate
@@ -484,7 +477,7 @@ def _queries(x: torch.Tensor, M: int) -> np.ndarray:  # [S·M, D], a 2-dim query
     return a.reshape(-1, a.shape[-1])
 
 
-def winners(net, inputs: list, k: int, num_actions: int | None, nets: torch.Tensor | None) -> tuple[torch.Tensor, int]:
+def winners(net, inputs: list, k: int, nets: torch.Tensor | None) -> tuple[torch.Tensor, int]:
     """:func:`~.fusion_art_readout.winners` of a compiled ``net``: ``(J, rows)``."""
     c = _settings(net)
     if net.readout_part_fallback and net.readout_fallback_keep and inputs[net.state_channel] is not None:

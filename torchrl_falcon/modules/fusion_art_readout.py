@@ -226,10 +226,11 @@ def _keep_pass(net, matches: list, num_actions: int) -> torch.Tensor:
 
 
 def cached_winners(net, inputs: list, k: int, value_channel: int, num_actions: int | None,
-                   nets: torch.Tensor | None, compute=None) -> tuple[torch.Tensor, int]:
-    """``compute`` (:func:`winners` or its compiled twin, the same signature), or the winners of the last readout where the query, the networks, the weights,
-    the committed counts and every setting read are the same (TD-FALCON reads ``Q(s, a)`` of the
-    state it acted on)."""
+                   nets: torch.Tensor | None, compute) -> tuple[torch.Tensor, int]:
+    """``compute(net, inputs, k, nets)`` (:func:`winners`, or its compiled twin
+    :func:`~.fusion_art_kernels.winners`), or the winners of the last readout where the query,
+    the networks, the weights, the committed counts and every setting read are the same
+    (TD-FALCON reads ``Q(s, a)`` of the state it acted on)."""
     x = inputs[net.state_channel]
     key = (k, value_channel, num_actions, tuple(weights_key(w) for w in net.weights), net.num_committed._version,
            net.alpha, net.gamma, net.rho, net.part_vigilance, net.readout_prefer, net.readout_part_fallback,
@@ -242,7 +243,7 @@ def cached_winners(net, inputs: list, k: int, value_channel: int, num_actions: i
     A = net.channel_dims[k]
     if num_actions is not None and num_actions != A:
         raise ValueError(f"num_actions={num_actions} differs from the action channel's {A} dims")
-    J, rows = (compute or winners)(net, inputs, k, num_actions, nets)
+    J, rows = compute(net, inputs, k, nets)
     if x is not None:
         net._winners = (key, None if nets is None else nets.clone(), x.clone(), J.clone(), rows)
     return J, rows
@@ -256,11 +257,8 @@ def _scratch(net, shape: tuple, like: torch.Tensor) -> torch.Tensor:
     return buf[:n].view(shape)
 
 
-def winners(net, inputs: list, k: int, num_actions: int | None, nets: torch.Tensor | None) -> tuple[torch.Tensor, int]:
+def winners(net, inputs: list, k: int, nets: torch.Tensor | None) -> tuple[torch.Tensor, int]:
     """``(J, rows)``: the node that answers each action (``[G, (M,) A]``) and the rows read."""
-    A = net.channel_dims[k]
-    if num_actions is not None and num_actions != A:
-        raise ValueError(f"num_actions={num_actions} differs from the action channel's {A} dims")
     rows = net._rows(nets=nets)
     base, _ = net._terms(inputs, rows, need_match=False, skip=k, nets=nets)
     base = net._mask_rows(base, rows, nets)  # -inf + a finite term stays -inf
