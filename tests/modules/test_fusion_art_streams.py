@@ -1,6 +1,7 @@
-"""FusionART's caches and stepwise search (its torch code) change no value: on random streams, for every switch
-the named configs use, a network equals one that recomputes everything, bit for bit (growth past
-the initial capacity, reads of a subset of networks, the node cap and a resume included)."""
+"""FusionART's caches and stepwise search (its torch code) change no value: on random streams,
+for every switch the named configs use, a network equals one that recomputes everything, bit for
+bit (growth past the initial capacity, reads of a subset of networks, the node cap and a resume
+included)."""
 from __future__ import annotations
 
 import pytest
