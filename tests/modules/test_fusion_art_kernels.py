@@ -64,3 +64,30 @@ def test_a_query_that_requires_grad_reads_as_any_other():
     x = torch.tensor([[1.0, 0.0]], requires_grad=True)
     net.learn([x, torch.tensor([[1.0, 0.0]]), torch.tensor([[0.25, 0.75]])])
     assert net.q_values([x, None, None]).tolist() == [[0.25, 1.0]]
+
+
+def seeded(net: FusionART, nodes: int, seed: int) -> FusionART:
+    """``net`` with ``nodes`` committed random templates per network (states of :func:`query`,
+    random actions and values), as a network that has learned for a while holds."""
+    gen = torch.Generator().manual_seed(seed)
+    G = net.num_networks
+    q = torch.rand(G, nodes, generator=gen)
+    templates = (query(gen, G, nodes, fraction=0.3),
+                 torch.nn.functional.one_hot(torch.randint(0, A, (G, nodes), generator=gen), A).float(),
+                 torch.stack((q, 1 - q), -1))
+    net._ensure_capacity(nodes + 2)
+    with torch.no_grad():
+        for k, t in enumerate(templates):
+            getattr(net, f"weights_{k}")[:, :nodes] = t
+    net.num_committed.fill_(nodes)
+    return net
+
+
+@pytest.mark.parametrize("name", ["lab", "best"])
+def test_long_searches_equal_the_torch_code(name):
+    """Networks seeded with many random templates: match tracking blocks stopper after stopper,
+    so the search goes past its first stoppers to the sorted ones."""
+    G = 4
+    gen = torch.Generator().manual_seed(11)
+    compiled, plain = seeded(make(CONFIGS[name], G), 60, 5), uncached(seeded(make(CONFIGS[name], G), 60, 5))
+    assert_same_on_stream(compiled, plain, query, gen, G, A, name, steps=40)

@@ -26,6 +26,8 @@ from .fusion_art_checks import full
 from .fusion_art_readout import check_keep, weights_key
 
 NEG = -np.inf
+#: the stoppers a learn's search tries one pass at a time before it sorts them
+LAZY = 4
 #: the most parts (``part_vigilance`` and ``readout_prefer`` together) the kernels test: each
 #: row's failed parts are one bit mask.
 MAX_PARTS = 62
@@ -271,111 +273,145 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extr
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _match(dims, vals, c, nx, w, g, j):  # one channel's match (eq. 4) at node j; 1 for an empty input
-    if nx > 0:
-        return _overlap(dims, vals, c, w, g, j) / max(nx, np.float32(1e-30))
-    return np.float32(1.0)
+def _before(tc, c, tp, p):  # whether candidate c comes before p in the search: a larger T, or a tie and a lower index
+    return tc > tp or (tc == tp and c < p)
+
+
+@njit(cache=True, nogil=True)
+def _search(T, mks, ok, exact, rows, rho_s, tracking, step, overwrite, stop, stop_t, bmax):
+    """:meth:`FusionART._search` over the nodes ``j < rows``: ``(J, accepted)``, ``J = -1`` where
+    no node resonates. ``T``: each node's choice (``-inf``: not a candidate); ``mks``: its state
+    match; ``ok``: whether it passes the other channels and the parts; ``exact``: whether it
+    matches perfectly (the overwrite rule's test).
+
+    The candidates come in descending ``T`` order (ties: the lower index), and the search stops at
+    the first that resonates at the vigilance reached (match tracking raises it past each
+    candidate to ``min(m + step, 1)``) or, under the overwrite rule, matches perfectly. Only a
+    *stopper*, a candidate that resonates at ``ρ`` or matches perfectly, can end it: the first
+    :data:`LAZY` stoppers are tried in turn, each against the candidates before it in one pass;
+    past them the stoppers are sorted and one pass over the nodes finds the vigilance before
+    each."""
+    neg, one = np.float32(NEG), np.float32(1.0)
+    nst = 0
+    for j in range(rows):
+        if T[j] > neg and ((ok[j] and mks[j] >= rho_s) or (overwrite and exact[j])):
+            stop[nst], stop_t[nst] = j, T[j]
+            nst += 1
+    prev_t, prev = np.float32(np.inf), -1
+    for _ in range(min(LAZY, nst)):
+        q = -1
+        for i in range(nst):  # the next stopper after the last one tried
+            if _before(prev_t, prev, stop_t[i], stop[i]) and (q < 0 or _before(stop_t[i], stop[i], stop_t[q], stop[q])):
+                q = i
+        c, tc = stop[q], stop_t[q]
+        vig = rho_s
+        if tracking:
+            for j in range(rows):
+                if _before(T[j], j, tc, c):
+                    vig = max(vig, min(mks[j] + step, one))
+        accepted = ok[c] and mks[c] >= vig
+        if accepted or (overwrite and exact[c]):
+            return c, accepted
+        prev_t, prev = tc, c
+    if nst <= LAZY:
+        return -1, False
+    order = np.argsort(-stop_t[:nst], kind="mergesort")  # the search's order: ties stay by index
+    if tracking:  # bmax[b]: the largest min(m + step, 1) of the candidates with b stoppers before them or them
+        bmax[:nst + 1] = neg
+        for j in range(rows):
+            if T[j] == neg:
+                continue
+            lo, hi = 0, nst  # a binary search over the sorted stoppers
+            while lo < hi:
+                mid = (lo + hi) >> 1
+                c = stop[order[mid]]
+                if c == j or _before(stop_t[order[mid]], c, T[j], j):
+                    lo = mid + 1
+                else:
+                    hi = mid
+            bmax[lo] = max(bmax[lo], min(mks[j] + step, one))
+    vig = rho_s
+    for q in range(nst):
+        c = stop[order[q]]
+        if tracking:
+            vig = max(vig, bmax[q])
+        accepted = ok[c] and mks[c] >= vig
+        if accepted or (overwrite and exact[c]):
+            return c, accepted
+    return -1, False
 
 
 @njit(cache=True, nogil=True)
 def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, overwrites, extra, cap_at, error_at,
-               alpha, gamma, use, rho, ks, union, pstart, pend, prho, tracking, step, overwrite, ow, beta, fuzzy,
-               search_steps, sort_rows, won):
-    """Present ``x_k`` ``[S, D_k]`` to networks ``nets`` ``[S]`` and learn: the resonance search
-    (:meth:`FusionART._search`) and eq. (5), writing the weights, their norms, ``n`` and
+               alpha, gamma, use, rho, ks, union, pstart, pend, prho, tracking, step, overwrite, ow, beta, fuzzy, won):
+    """Present ``x_k`` ``[S, D_k]`` to networks ``nets`` ``[S]`` and learn where ``mask``: the
+    resonance search (:func:`_search`) and eq. (5), writing the weights, their norms, ``n`` and
     ``overwrites`` in place. ``won`` ``[S]`` gets the node learned into (-1: masked, or no node
     resonated); the rows searched reach ``extra`` past the largest count (as
     :meth:`FusionART._rows`). ``cap_at``: the node cap under ``on_full="skip"``, ``error_at`` under
     ``"error"`` (-1: none); returns False, writing nothing, where a network needs a node past
-    ``error_at``.
-
-    Every node's choice ``T`` is formed; the tests (eq. 4 on every channel and part, the
-    overwrite rule's perfect match) are formed only for the candidates the search reaches, in
-    descending ``T`` order (ties: the lower index): the first :attr:`FusionART.search_steps`
-    by a scan for the next largest, the rest from a sort. Without match tracking the search
-    stops at the first candidate that resonates, as the masked ``argmax`` of the torch code does."""
+    ``error_at``. Every node's choice (eq. 1), matches (eq. 4) and parts are formed from the
+    dims-first templates, one pass over the nodes per dim of the query's support."""
     S = nets.shape[0]
     rows = _rows_of(n, nets, extra, w0.shape[1])
-    search_steps = search_steps if rows > sort_rows else 0
     T = np.empty(rows, np.float32)
-    acc = np.empty(rows, np.float64)
-    tried = np.empty(rows, np.bool_)
+    ov, acc = np.empty((3, rows), np.float64), np.empty(rows, np.float64)
+    mm, ok, exact = np.empty((3, rows), np.float32), np.empty(rows, np.bool_), np.empty(rows, np.bool_)
+    stop, stop_t, bmax = np.empty(rows, np.int64), np.empty(rows, np.float32), np.empty(rows + 1, np.float32)
     over = np.zeros(S, np.bool_)
-    found = np.zeros(S, np.bool_)
     P = pstart.shape[0]
     pd, pv = np.empty(union.shape[0], np.int64), np.empty(union.shape[0], np.float32)
     pa, pb, nxp = np.empty(P, np.int64), np.empty(P, np.int64), np.empty(P, np.float32)
     d0, v0 = np.empty(x0.shape[1], np.int64), np.empty(x0.shape[1], np.float32)
     d1, v1 = np.empty(x1.shape[1], np.int64), np.empty(x1.shape[1], np.float32)
     d2, v2 = np.empty(x2.shape[1], np.int64), np.empty(x2.shape[1], np.float32)
-    one, exact_at, neg = np.float32(1.0), np.float32(1.0 - 1e-6), np.float32(NEG)
-    ws = _pick(ks, w0, w1, w2)
-    m = np.empty(3, np.float32)
+    zero, one, exact_at, neg = np.float32(0.0), np.float32(1.0), np.float32(1.0 - 1e-6), np.float32(NEG)
+    rk = np.where(np.arange(3) == ks, zero, rho)  # the vigilances a node must pass outside the state channel
+    ek = np.where(ow, exact_at, zero)  # the perfect match's, on the overwrite channels
+    tst = _pick(ks, t0, t1, t2)
     for s in range(S):
+        won[s] = -1
+        if not mask[s]:
+            continue
         g = nets[s]
         ng = n[g]
-        nx0, nx1, nx2 = _total(x0, s), _total(x1, s), _total(x2, s)
+        nx = (_total(x0, s), _total(x1, s), _total(x2, s))
         c0, c1, c2 = _support(x0, s, d0, v0), _support(x1, s, d1, v1), _support(x2, s, d2, v2)
-        if P > 0:
-            _query_parts(_pick(ks, x0, x1, x2), s, union, pstart, pend, pd, pv, pa, pb, nxp)
-        for j in range(rows):
-            T[j] = 0.0
-        first = True
-        for k in range(3):  # eq. (1): the terms of the channels with γ > 0, added in channel order
-            if not use[k]:
-                continue
-            dk, vk, ck = _pick(k, d0, d1, d2), _pick(k, v0, v1, v2), _pick(k, c0, c1, c2)
-            nk, gk, ak = _pick(k, n0, n1, n2), gamma[k], alpha[k]
-            _columns(dk, vk, ck, _pick(k, t0, t1, t2), g, rows, acc)
-            for j in range(rows):
-                t = (gk * np.float32(acc[j])) / (ak + nk[g, j])
-                T[j] = t if first else T[j] + t
-            first = False
+        T[:] = 0.0
+        for k in range(3):  # every channel's |x ∧ w_j| and match; eq. (1): the terms of the channels with γ > 0
+            ovk, mk = ov[k], mm[k]
+            _columns(_pick(k, d0, d1, d2), _pick(k, v0, v1, v2), _pick(k, c0, c1, c2), _pick(k, t0, t1, t2), g, rows,
+                     ovk)
+            if use[k]:
+                nk, gk, ak = _pick(k, n0, n1, n2), gamma[k], alpha[k]
+                for j in range(rows):
+                    T[j] += (gk * np.float32(ovk[j])) / (ak + nk[g, j])
+            if nx[k] > 0:
+                den = max(nx[k], np.float32(1e-30))
+                for j in range(rows):
+                    mk[j] = np.float32(ovk[j]) / den
+            else:  # an empty input matches 1
+                mk[:] = one
+        a0, a1, a2 = mm[0], mm[1], mm[2]
         for j in range(rows):
             if not _valid(j, ng, cap_at):
                 T[j] = neg
-        vig = rho[ks]
-        tried[:] = False
-        order = np.empty(0, np.int64)
-        for i in range(rows):
-            if i < search_steps:
-                c, bestv = -1, neg
+            ok[j] = (a0[j] >= rk[0]) & (a1[j] >= rk[1]) & (a2[j] >= rk[2])
+            exact[j] = (a0[j] >= ek[0]) & (a1[j] >= ek[1]) & (a2[j] >= ek[2]) & (j < ng)
+        if P > 0:  # the parts of the state channel
+            _query_parts(_pick(ks, x0, x1, x2), s, union, pstart, pend, pd, pv, pa, pb, nxp)
+            for p in range(P):
+                if nxp[p] == 0:  # an empty part matches 1
+                    continue
+                _columns(pd[pa[p]:pb[p]], pv[pa[p]:pb[p]], pb[p] - pa[p], tst, g, rows, acc)
                 for j in range(rows):
-                    if not tried[j] and (c < 0 or T[j] > bestv):
-                        c, bestv = j, T[j]
-                tried[c] = True
-            else:
-                if i == search_steps:
-                    order = np.argsort(-T, kind="mergesort")
-                c = order[i]
-            # candidate c's tests: eq. (4) on every channel, the parts, the overwrite rule's perfect match
-            m[0] = _match(d0, v0, c0, nx0, w0, g, c)
-            m[1] = _match(d1, v1, c1, nx1, w1, g, c)
-            m[2] = _match(d2, v2, c2, nx2, w2, g, c)
-            ok, exact = T[c] > neg, c < ng and T[c] > neg
-            for k in range(3):
-                if k != ks and m[k] < rho[k]:
-                    ok = False
-                if ow[k] and not m[k] >= exact_at:
-                    exact = False
-            if P > 0 and ok and _any_part_fails(pd, pv, pa, pb, nxp, ws, g, c, prho):
-                ok = False
-            accepted = ok and m[ks] >= vig
-            if i == 0:  # a search where nothing stops reports its first candidate
-                won[s], over[s] = c, not (ok and m[ks] >= rho[ks])
-            if T[c] == neg:
-                break
-            if accepted or (overwrite and exact):
-                found[s], won[s], over[s] = True, c, not accepted
-                break
-            if tracking:
-                vig = max(vig, min(m[ks] + step, one))
-        found[s] = found[s] and mask[s]
-        if error_at >= 0 and found[s] and won[s] == ng and ng >= error_at:
+                    ok[j] = ok[j] & (np.float32(acc[j]) / nxp[p] >= prho[p])
+        J, accepted = _search(T, mm[ks], ok, exact, rows, rho[ks], tracking, step, overwrite, stop, stop_t, bmax)
+        if J >= 0 and error_at >= 0 and J == ng and ng >= error_at:
             return False
+        won[s], over[s] = J, not accepted
     for s in range(S):
-        if not found[s]:
-            won[s] = -1
+        if won[s] < 0:
             continue
         g, J = nets[s], won[s]
         new = J == n[g]
@@ -506,8 +542,7 @@ def learn(net, inputs: list, mask: torch.Tensor, nets: torch.Tensor | None) -> t
                     arrays[11] if nets is None else nets.numpy(), mask.numpy(), arrays[9], arrays[10], 1,
                     c["skip_at"], c["error_at"], c["alpha"], c["gamma"], c["use"], c["rho"], net.state_channel % 3,
                     c["union"], c["pstart"][:P], c["pend"][:P], c["prho"][:P], net.match_tracking, c["step"],
-                    net.overwrite_on_state_match, c["ow"], c["beta"], c["fuzzy"], net.search_steps, net.sort_rows,
-                    won)
+                    net.overwrite_on_state_match, c["ow"], c["beta"], c["fuzzy"], won)
     if not ok:
         raise full(net.max_nodes)
     for t in (*weights, net.num_committed):  # written through numpy: renew the caches keyed on them
