@@ -114,6 +114,35 @@ def _query_parts(x, s, union, pstart, pend, pd, pv, pa, pb, nxp):
         nxp[p] = max(nx, np.float32(1e-30)) if nx > 0 else np.float32(0.0)
 
 
+@njit(cache=True, nogil=True)
+def _part_fails(pd, pv, pa, pb, nxp, prho, wT, g, rows, acc, fails):
+    """``fails[j]``: the bit mask of the query's parts (from :func:`_query_parts`) whose match
+    ``|x_p ∧ w_p| / |x_p|`` at node ``j < rows`` is below ``ρ_p``, from the dims-first templates
+    ``wT``: each part's float64 sum over its support, the last dim's pass testing it."""
+    fails[:rows] = 0
+    for p in range(pa.shape[0]):
+        a, b, den, rp, bit = pa[p], pb[p], nxp[p], prho[p], np.int64(1) << p
+        if den == 0:  # an empty part matches 1
+            continue
+        for i in range(a, b - 1):
+            v, col = pv[i], wT[g, pd[i]]
+            if i == a:
+                for j in range(rows):
+                    acc[j] = min(v, col[j])
+            else:
+                for j in range(rows):
+                    acc[j] += min(v, col[j])
+        v, col = pv[b - 1], wT[g, pd[b - 1]]
+        if b - a == 1:
+            for j in range(rows):
+                if np.float32(min(v, col[j])) / den < rp:
+                    fails[j] |= bit
+        else:
+            for j in range(rows):
+                if np.float32(acc[j] + min(v, col[j])) / den < rp:
+                    fails[j] |= bit
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _any_part_fails(pd, pv, pa, pb, nxp, w, g, j, prho):
     """Whether some part's match ``|x_p ∧ w_p| / |x_p|`` at node ``j`` is below ``ρ_p``."""
@@ -142,37 +171,21 @@ def _valid(j, ng, cap_at):  # a committed node or the uncommitted one, unless th
 
 
 @njit(cache=True, nogil=True)
-def _best_action_node(base, recip, ga, col, rows, action_vig, rho_a, keep, fails):
+def _best_action_node(base, recip, ga, col, rows, action_vig, rho_a, keep, fails, v):
     """The first ``j < rows`` of the largest ``base[j]`` plus the action term (``-inf`` where
-    the action vigilance or a kept part, ``keep & fails[j]``, fails):
-    torch's ``max(-1).indices``, in four interleaved lanes whose firsts are then merged."""
-    neg = np.float32(NEG)
-    b0 = b1 = b2 = b3 = neg
-    j0, j1, j2, j3 = 0, 1, 2, 3
-    j = 0
-    while j < rows:
-        for lane in range(4):
-            i = j + lane
-            if i >= rows:
-                break
-            v = base[i] + _action_term(recip, ga, col, i, action_vig, rho_a) if not (fails[i] & keep) else neg
-            if lane == 0:
-                if v > b0 or i == 0:
-                    b0, j0 = v, i
-            elif lane == 1:
-                if v > b1 or i == 1:
-                    b1, j1 = v, i
-            elif lane == 2:
-                if v > b2 or i == 2:
-                    b2, j2 = v, i
-            elif v > b3 or i == 3:
-                b3, j3 = v, i
-        j += 4
-    best, at = b0, j0
-    for v, i in ((b1, j1), (b2, j2), (b3, j3)):
-        if i < rows and (v > best or (v == best and i < at)):
-            best, at = v, i
-    return at
+    the action vigilance or a kept part, ``keep & fails[j]``, fails): torch's
+    ``max(-1).indices``. ``v``: a buffer of ``rows``."""
+    for j in range(rows):
+        v[j] = base[j] + recip[j] * ga * col[j]
+    if action_vig:
+        for j in range(rows):
+            if col[j] < rho_a:
+                v[j] = NEG
+    if keep:
+        for j in range(rows):
+            if fails[j] & keep:
+                v[j] = NEG
+    return np.argmax(v[:rows])
 
 
 @njit(cache=True, nogil=True)
@@ -210,6 +223,7 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extr
     vd, vv = np.empty(xv_.shape[1], np.int64), np.empty(xv_.shape[1], np.float32)
     cs = cv = 0
     base, loose, recip = np.empty(rows, np.float32), np.empty(rows, np.float32), np.empty(rows, np.float32)
+    buf = np.empty(rows, np.float32)
     fails = np.zeros(rows, np.int64)
     acc = np.empty(rows, np.float64)
     tst, tat = _pick(ks, t0, t1, t2), _pick(ka, t0, t1, t2)
@@ -240,18 +254,12 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extr
                 fails[j] = 0
                 recip[j] = np.float32(1.0) / (al_a + na[g, j])
             if parts:  # each node's failed parts, as a bit mask
-                for p in range(Q):
-                    if nxp[p] == 0:  # an empty part matches 1
-                        continue
-                    _columns(pd[pa[p]:pb[p]], pv[pa[p]:pb[p]], pb[p] - pa[p], tst, g, rows, acc)
-                    for j in range(rows):
-                        if np.float32(acc[j]) / nxp[p] < prho[p]:
-                            fails[j] |= 1 << p
+                _part_fails(pd, pv, pa, pb, nxp, prho, tst, g, rows, acc, fails)
             for j in range(rows):
                 base[j] = neg if fails[j] & vig_mask else loose[j]
             for a in range(A):
                 col = tat[g, a]
-                Ja = _best_action_node(base, recip, ga, col, rows, action_vig, rho_a, 0, fails)
+                Ja = _best_action_node(base, recip, ga, col, rows, action_vig, rho_a, 0, fails, buf)
                 if parts and Q > P:  # a committed node that passes the preferred parts, where one exists
                     Jp, bp = 0, neg
                     for j in range(min(rows, ng)):
@@ -262,7 +270,7 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extr
                     if bp > neg:
                         Ja = Jp
                 if fallback and parts and Ja == ng:  # the action's best node without the parts (but those kept)
-                    Jl = _best_action_node(loose, recip, ga, col, rows, action_vig, rho_a, keep_bits[a], fails)
+                    Jl = _best_action_node(loose, recip, ga, col, rows, action_vig, rho_a, keep_bits[a], fails, buf)
                     if Jl != ng:
                         Ja = Jl
                 if readout_vig and given[ks]:
@@ -357,6 +365,7 @@ def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, ov
     T = np.empty(rows, np.float32)
     ov, acc = np.empty((3, rows), np.float64), np.empty(rows, np.float64)
     mm, ok, exact = np.empty((3, rows), np.float32), np.empty(rows, np.bool_), np.empty(rows, np.bool_)
+    fails = np.empty(rows, np.int64)
     stop, stop_t, bmax = np.empty(rows, np.int64), np.empty(rows, np.float32), np.empty(rows + 1, np.float32)
     over = np.zeros(S, np.bool_)
     P = pstart.shape[0]
@@ -400,12 +409,9 @@ def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, ov
             exact[j] = (a0[j] >= ek[0]) & (a1[j] >= ek[1]) & (a2[j] >= ek[2]) & (j < ng)
         if P > 0:  # the parts of the state channel
             _query_parts(_pick(ks, x0, x1, x2), s, union, pstart, pend, pd, pv, pa, pb, nxp)
-            for p in range(P):
-                if nxp[p] == 0:  # an empty part matches 1
-                    continue
-                _columns(pd[pa[p]:pb[p]], pv[pa[p]:pb[p]], pb[p] - pa[p], tst, g, rows, acc)
-                for j in range(rows):
-                    ok[j] = ok[j] & (np.float32(acc[j]) / nxp[p] >= prho[p])
+            _part_fails(pd, pv, pa, pb, nxp, prho, tst, g, rows, acc, fails)
+            for j in range(rows):
+                ok[j] = ok[j] & (fails[j] == 0)
         J, accepted = _search(T, mm[ks], ok, exact, rows, rho[ks], tracking, step, overwrite, stop, stop_t, bmax)
         if J >= 0 and error_at >= 0 and J == ng and ng >= error_at:
             return False
