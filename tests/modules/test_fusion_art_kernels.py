@@ -1,7 +1,7 @@
 """The compiled CPU kernels (fusion_art_kernels) compute what FusionART's torch code computes,
 bit for bit: on random streams for every switch the named configs use, a CPU network equals
 one that runs the torch code with every cache emptied (growth, subsets, the node cap, several
-queries at once, and searches past the stepwise candidates included)."""
+queries at once, and searches past the first stoppers on seeded networks included)."""
 from __future__ import annotations
 
 import pytest
@@ -19,7 +19,6 @@ def test_kernels_equal_the_torch_code_on_random_streams(name, stream):
     G = 6
     gen = torch.Generator().manual_seed(3)
     compiled, plain = make(CONFIGS[name], G), uncached(make(CONFIGS[name], G))
-    compiled.search_steps, compiled.sort_rows = 1, 0  # searches past one candidate go to the sort
     assert compiled._compiled() and not plain._compiled()
     assert_same_on_stream(compiled, plain, stream, gen, G, A, name, steps=25)
     assert int(compiled.num_committed.max()) > 2  # grown past the initial capacity
