@@ -144,20 +144,6 @@ def _part_fails(pd, pv, pa, pb, nxp, prho, wT, g, rows, acc, fails):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _any_part_fails(pd, pv, pa, pb, nxp, w, g, j, prho):
-    """Whether some part's match ``|x_p ∧ w_p| / |x_p|`` at node ``j`` is below ``ρ_p``."""
-    for p in range(pa.shape[0]):
-        if nxp[p] == 0:  # an empty part matches 1
-            continue
-        acc = 0.0
-        for i in range(pa[p], pb[p]):
-            acc += min(pv[i], w[g, j, pd[i]])
-        if np.float32(acc) / nxp[p] < prho[p]:
-            return True
-    return False
-
-
-@njit(cache=True, nogil=True, inline="always")
 def _action_term(recip, ga, col, j, action_vig, rho_a):
     """Node ``j``'s action term ``γ_a w_j^a[a] / (α_a + |w_j^a|)``, ``-inf`` where it fails the action vigilance."""
     if action_vig and col[j] < rho_a:
