@@ -68,9 +68,12 @@ def step_collector(env, policy, frames_per_batch: int) -> tuple[Collector, StepH
         >>> collector.shutdown()
     """
     handoff = StepHandoff()
+    # On the env's device the carrier keeps it, so the env's step_and_maybe_reset does not copy it
+    # over each step (`tensordict.to(env.device)` of a carrier without one).
+    on_device = {} if env.device is None else dict(device=env.device, trust_policy=True)
     collector = Collector(env, policy, frames_per_batch=frames_per_batch, total_frames=-1,
                           auto_register_policy_transforms=False, track_traj_ids=False, replay_buffer=handoff,
-                          extend_buffer=False)
+                          extend_buffer=False, **on_device)
     # A collector that stacks its batches calls the policy once on its first observation while it
     # builds them, to learn the policy's output keys; this one reads them from `out_keys` instead.
     # The same call here keeps every exploration draw where the stacking collector had it, so a
