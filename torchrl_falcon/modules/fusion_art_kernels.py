@@ -144,23 +144,16 @@ def _part_fails(pd, pv, pa, pb, nxp, prho, wT, g, rows, acc, fails):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _action_term(recip, ga, col, j, action_vig, rho_a):
-    """Node ``j``'s action term ``γ_a w_j^a[a] / (α_a + |w_j^a|)``, ``-inf`` where it fails the action vigilance."""
-    if action_vig and col[j] < rho_a:
-        return np.float32(NEG)
-    return recip[j] * ga * col[j]
-
-
-@njit(cache=True, nogil=True, inline="always")
 def _valid(j, ng, cap_at):  # a committed node or the uncommitted one, unless the cap takes it out (on_full="skip")
     return j <= ng and not (cap_at >= 0 and j == ng and ng >= cap_at)
 
 
 @njit(cache=True, nogil=True)
 def _best_action_node(base, recip, ga, col, rows, action_vig, rho_a, keep, fails, v):
-    """The first ``j < rows`` of the largest ``base[j]`` plus the action term (``-inf`` where
-    the action vigilance or a kept part, ``keep & fails[j]``, fails): torch's
-    ``max(-1).indices``. ``v``: a buffer of ``rows``."""
+    """The first ``j < rows`` of the largest score ``v[j]``, ``base[j]`` plus the action term
+    ``γ_a w_j^a[a] / (α_a + |w_j^a|)`` (``-inf`` where the action vigilance or a kept part,
+    ``keep & fails[j]``, fails): torch's ``max(-1).indices``. ``v``: a buffer of ``rows``, left
+    holding the scores."""
     for j in range(rows):
         v[j] = base[j] + recip[j] * ga * col[j]
     if action_vig:
@@ -237,7 +230,6 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extr
                     tv = (gv * ov) / (al_v + nv[g, j])
                     T = T + tv if use[ks] else tv
                 loose[j] = T if _valid(j, ng, cap_at) else neg
-                fails[j] = 0
                 recip[j] = np.float32(1.0) / (al_a + na[g, j])
             if parts:  # each node's failed parts, as a bit mask
                 _part_fails(pd, pv, pa, pb, nxp, prho, tst, g, rows, acc, fails)
@@ -249,10 +241,8 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extr
                 if parts and Q > P:  # a committed node that passes the preferred parts, where one exists
                     Jp, bp = 0, neg
                     for j in range(min(rows, ng)):
-                        if (fails[j] >> P) == 0:
-                            v = base[j] + _action_term(recip, ga, col, j, action_vig, rho_a)
-                            if v > bp:
-                                Jp, bp = j, v
+                        if (fails[j] >> P) == 0 and buf[j] > bp:  # buf: the scores just formed
+                            Jp, bp = j, buf[j]
                     if bp > neg:
                         Ja = Jp
                 if fallback and parts and Ja == ng:  # the action's best node without the parts (but those kept)
