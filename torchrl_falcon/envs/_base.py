@@ -121,8 +121,9 @@ class BatchedGridEnv(EnvBase):
     #: appended to the out-of-range action error (e.g. what the last action means).
     _ACTION_HINT = ""
 
-    def _check_action(self, action: torch.Tensor | None) -> torch.Tensor:
-        """``("agents", "action")`` as long ``[B, K]``, or a ValueError naming what is wrong."""
+    def _check_action(self, action: torch.Tensor | None, values: bool = True) -> torch.Tensor:
+        """``("agents", "action")`` as long ``[B, K]``, or a ValueError naming what is wrong;
+        ``values=False`` leaves the range test to the caller."""
         shape = (*self.batch_size, self.n_agents)
         if action is None:
             raise ValueError("the input tensordict has no ('agents', 'action') entry")
@@ -130,7 +131,7 @@ class BatchedGridEnv(EnvBase):
             raise ValueError(f"('agents', 'action') has shape {tuple(action.shape)}; expected {shape}")
         if action.is_floating_point() or action.dtype == torch.bool or action.is_complex():
             raise ValueError(f"('agents', 'action') has dtype {action.dtype}; expected an integer dtype")
-        if action.numel() and (action.min() < 0 or action.max() >= self.n_actions):
+        if values and action.numel() and (action.min() < 0 or action.max() >= self.n_actions):
             raise ValueError(f"('agents', 'action') holds values in [{int(action.min())}, {int(action.max())}]; "
                              f"valid actions are 0..{self.n_actions - 1}{self._ACTION_HINT}")
         return action.to(self.device).long()
