@@ -8,11 +8,14 @@ TorchRL's ``QValueModule``.
 
 The random draws come from a caller-owned ``torch.Generator`` in a fixed order (ties, then
 the random action, then the coin), so a run is reproducible and a checkpoint that holds
-the generator resumes bit-exactly.
+the generator resumes bit-exactly. On the CPU, :func:`epsilon_greedy` makes the choice in one
+compiled loop from one draw of the same numbers.
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
+from numba import njit
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type
@@ -71,6 +74,74 @@ def explore(action: torch.Tensor, mask: torch.Tensor, epsilon: torch.Tensor,
     rand_a = torch.where(mask, torch.rand(mask.shape, generator=generator, device=mask.device), -1.0).argmax(-1)
     coin = torch.rand(mask.shape[0], generator=generator, device=mask.device) < epsilon
     return torch.where(coin, rand_a, action)
+
+
+def epsilon_greedy(q: torch.Tensor, mask: torch.Tensor | None, epsilon: torch.Tensor, generator: torch.Generator,
+                   explore_: bool = True, secondary: torch.Tensor | None = None) -> torch.Tensor:
+    """:func:`greedy_random_ties` under :func:`allowed_actions`, then (with ``explore_``)
+    :func:`explore`: the ε-greedy action ``[G]`` of ``q`` ``[G, A]``.
+
+    For float32 values on the CPU it runs as one compiled loop over one draw of the numbers
+    the two would draw in turn (``G·A``, then ``G·A + G``), so it gives the same actions and
+    leaves ``generator`` in the same state; elsewhere it calls them.
+
+    >>> g = torch.Generator().manual_seed(0)
+    >>> epsilon_greedy(torch.tensor([[0.1, 0.9, 0.5]]), torch.tensor([[True, False, True]]), torch.zeros(1), g).tolist()
+    [2]
+    """
+    if q.device.type != "cpu" or q.dtype != torch.float32 or q.ndim != 2 or generator.device.type != "cpu":
+        allowed = allowed_actions(mask, q)
+        action = greedy_random_ties(q, allowed, generator, secondary=secondary)
+        return explore(action, allowed, epsilon.to(q.dtype), generator) if explore_ else action
+    G, A = q.shape
+    draws = torch.rand(G * A + (G * A + G if explore_ else 0), generator=generator)
+    ok = np.ones((0, 0), np.bool_) if mask is None else mask.bool().contiguous().numpy()
+    second = np.empty((0, 0), np.float32) if secondary is None else secondary.float().contiguous().numpy()
+    return torch.from_numpy(_epsilon_greedy(q.contiguous().numpy(), ok, second, draws.numpy(),
+                                            epsilon.to(q.dtype).contiguous().numpy(), explore_))
+
+
+@njit(cache=True, nogil=True)
+def _epsilon_greedy(q, mask, secondary, draws, epsilon, explore_):
+    G, A = q.shape
+    out = np.empty(G, np.int64)
+    allowed, best = np.empty(A, np.bool_), np.empty(A, np.bool_)
+    inf = np.float32(np.inf)
+    for g in range(G):
+        any_allowed = False
+        for a in range(A):
+            allowed[a] = mask.shape[0] == 0 or mask[g, a]
+            any_allowed = any_allowed or allowed[a]
+        top = -inf  # amax over the allowed values (NaN if one is NaN)
+        for a in range(A):
+            if not any_allowed:
+                allowed[a] = True
+            if allowed[a] and (q[g, a] > top or np.isnan(q[g, a])) and not np.isnan(top):
+                top = q[g, a]
+        for a in range(A):
+            best[a] = allowed[a] and q[g, a] == top
+        if secondary.shape[0]:
+            top2 = -inf
+            for a in range(A):
+                if best[a] and (secondary[g, a] > top2 or np.isnan(secondary[g, a])) and not np.isnan(top2):
+                    top2 = secondary[g, a]
+            for a in range(A):
+                best[a] = best[a] and secondary[g, a] == top2
+        j, v = 0, np.float32(-1.0)  # argmax: the first of the largest keys
+        for a in range(A):
+            key = draws[g * A + a] if best[a] else np.float32(-1.0)
+            if key > v:
+                j, v = a, key
+        if explore_:
+            r, v = 0, np.float32(-1.0)
+            for a in range(A):
+                key = draws[G * A + g * A + a] if allowed[a] else np.float32(-1.0)
+                if key > v:
+                    r, v = a, key
+            if draws[2 * G * A + g] < epsilon[g]:
+                j = r
+        out[g] = j
+    return out
 
 
 def decay_epsilon_(epsilon: torch.Tensor, trials: torch.Tensor, ended: torch.Tensor, decay: float,

@@ -11,8 +11,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from .encoding import ComplementCoder, minefield_complement_dims
 from .env_adapter import EnvAdapter
-from .exploration import allowed_actions, decay_epsilon_, greedy_random_ties, is_exploring
-from .exploration import explore as explore_action
+from .exploration import decay_epsilon_, epsilon_greedy, is_exploring
 from .fusion_art import FusionART
 from .lookahead import apply_lookahead
 from .td_falcon_config import TDFalconConfig, make_config
@@ -394,12 +393,8 @@ class TDFalconPolicy(TensorDictModuleBase):
 
         ``upper`` ``[G, A]`` (``tie_break="upper"``) breaks ties of ``q`` before the coin does.
         """
-        gen = self._generator(q.device)
-        mask = allowed_actions(mask, q)  # no allowed action: allow all, as the env does
-        action = greedy_random_ties(q, mask, gen, secondary=upper)
-        if explore:
-            action = explore_action(action, mask, self.epsilon.to(q.dtype), gen)
-        return action
+        # no allowed action: allow all, as the env does
+        return epsilon_greedy(q, mask, self.epsilon, self._generator(q.device), explore, secondary=upper)
 
     # ------------------------------------------------------------------ acting
     @torch.no_grad()
