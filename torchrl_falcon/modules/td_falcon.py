@@ -364,8 +364,13 @@ class TDFalconPolicy(TensorDictModuleBase):
                                  upper=upper, networks=networks, winners=winners)
 
     def _state(self, observation: torch.Tensor, key="observation") -> torch.Tensor:
-        """The state code of ``observation`` in the core's dtype, tested once: a value outside
-        [0, 1] (or NaN) raises, naming ``key``."""
+        """The state code of ``observation`` in the core's dtype, tested once (:meth:`_check_state`)."""
+        self._check_state(observation, key)
+        return self.encoder(observation).to(self.net.weights_0.dtype)
+
+    @staticmethod
+    def _check_state(observation: torch.Tensor, key="observation") -> None:
+        """A value of ``observation`` outside [0, 1] (or NaN) raises, naming ``key``."""
         if not observation.is_floating_point():
             raise ValueError(f"{key!r} must be a floating tensor; got {observation.dtype}")
         if observation.numel():
@@ -373,7 +378,6 @@ class TDFalconPolicy(TensorDictModuleBase):
             if not (low.item() >= 0 and high.item() <= 1):
                 raise ValueError(f"{key!r} holds values outside [0, 1] or NaN; TD-FALCON's inputs must lie in "
                                  f"[0, 1]")
-        return self.encoder(observation).to(self.net.weights_0.dtype)
 
     def _active_subset(self, active: torch.Tensor | None) -> torch.Tensor | None:
         """The indices of the networks in ``active`` ``[G]`` when reading only them pays (at
@@ -496,13 +500,18 @@ class TDFalconPolicy(TensorDictModuleBase):
         if nets is not None:  # learn only the active networks (the others are masked anyway)
             obs, nobs, action, reward, no_boot = obs[nets], nobs[nets], action[nets], reward[nets], no_boot[nets]
             nmask = None if nmask is None else nmask[nets]
-        obs, nobs = self._state(obs, (g, "observation")), self._state(nobs, ("next", g, "observation"))
         visits = cfg.td_learning_schedule == "visits"
         # Q-learning reads Q(s', ·) only for γ·max Q(s', ·): under reward_as_target (Q_new = r) and
-        # with γ = 0 it plays no part, and Q(s, ·) is the acting step's query, whose winners FusionART
-        # kept. SARSA always reads it, as drawing its next action moves the generator.
+        # with γ = 0 it plays no part (s' is then tested, not coded), and Q(s, ·) is the acting step's
+        # query, whose winners FusionART kept. SARSA always reads it, as drawing its next action moves
+        # the generator.
         read_next = not (cfg.td_rule == "q_learning"
                          and (cfg.reward_as_target or cfg.td_discount == 0))
+        obs = self._state(obs, (g, "observation"))
+        if read_next:
+            nobs = self._state(nobs, ("next", g, "observation"))
+        else:
+            self._check_state(nobs, ("next", g, "observation"))
         q_new, td_err, q_sa = self._td_target(obs, nobs, action, reward, no_boot, nmask, nets, step, following,
                                               read_next)
         before = self.net.num_committed.clone()
@@ -557,9 +566,9 @@ class TDFalconPolicy(TensorDictModuleBase):
             return q_new, q_new - q_sa, q_sa
         rate = cfg.td_learning_rate
         if visits:  # α = max(floor, 1 / (n + 1)) of the node that answered Q(s, a)
-            answered = answered[:, 0].gather(1, action[:, None])
-            learns = self._node_learns() if nets is None else self._node_learns()[nets]
-            n = learns.gather(1, answered.clamp(max=learns.shape[1] - 1))[:, 0]
+            learns = self._node_learns()
+            rows = torch.arange(learns.shape[0], device=learns.device) if nets is None else nets
+            n = learns[rows, answered[:, 0].gather(1, action[:, None])[:, 0].clamp(max=learns.shape[1] - 1)]
             rate = (1.0 / (n + 1).to(q.dtype)).clamp(min=cfg.td_learning_rate)
         return (*bounded_q_target(q_sa, reward, q_next, no_boot, rate, cfg.td_discount, cfg.td_update == "bounded"),
                 q_sa)
