@@ -35,3 +35,19 @@ def test_compiled_choice_never_picks_a_masked_action():
     mask = torch.tensor([[True, False, True, False]]).expand(500, 4)
     action = epsilon_greedy(torch.rand(500, 4, generator=g), mask, torch.full((500,), 0.5), g)
     assert set(action.unique().tolist()) == {0, 2}
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_compiled_explore_equals_the_torch_code(dtype):
+    g = torch.Generator().manual_seed(2)
+    for trial in range(30):
+        G, A = 1 + trial % 6, 2 + trial % 4
+        action = torch.randint(0, A, (G,), generator=g)
+        mask = torch.rand(G, A, generator=g) < 0.6  # some rows allow nothing: action 0, as argmax gives
+        eps = torch.rand(G, generator=g).to(dtype)
+        a, b = torch.Generator().manual_seed(trial), torch.Generator().manual_seed(trial)
+        got = explore(action, mask, eps, a)
+        rand_a = torch.where(mask, torch.rand(mask.shape, generator=b), -1.0).argmax(-1)  # the torch code
+        want = torch.where(torch.rand(G, generator=b) < eps, rand_a, action)
+        assert torch.equal(got, want), trial
+        assert torch.equal(a.get_state(), b.get_state())

@@ -128,6 +128,10 @@ class MinefieldEnv(MinefieldDynamics, BatchedGridEnv):
     A move that would leave the field is blocked: the vehicle turns but stays in its
     cell. ``action_mask`` marks those moves so that a masked policy never makes them.
 
+    On the CPU the step and the observation run as compiled loops
+    (:mod:`~torchrl_falcon.envs.minefield_kernels`); on other devices as batched torch code
+    (:class:`~torchrl_falcon.envs.minefield_dynamics.MinefieldDynamics`). Both give the same bits.
+
     Args:
         num_agents: vehicles per field ``K >= 1``.
         size: side of the square field, ``>= 2``. Ignored when ``preset`` is given.

@@ -71,6 +71,12 @@ def explore(action: torch.Tensor, mask: torch.Tensor, epsilon: torch.Tensor,
     >>> sorted(a.unique().tolist())  # never the masked action 2
     [0, 1]
     """
+    if mask.device.type == "cpu" and generator.device.type == "cpu" and mask.ndim == 2 and action.ndim == 1:
+        G, A = mask.shape  # one compiled loop over one draw of the same numbers
+        draws = torch.rand(G * A + G, generator=generator)
+        return torch.from_numpy(_epsilon_greedy(
+            np.empty((G, A), np.float32), mask.bool().contiguous().numpy(), np.empty((0, 0), np.float32),
+            draws.numpy(), epsilon.contiguous().numpy(), True, action.long().contiguous().numpy()))
     rand_a = torch.where(mask, torch.rand(mask.shape, generator=generator, device=mask.device), -1.0).argmax(-1)
     coin = torch.rand(mask.shape[0], generator=generator, device=mask.device) < epsilon
     return torch.where(coin, rand_a, action)
@@ -98,50 +104,67 @@ def epsilon_greedy(q: torch.Tensor, mask: torch.Tensor | None, epsilon: torch.Te
     ok = np.ones((0, 0), np.bool_) if mask is None else mask.bool().contiguous().numpy()
     second = np.empty((0, 0), np.float32) if secondary is None else secondary.float().contiguous().numpy()
     return torch.from_numpy(_epsilon_greedy(q.contiguous().numpy(), ok, second, draws.numpy(),
-                                            epsilon.to(q.dtype).contiguous().numpy(), explore_))
+                                            epsilon.to(q.dtype).contiguous().numpy(), explore_, _NO_ACTIONS))
+
+
+_NO_ACTIONS = np.empty(0, np.int64)
 
 
 @njit(cache=True, nogil=True)
-def _epsilon_greedy(q, mask, secondary, draws, epsilon, explore_):
+def _epsilon_greedy(q, mask, secondary, draws, epsilon, explore_, given):
+    """:func:`epsilon_greedy` (``given`` empty), or :func:`explore` of the actions ``given``
+    (``mask`` then holds the allowed actions, and the draws are explore's alone)."""
     G, A = q.shape
     out = np.empty(G, np.int64)
     allowed, best = np.empty(A, np.bool_), np.empty(A, np.bool_)
     inf = np.float32(np.inf)
+    off = 0 if given.shape[0] else G * A  # where explore's draws start
     for g in range(G):
         any_allowed = False
         for a in range(A):
             allowed[a] = mask.shape[0] == 0 or mask[g, a]
             any_allowed = any_allowed or allowed[a]
-        top = -inf  # amax over the allowed values (NaN if one is NaN)
-        for a in range(A):
-            if not any_allowed:
-                allowed[a] = True
-            if allowed[a] and (q[g, a] > top or np.isnan(q[g, a])) and not np.isnan(top):
-                top = q[g, a]
-        for a in range(A):
-            best[a] = allowed[a] and q[g, a] == top
-        if secondary.shape[0]:
-            top2 = -inf
-            for a in range(A):
-                if best[a] and (secondary[g, a] > top2 or np.isnan(secondary[g, a])) and not np.isnan(top2):
-                    top2 = secondary[g, a]
-            for a in range(A):
-                best[a] = best[a] and secondary[g, a] == top2
-        j, v = 0, np.float32(-1.0)  # argmax: the first of the largest keys
-        for a in range(A):
-            key = draws[g * A + a] if best[a] else np.float32(-1.0)
-            if key > v:
-                j, v = a, key
+        if given.shape[0]:
+            j = given[g]
+        else:
+            j = _greedy(q, secondary, draws, g, allowed, any_allowed, best, inf)
         if explore_:
             r, v = 0, np.float32(-1.0)
             for a in range(A):
-                key = draws[G * A + g * A + a] if allowed[a] else np.float32(-1.0)
+                key = draws[off + g * A + a] if allowed[a] else np.float32(-1.0)
                 if key > v:
                     r, v = a, key
-            if draws[2 * G * A + g] < epsilon[g]:
+            if draws[off + G * A + g] < epsilon[g]:
                 j = r
         out[g] = j
     return out
+
+
+@njit(cache=True, nogil=True)
+def _greedy(q, secondary, draws, g, allowed, any_allowed, best, inf):
+    """Row ``g`` of :func:`greedy_random_ties` under :func:`allowed_actions`."""
+    A = q.shape[1]
+    top = -inf  # amax over the allowed values (NaN if one is NaN)
+    for a in range(A):
+        if not any_allowed:
+            allowed[a] = True
+        if allowed[a] and (q[g, a] > top or np.isnan(q[g, a])) and not np.isnan(top):
+            top = q[g, a]
+    for a in range(A):
+        best[a] = allowed[a] and q[g, a] == top
+    if secondary.shape[0]:
+        top2 = -inf
+        for a in range(A):
+            if best[a] and (secondary[g, a] > top2 or np.isnan(secondary[g, a])) and not np.isnan(top2):
+                top2 = secondary[g, a]
+        for a in range(A):
+            best[a] = best[a] and secondary[g, a] == top2
+    j, v = 0, np.float32(-1.0)  # argmax: the first of the largest keys
+    for a in range(A):
+        key = draws[g * A + a] if best[a] else np.float32(-1.0)
+        if key > v:
+            j, v = a, key
+    return j
 
 
 def decay_epsilon_(epsilon: torch.Tensor, trials: torch.Tensor, ended: torch.Tensor, decay: float,
