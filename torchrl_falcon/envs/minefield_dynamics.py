@@ -11,9 +11,7 @@ from tensordict import TensorDictBase
 
 from . import minefield_kernels as kernels
 from ._grid import chebyshev, edge_runs
-
-ACTIVE, SUCCESS, MINE, COLLISION, TIMEOUT = kernels.ACTIVE, kernels.SUCCESS, kernels.MINE, kernels.COLLISION, \
-    kernels.TIMEOUT
+from .minefield_kernels import ACTIVE, COLLISION, MINE, SUCCESS, TIMEOUT
 
 
 class MinefieldDynamics:

@@ -118,16 +118,19 @@ def _epsilon_greedy(q, mask, secondary, draws, epsilon, explore_, given):
     out = np.empty(G, np.int64)
     allowed, best = np.empty(A, np.bool_), np.empty(A, np.bool_)
     inf = np.float32(np.inf)
-    off = 0 if given.shape[0] else G * A  # where explore's draws start
+    explore_only = given.shape[0] > 0
+    off = 0 if explore_only else G * A  # where explore's draws start
     for g in range(G):
         any_allowed = False
         for a in range(A):
             allowed[a] = mask.shape[0] == 0 or mask[g, a]
             any_allowed = any_allowed or allowed[a]
-        if given.shape[0]:
+        if explore_only:  # explore takes its mask as given
             j = given[g]
         else:
-            j = _greedy(q, secondary, draws, g, allowed, any_allowed, best, inf)
+            if not any_allowed:  # allowed_actions: a row that allows nothing allows all
+                allowed[:] = True
+            j = _greedy(q, secondary, draws, g, allowed, best, inf)
         if explore_:
             r, v = 0, np.float32(-1.0)
             for a in range(A):
@@ -141,13 +144,11 @@ def _epsilon_greedy(q, mask, secondary, draws, epsilon, explore_, given):
 
 
 @njit(cache=True, nogil=True)
-def _greedy(q, secondary, draws, g, allowed, any_allowed, best, inf):
-    """Row ``g`` of :func:`greedy_random_ties` under :func:`allowed_actions`."""
+def _greedy(q, secondary, draws, g, allowed, best, inf):
+    """Row ``g`` of :func:`greedy_random_ties` over the ``allowed`` actions."""
     A = q.shape[1]
     top = -inf  # amax over the allowed values (NaN if one is NaN)
     for a in range(A):
-        if not any_allowed:
-            allowed[a] = True
         if allowed[a] and (q[g, a] > top or np.isnan(q[g, a])) and not np.isnan(top):
             top = q[g, a]
     for a in range(A):
