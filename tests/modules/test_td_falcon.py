@@ -383,64 +383,6 @@ def test_state_dict_carries_the_exploration_generator():
         assert torch.equal(a(probe.clone())["agents", "action"], b(probe.clone())["agents", "action"])
 
 
-@pytest.mark.parametrize("schedule", ["fixed", "visits", "readout_vigilance", "part_vigilance",
-                                      "readout_action_vigilance", "readout_prefer", "readout_part_fallback",
-                                      "readout_fallback_keep"])
-@pytest.mark.parametrize("env_name", ["minefield", "pursuit"])
-def test_reading_only_the_active_agents_changes_no_active_agent(env_name, schedule):
-    """Under ``move_order="turns"`` the policy reads and learns only the networks of the agent
-    whose turn it is (``subset_fraction``). A policy that reads all of them takes the same
-    actions for the movers and learns the same networks, bit for bit."""
-    from torchrl_falcon.envs import PursuitEnv
-
-    def make_env():
-        if env_name == "minefield":
-            return MinefieldEnv(num_agents=3, size=8, num_mines=4, move_order="turns", batch_size=[4], seed=0)
-        return PursuitEnv(num_predators=4, size=8, move_order="turns", prey_policy="stationary", batch_size=[4],
-                          seed=0)
-
-    runs = []
-    for fraction in (0.5, 0.0):
-        env = make_env()
-        complement = "minefield" if env_name == "minefield" else ()
-        extra = {"fixed": {}, "readout_vigilance": dict(readout_vigilance=True, rho=(0.6, 0.2, 0.5)),
-                 "visits": dict(td_learning_schedule="visits", reward_as_target=False, td_learning_rate=0.1),
-                 "part_vigilance": dict(part_vigilance=((("mine_sonar" if env_name == "minefield" else "sonar"),
-                                                         0.9),)),
-                 "readout_action_vigilance": dict(readout_action_vigilance=True),
-                 "readout_prefer": dict(readout_prefer=((("target_bearing" if env_name == "minefield" else "sonar"),
-                                                         1.0),)),
-                 "readout_part_fallback": dict(readout_part_fallback=True, readout_action_vigilance=True,
-                                               part_vigilance=((("mine_sonar" if env_name == "minefield"
-                                                                 else "sonar"), 0.9),)),
-                 # the move's own ray (minefield); the move's sonar cell and a part kept for every move (pursuit)
-                 "readout_fallback_keep": dict(readout_part_fallback=True, readout_action_vigilance=True,
-                                               part_vigilance=(("mine_sonar[*]", 0.9), ("vehicle_sonar", 0.9))
-                                               if env_name == "minefield" else (("sonar[*]", 0.9), ("prey_bearing", 1.0)),
-                                               readout_fallback_keep=("mine_sonar[@]",) if env_name == "minefield"
-                                               else ("sonar[@?]", "prey_bearing"))}[schedule]
-        policy = TDFalconPolicy.for_env(env, "lab", seed=1, complement_dims=complement, initial_capacity=2, **extra)
-        policy.subset_fraction, policy.subset_min_skipped = fraction, 0
-        td, movers, ended = env.reset(), [], 0
-        for _ in range(120):
-            td = policy(td)
-            mask = td["agents", "mask"].clone()
-            movers.append(td["agents", "action"][mask])
-            if fraction:
-                assert td["agents", "action_value"][~mask].isnan().all()
-            assert not td["agents", "action_value"][mask].isnan().any()
-            out, td = env.step_and_maybe_reset(td)
-            policy.update(out)
-            ended += int(out["next", "done"].sum())
-        learns = [policy.node_learns.clone()] if schedule == "visits" else []
-        runs.append((torch.cat(movers), [w.clone() for w in policy.net.weights] + learns,
-                     policy.net.num_committed.clone()))
-        assert ended > 4  # trials ended and restarted
-    (a_sub, w_sub, n_sub), (a_all, w_all, n_all) = runs
-    assert torch.equal(a_sub, a_all) and torch.equal(n_sub, n_all) and int(n_all.min()) > 1
-    assert all(torch.equal(x, y) for x, y in zip(w_sub, w_all))
-
-
 def test_part_vigilance_names_env_parts():
     """``part_vigilance`` names the env's observation parts; they map to the encoded dims
     (a complement-coded minefield sonar: each dim and its complement)."""

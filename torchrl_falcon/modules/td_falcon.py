@@ -4,6 +4,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Literal
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
@@ -14,6 +15,7 @@ from .env_adapter import EnvAdapter
 from .exploration import decay_epsilon_, epsilon_greedy, is_exploring
 from .fusion_art import FusionART
 from .lookahead import apply_lookahead
+from . import td_falcon_kernels as step_kernels
 from .td_falcon_config import TDFalconConfig, make_config
 
 
@@ -146,12 +148,16 @@ class TDFalconPolicy(TensorDictModuleBase):
     under immediate rewards, where it skips the TD formula. Every network whose field ends
     a trial (root ``("next", "done")``) decays ε.
 
-    **Agents that take turns.** Where ``(group, "mask")`` marks only some agents active
-    (``move_order="turns"``: one in ``K`` per step), acting and learning read and write
-    only their networks (:attr:`subset_fraction`, :attr:`subset_min_skipped`), with the
-    same values, actions and learning for them, bit for bit. The inactive agents' entries
-    are then not computed: their ``action_value`` is NaN and their action a random allowed
-    one, which the envs ignore.
+    **Inactive agents.** Where ``(group, "mask")`` marks some agents inactive (a vehicle that
+    has ended its trial; under ``move_order="turns"`` every agent but the mover), acting and
+    learning read and write only the active agents' networks. The inactive agents'
+    ``action_value`` is NaN and their action a random allowed one, which the envs ignore.
+    Under ``td_rule="sarsa"``, whose target reads every agent's next action, every network is
+    read.
+
+    **On the CPU** (float32 weights) acting and learning each run as one compiled call
+    (:mod:`~.td_falcon_kernels`) with the same values, actions and learning as the torch
+    code, bit for bit.
 
     **State encoding.** ``complement_dims="minefield"`` complement-codes the sonar dims
     (and target range) of a minefield observation and leaves the bearing one-hot as it
@@ -192,18 +198,6 @@ class TDFalconPolicy(TensorDictModuleBase):
         >>> metrics["nodes"].shape, sorted(metrics.keys())[:2]
         (torch.Size([4, 2]), ['epsilon', 'learned'])
     """
-
-    #: read and learn only the networks of the agents in ``(group, "mask")`` when at most
-    #: this share of them is active (``move_order="turns"``: 1 in K); 0 reads every
-    #: network always. Either way the active agents' values, actions and learning are
-    #: the same, bit for bit; only the inactive agents' ``action_value`` (NaN instead of
-    #: their Q) and action (random instead of greedy), which no env reads, differ.
-    #: Not used with ``td_rule="sarsa"``, whose target reads the next action of every agent.
-    subset_fraction = 0.5
-    #: ... and when the read skips at least this many (network, node) rows: below it the
-    #: indexing costs more than it saves (2048 rows is 69 nodes with 4 agents of 10 fields,
-    #: 30 with 8; docs/performance.md has the measurements).
-    subset_min_skipped = 2048
 
     def __init__(
         self,
@@ -259,6 +253,8 @@ class TDFalconPolicy(TensorDictModuleBase):
         self.seed = int(torch.empty((), dtype=torch.int64).random_().item()) if seed is None else int(seed)
         self._generators: dict[str, torch.Generator] = {}
         self.adapter = adapter
+        # the compiled step's kept settings, acted-on observations and winners (td_falcon_kernels)
+        self._kernel_readout = self._kernel_seen = self._kernel_stamp = None
         if adapter is None:
             self.in_keys = [(group, "observation"), (group, "action_mask")]
             self.out_keys = [(group, "action_value"), (group, "action")]
@@ -379,17 +375,17 @@ class TDFalconPolicy(TensorDictModuleBase):
                 raise ValueError(f"{key!r} holds values outside [0, 1] or NaN; TD-FALCON's inputs must lie in "
                                  f"[0, 1]")
 
-    def _active_subset(self, active: torch.Tensor | None) -> torch.Tensor | None:
-        """The indices of the networks in ``active`` ``[G]`` when reading only them pays (at
-        most :attr:`subset_fraction` of the networks active, and :attr:`subset_min_skipped`
-        rows skipped), else None (read all)."""
-        if active is None or self.subset_fraction <= 0 or self.config.td_rule != "q_learning":
+    def _read_networks(self, active: torch.Tensor | None) -> torch.Tensor | None:
+        """The indices of the networks in ``active`` ``[G]`` bool, the ones acting and learning
+        read; None (all) without a mask, where every agent is active, or under SARSA."""
+        if active is None or self.config.td_rule != "q_learning":
             return None
-        n = int(active.sum())
-        if n > self.subset_fraction * self.num_networks or \
-                (self.num_networks - n) * self.net._rows() < self.subset_min_skipped:
-            return None
-        return active.nonzero()[:, 0]
+        nets = active.nonzero()[:, 0]
+        return None if nets.numel() == self.num_networks else nets
+
+    def _compiled(self) -> bool:
+        """Whether acting and learning run as compiled CPU calls (:mod:`~.td_falcon_kernels`)."""
+        return step_kernels.applies(self)
 
     def select(self, q: torch.Tensor, mask: torch.Tensor | None, explore: bool = True,
                upper: torch.Tensor | None = None) -> torch.Tensor:
@@ -415,15 +411,21 @@ class TDFalconPolicy(TensorDictModuleBase):
         lead = obs.shape[:-1]
         flat = self._flat(obs, (g, "observation"), 1)
         active = tensordict.get((g, "mask"), None)
-        nets = self._active_subset(None if active is None else self._flat(active, (g, "mask"), 0).bool())
+        nets = self._read_networks(None if active is None else self._flat(active, (g, "mask"), 0).bool())
         want_upper = self.config.tie_break == "upper"
-        x = self._state(flat if nets is None else flat[nets], (g, "observation"))
-        out = self.q_values(x, upper=want_upper, networks=nets, checked=True)
-        q, upper = out if want_upper else (out, None)
-        if nets is not None:  # the inactive agents' values are not read: NaN, and 0 to choose from
-            full = flat.new_full((self.num_networks, self.num_actions), float("nan"))
-            q = full.index_copy(0, nets, q)
-            upper = None if upper is None else torch.zeros_like(full).index_copy(0, nets, upper)
+        out = None
+        if self._compiled() and flat.dtype == torch.float32:
+            read = np.arange(self.num_networks) if nets is None else nets.numpy()
+            out = step_kernels.act_values(self, flat, read)
+        if out is None:  # the torch code (which names a bad observation)
+            x = self._state(flat if nets is None else flat[nets], (g, "observation"))
+            out = self.q_values(x, upper=want_upper, networks=nets, checked=True)
+            out = out if want_upper else (out, None)
+            if nets is not None:  # the inactive agents' values are not read: NaN, and 0 to choose from
+                full = flat.new_full((self.num_networks, self.num_actions), float("nan"))
+                out = (full.index_copy(0, nets, out[0]),
+                       None if out[1] is None else torch.zeros_like(full).index_copy(0, nets, out[1]))
+        q, upper = out[0], out[1] if want_upper else None
         mask = tensordict.get((g, "action_mask"), None)
         mask = None if mask is None else self._flat(mask, (g, "action_mask"), 1).bool()
         look = tensordict.get((g, "lookahead"), None)  # the env's aid (MinefieldEnv(lookahead=True))
@@ -492,21 +494,36 @@ class TDFalconPolicy(TensorDictModuleBase):
         term = step.get(("next", g, "terminated"), None)
         term = done if term is None else self._flat(term, ("next", g, "terminated"), 1)[:, 0].bool()
         no_boot = term if cfg.bootstrap_truncated else done
-        if action.numel() and (action.min() < 0 or action.max() >= self.num_actions):
-            raise ValueError(f"{(g, 'action')!r} holds values outside [0, {self.num_actions - 1}]")
         nmask = step.get(("next", g, "action_mask"), None)
         nmask = None if nmask is None else self._flat(nmask, ("next", g, "action_mask"), 1).bool()
-        nets = self._active_subset(active)
-        if nets is not None:  # learn only the active networks (the others are masked anyway)
-            obs, nobs, action, reward, no_boot = obs[nets], nobs[nets], action[nets], reward[nets], no_boot[nets]
-            nmask = None if nmask is None else nmask[nets]
-        visits = cfg.td_learning_schedule == "visits"
+        nets = self._read_networks(active)
         # Q-learning reads Q(s', ·) only for γ·max Q(s', ·): under reward_as_target (Q_new = r) and
         # with γ = 0 it plays no part (s' is then tested, not coded), and Q(s, ·) is the acting step's
         # query, whose winners FusionART kept. SARSA always reads it, as drawing its next action moves
         # the generator.
         read_next = not (cfg.td_rule == "q_learning"
                          and (cfg.reward_as_target or cfg.td_discount == 0))
+        stats = None
+        if self._compiled() and cfg.td_rule == "q_learning" and reward.dtype == torch.float32:
+            stats = step_kernels.learn_step(self, obs, nobs, action, reward, no_boot, nmask,
+                                            np.arange(G) if nets is None else nets.numpy(), read_next)
+        if stats is None:
+            stats = self._learn_torch(obs, nobs, action, reward, active, no_boot, nmask, nets, step, following,
+                                      read_next)
+        root_done = step.get(("next", "done"), None)
+        if root_done is not None and bool(root_done.any()):  # most steps end no trial
+            self.decay_epsilon(self._expand_fields(root_done))
+        return stats[0], int(active.sum()), stats[1]
+
+    def _learn_torch(self, obs, nobs, action, reward, active, no_boot, nmask, nets, step, following, read_next):
+        """:meth:`_learn_step`'s learning in torch operations: ``(|TD_err|`` summed, new nodes``)``."""
+        g, cfg, G = self.group, self.config, self.num_networks
+        if action.numel() and (action.min() < 0 or action.max() >= self.num_actions):
+            raise ValueError(f"{(g, 'action')!r} holds values outside [0, {self.num_actions - 1}]")
+        if nets is not None:  # learn only the active networks (the others are masked anyway)
+            obs, nobs, action, reward, no_boot = obs[nets], nobs[nets], action[nets], reward[nets], no_boot[nets]
+            nmask = None if nmask is None else nmask[nets]
+        visits = cfg.td_learning_schedule == "visits"
         obs = self._state(obs, (g, "observation"))
         if read_next:
             nobs = self._state(nobs, ("next", g, "observation"))
@@ -527,12 +544,8 @@ class TDFalconPolicy(TensorDictModuleBase):
             rows = torch.arange(G, device=won.device) if nets is None else nets
             ok = won >= 0
             self._node_learns().index_put_((rows[ok], won[ok]), torch.ones_like(won[ok]), accumulate=True)
-        root_done = step.get(("next", "done"), None)
-        if root_done is not None and bool(root_done.any()):  # most steps end no trial
-            self.decay_epsilon(self._expand_fields(root_done))
-        n_act = int(active.sum())
         abs_td = td_err.abs()[active] if nets is None else td_err.abs()
-        return (float(abs_td.sum()), n_act, int((self.net.num_committed - before).sum()))
+        return float(abs_td.sum()), int((self.net.num_committed - before).sum())
 
     def _td_target(self, obs, nobs, action, reward, no_boot, nmask, nets, step, following, read_next=True):
         """``(Q_new, TD_err, Q(s, a))``, eqs. (7)-(9) (``Q_new = r`` under ``reward_as_target``), of one
