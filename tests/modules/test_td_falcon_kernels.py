@@ -120,3 +120,20 @@ def test_compiled_learn_names_bad_input():
     bad["agents", "action"][0, 0] = 9
     with pytest.raises(ValueError, match="outside"):
         policy.update(bad)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_learn_past_the_cap_raises_and_writes_nothing(compiled):
+    env = _env("minefield", "simultaneous")
+    policy = TDFalconPolicy.for_env(env, "lab", seed=1, max_nodes=3, on_full="error")
+    if not compiled:
+        policy._compiled = lambda: False
+    td = env.reset()
+    with pytest.raises(RuntimeError, match="max_nodes=3"):
+        for _ in range(50):
+            td = policy(td)
+            out, td = env.step_and_maybe_reset(td)
+            before = [w.clone() for w in policy.net.weights] + [policy.net.num_committed.clone()]
+            policy.update(out)
+    assert all(torch.equal(x, y) for x, y in zip(before, [*policy.net.weights, policy.net.num_committed]))
+    assert int(policy.net.num_committed.max()) == 3

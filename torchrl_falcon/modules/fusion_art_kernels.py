@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 from numba import njit
+from torch.autograd.graph import increment_version
 
 from .fusion_art_checks import full
 from .fusion_art_readout import check_keep, weights_key
@@ -514,24 +515,33 @@ def winners(net, inputs: list, k: int, nets: torch.Tensor | None) -> tuple[torch
     return (J if M else J[:, 0]), rows
 
 
-def learn(net, inputs: list, mask: torch.Tensor, nets: torch.Tensor | None) -> torch.Tensor:
-    """:meth:`FusionART.learn` of a compiled ``net``, its checks and capacity done: each network's node learned into."""
+def learn_settings(net) -> tuple:
+    """:func:`learn_rows`' arguments from ``extra`` to ``fuzzy``: its view of ``net``'s settings."""
     c = _settings(net)
-    weights, norms, arrays = _arrays(net)
-    won = np.empty(net.num_networks if nets is None else nets.numel(), np.int64)
     P = c["P"]
-    ok = learn_rows(*arrays[:9], *[x.detach().contiguous().numpy() for x in inputs],
-                    arrays[11] if nets is None else nets.numpy(), mask.numpy(), arrays[9], arrays[10], 1,
-                    c["skip_at"], c["error_at"], c["alpha"], c["gamma"], c["use"], c["rho"], net.state_channel % 3,
-                    c["union"], c["pstart"][:P], c["pend"][:P], c["prho"][:P], net.match_tracking, c["step"],
-                    net.overwrite_on_state_match, c["ow"], c["beta"], c["fuzzy"], won)
-    if not ok:
-        raise full(net.max_nodes)
-    for t in (*weights, net.num_committed):  # written through numpy: renew the caches keyed on them
-        t.view(-1)[:0].zero_()
+    return (1, c["skip_at"], c["error_at"], c["alpha"], c["gamma"], c["use"], c["rho"], net.state_channel % 3,
+            c["union"], c["pstart"][:P], c["pend"][:P], c["prho"][:P], net.match_tracking, c["step"],
+            net.overwrite_on_state_match, c["ow"], c["beta"], c["fuzzy"])
+
+
+def learned(net, weights: list, norms: list, arrays: tuple) -> None:
+    """After :func:`learn_rows` wrote ``net``'s buffers through numpy: renew the caches keyed on them."""
+    increment_version([*weights, net.num_committed])
     for i, (w, t) in enumerate(zip(weights, norms)):  # the norms were written with the rows
         net._norm_cache[i] = (weights_key(w), t)
     net._dims_first = (weights, tuple(w._version for w in weights), (weights, norms, arrays))
+
+
+def learn(net, inputs: list, mask: torch.Tensor, nets: torch.Tensor | None) -> torch.Tensor:
+    """:meth:`FusionART.learn` of a compiled ``net``, its checks and capacity done: each network's node learned into."""
+    weights, norms, arrays = _arrays(net)
+    won = np.empty(net.num_networks if nets is None else nets.numel(), np.int64)
+    ok = learn_rows(*arrays[:9], *[x.detach().contiguous().numpy() for x in inputs],
+                    arrays[11] if nets is None else nets.numpy(), mask.numpy(), arrays[9], arrays[10],
+                    *learn_settings(net), won)
+    if not ok:
+        raise full(net.max_nodes)
+    learned(net, weights, norms, arrays)
     return torch.from_numpy(won)
 
 

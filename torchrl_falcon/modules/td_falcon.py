@@ -469,7 +469,7 @@ class TDFalconPolicy(TensorDictModuleBase):
             raise ValueError(f"batch has batch_size {list(batch.batch_size)} with {K} agents; expected [B] or [B, T] "
                              f"with B * agents = num_networks={self.num_networks}")
         abs_td, learned, new_nodes = 0.0, 0, 0
-        if ("next", g) not in batch.keys(True):
+        if batch.get(("next", g), None) is None:
             raise KeyError(f"{type(self).__name__}.update needs ('next', {g!r}, ...) transition entries")
         for t, step in enumerate(steps):
             following = steps[t + 1] if t + 1 < len(steps) else None

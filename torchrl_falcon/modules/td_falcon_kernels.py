@@ -27,7 +27,8 @@ import torch
 from numba import njit
 
 from . import fusion_art_kernels as kernels
-from .fusion_art_readout import check_keep, weights_key
+from .fusion_art_checks import full
+from .fusion_art_readout import check_keep
 
 _EMPTY = np.empty((0, 0), np.float32)
 _NO_MASK = np.empty((0, 0), np.bool_)
@@ -97,16 +98,21 @@ def act(obs, nets, code_idx, lo, hi, w0, w1, w2, n0, n1, n2, t0, t1, t2, n, skip
 def learn(obs, nobs, action, reward, no_boot, nmask, nets, seen, seen_obs, seen_J, code_idx, lo, hi,
           w0, w1, w2, n0, n1, n2, t0, t1, t2, n, skip_at, alpha, gamma, use, union, pstart, pend, prho, P,
           action_vig, rho_a, fallback, keep_bits, readout_vig, rho_s, first, has_unc, unc,
-          read_next, as_target, bounded, rate, visits, learns, discount, x, xn, Jn, x1, x2, td):
+          read_next, as_target, bounded, rate, visits, learns, discount, overwrites, extra, error_at, rho, pstart_l,
+          pend_l, prho_l, tracking, step_, overwrite, ow, beta, fuzzy, x, xn, Jn, x1, x2, td, ones, won, new):
     """The inputs ``x`` (state code), ``x1`` (one-hot action) and ``x2`` (``(Q_new, 1 - Q_new)``)
     that the networks ``nets`` ``[S]`` learn from one step (per network ``[G, ·]``: raw
     observations ``obs`` and ``nobs``, ``action``, ``reward``, ``no_boot`` and the next action
     mask ``nmask`` (empty: none)), and each one's TD error ``td`` ``[S]``: eqs. (7)-(9), or
     ``Q_new = clip(r, 0, 1)`` under ``as_target``. ``Q(s, a)`` is read from the winners
     :func:`act` kept; ``max Q(s', ·)`` (where ``read_next``) from a readout of ``nobs`` into
-    ``xn``, ``Jn``. ``visits``: ``α = max(rate, 1 / (learns[g, J] + 1))``. Returns 0, or 1
-    where a network's observation is not the one acted on (or the kept winners are unseen),
-    2 where an input is bad; either way nothing is written but the scratch arrays."""
+    ``xn``, ``Jn``. ``visits``: ``α = max(rate, 1 / (learns[g, J] + 1))``. Then the networks
+    learn those inputs (:func:`~.fusion_art_kernels.learn_rows`, from ``overwrites`` to ``fuzzy``
+    its arguments; ``won`` ``[S]`` the nodes learned into, ``new[0]`` the new nodes), and
+    ``visits`` counts each node learned into. Returns 0; 1 where a network's observation is
+    not the one acted on (or the kept winners are unseen), 2 where an input is bad, 3 where a
+    network needs a node past the cap under ``on_full="error"``; then nothing is written but
+    the scratch arrays."""
     S, A = nets.shape[0], x1.shape[1]
     for g in range(action.shape[0]):  # every agent's action, as the torch code tests
         if not 0 <= action[g] < A:
@@ -171,15 +177,19 @@ def learn(obs, nobs, action, reward, no_boot, nmask, nets, seen, seen_obs, seen_
         x1[s, a] = one
         x2[s, 0], x2[s, 1] = q_new, one - q_new
         td[s] = err
-    return 0
-
-
-@njit(cache=True, nogil=True)
-def count_visits(learns, nets, won):
-    """``learns[g, J] += 1`` for the node ``J`` each network ``g`` in ``nets`` learned into (``won >= 0``)."""
-    for s in range(nets.shape[0]):
-        if won[s] >= 0:
+    before = 0
+    for s in range(S):
+        before += n[nets[s]]
+    if not kernels.learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x, x1, x2, nets, ones, n, overwrites, extra,
+                              skip_at, error_at, alpha, gamma, use, rho, 0, union, pstart_l, pend_l, prho_l,
+                              tracking, step_, overwrite, ow, beta, fuzzy, won):
+        return 3
+    new[0] = -before
+    for s in range(S):
+        new[0] += n[nets[s]]
+        if visits and won[s] >= 0:
             learns[nets[s], won[s]] += 1
+    return 0
 
 
 # ---------------------------------------------------------------------- from the policy's tensors
@@ -214,7 +224,7 @@ def _readout_settings(policy) -> tuple:
 
 def _stamp(net) -> tuple:
     """What the winners :func:`act` kept are valid for: the weights and the counts as they were."""
-    return tuple(weights_key(w) for w in net.weights), net.num_committed._version
+    return tuple((w.data_ptr(), w._version, w.shape[1]) for w in net.weights), net.num_committed._version
 
 
 def _seen(policy, D: int):
@@ -255,7 +265,7 @@ def learn_step(policy, obs, nobs, action, reward, no_boot, nmask, nets: np.ndarr
             nobs.dtype != torch.float32 or nobs.shape != obs.shape:
         return None
     (settings, (code_idx, lo, hi)) = _readout_settings(policy)
-    net._ensure_capacity(int(net.num_committed.max()) + 2)  # the uncommitted node always exists
+    net._ensure_capacity(int(net.num_committed.numpy().max()) + 2)  # the uncommitted node always exists
     visits = cfg.td_learning_schedule == "visits"
     learns = policy._node_learns().numpy() if visits else np.zeros((0, 0), np.int64)
     weights, norms, arrays = kernels._arrays(net)
@@ -263,19 +273,20 @@ def learn_step(policy, obs, nobs, action, reward, no_boot, nmask, nets: np.ndarr
     x, x1, x2 = np.empty((S, D), np.float32), np.empty((S, A), np.float32), np.empty((S, 2), np.float32)
     xn = np.empty((S if read_next else 0, D), np.float32)
     Jn, td = np.empty((S if read_next else 0, 1, A), np.int64), np.empty(S, np.float32)
-    code = learn(obs.contiguous().numpy(), nobs.contiguous().numpy(), action.numpy(),
-                 reward.to(torch.float32).contiguous().numpy(), no_boot.numpy(),
+    won, new = np.empty(S, np.int64), np.zeros(1, np.int64)
+    ext, cap_skip, cap_error, *learn_rest = kernels.learn_settings(net)
+    rest = (learn_rest[3], *learn_rest[6:])  # rho, then the parts tested in learning .. fuzzy
+    code = learn(obs.contiguous().numpy(), nobs.contiguous().numpy(), action.contiguous().numpy(),
+                 reward.contiguous().numpy(), no_boot.contiguous().numpy(),
                  _NO_MASK if nmask is None else nmask.contiguous().numpy(), nets, *_seen(policy, obs.shape[1]),
                  code_idx, lo, hi, *arrays[:9], arrays[9], *settings, read_next, cfg.reward_as_target,
                  cfg.td_update == "bounded", np.float32(cfg.td_learning_rate), visits, learns,
-                 np.float32(cfg.td_discount), x, xn, Jn, x1, x2, td)
+                 np.float32(cfg.td_discount), arrays[10], ext, cap_error, *rest, x, xn, Jn, x1, x2, td,
+                 np.ones(S, np.bool_), won, new)
+    if code == 3:
+        raise full(net.max_nodes)
     if code:
         return None
-    before = int(arrays[9].sum())
-    t_nets = torch.from_numpy(nets)
-    won = kernels.learn(net, [torch.from_numpy(x), torch.from_numpy(x1), torch.from_numpy(x2)],
-                        torch.ones(S, dtype=torch.bool), t_nets)
-    if visits:
-        count_visits(policy._node_learns().numpy(), nets, won.numpy())
+    kernels.learned(net, weights, norms, arrays)
     policy._kernel_stamp = None
-    return float(torch.from_numpy(td).abs().sum()), int(net.num_committed.sum()) - before
+    return float(torch.from_numpy(td).abs().sum()), int(new[0])
