@@ -1,9 +1,8 @@
 """TD-FALCON's act and learn on the CPU, each as one compiled call around FusionART's kernels.
 
-:meth:`TDFalconPolicy._act` and :meth:`TDFalconPolicy._learn_step` are a dozen small tensor
-operations each around the readout and the learn kernels of
-:mod:`~.fusion_art_kernels`: the state test and code, the values of the winners, the TD target,
-the inputs of the learn. At TD-FALCON's sizes each of those costs more than its arithmetic, so
+In torch code, TD-FALCON's act and learn are a dozen small tensor operations each around the
+readout and the learn kernels of :mod:`~.fusion_art_kernels`: the state test and code, the
+values of the winners, the TD target, the inputs of the learn. At TD-FALCON's sizes each of those costs more than its arithmetic, so
 on the CPU the two run here instead, as one Numba loop each, in the float32 operations the
 torch code performs: the same actions, values, targets and learning, bit for bit
 (``tests/modules/test_td_falcon_kernels.py``).
