@@ -427,8 +427,11 @@ def test_the_loop_collector_hands_over_the_steps_a_stacking_collector_gives():
     for _ in range(60):  # learning between steps, as the loop does
         x, y = a(), b()
         assert set(x.keys(True, True)) == set(y.keys(True, True))
-        for key in x.keys(True, True):
-            assert x[key].dtype == y[key].dtype and torch.equal(x[key], y[key]), key
+        for key in x.keys(True, True):  # NaN: an inactive agent's action_value, in both
+            u, v = x[key], y[key]
+            same = torch.equal(u.isnan(), v.isnan()) and torch.equal(u.nan_to_num(-7.0), v.nan_to_num(-7.0)) \
+                if u.is_floating_point() else torch.equal(u, v)
+            assert u.dtype == v.dtype and same, key
         pa.update(x)
         pb.update(y)
     h = StepHandoff()
