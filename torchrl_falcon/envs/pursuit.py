@@ -12,11 +12,12 @@ from ._base import BatchedGridEnv
 from ._grid import BEARING_RULES
 from ._pursuit_board import Board, part_dims
 from .minefield import rollout_gif  # noqa: F401  (the GIF helper is generic; re-exported here)
+from . import pursuit_kernels as kernels
 from .prey import NUM_ACTIONS, PREY_POLICIES, STAY, PreyPolicy
+from .pursuit_kernels import ACTIVE, COLLISION, ESCAPE, SUCCESS, TIMEOUT
 
 #: values of the team ``outcome`` (root and ``("agents", "outcome")``).
 OUTCOMES = ("active", "success", "collision", "escape", "timeout")
-ACTIVE, SUCCESS, COLLISION, ESCAPE, TIMEOUT = range(5)
 
 #: the state strategies of Table II.
 STATES = ("non_cooperative", "all_bearing", "cat")
@@ -142,6 +143,10 @@ class PursuitEnv(BatchedGridEnv):
     Success, collision and escape *terminate*; the time-out *truncates*. ``state_dict()``
     holds the game and the generators; after ``load_state_dict`` the next full reset
     resumes the saved trials, as in ``MinefieldEnv``.
+
+    On the CPU the observation runs as a compiled loop
+    (:mod:`~torchrl_falcon.envs.pursuit_kernels`); on other devices as batched torch code.
+    Both give the same bits.
 
     Args:
         num_predators: predators per field ``K >= 1`` (``>= 2`` for ``"all_bearing"``).
@@ -311,6 +316,10 @@ class PursuitEnv(BatchedGridEnv):
         self._t = torch.zeros(B, dtype=torch.long, device=dev)
         self._init_turns(move_order == "turns", K)
         self._init_runtime(num_predators, NUM_ACTIONS)
+        #: whether the observation runs as a compiled CPU loop (pursuit_kernels); a partial
+        #: reset then observes every field, which costs less than merging the reset ones in
+        self._compiled = self.device.type == "cpu"
+        self._kernel_tables: tuple | None = None
         self.set_seed(int(torch.empty((), dtype=torch.int64).random_().item()) if seed is None else seed)
 
     def _make_specs(self) -> None:
@@ -502,7 +511,13 @@ class PursuitEnv(BatchedGridEnv):
         return dest.gather(1, act[:, None, None].expand(-1, 1, 2)).squeeze(1)
 
     # ------------------------------------------------------------------ observation
+    @property
+    def _observe_subset(self) -> bool:
+        return not self._compiled
+
     def _observation(self, ids) -> tuple[dict, dict]:
+        if self._compiled and ids == slice(None):
+            return kernels.observation(self)
         pos, prey, outcome, occ = self._pos[ids], self._prey[ids], self._outcome[ids], self._occ[ids]
         n, K = pos.shape[:2]
         obs, parts = self._board.state(self.state, pos, prey, occ, self._others, self._nearest_others, self.part_dims)

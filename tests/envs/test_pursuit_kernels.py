@@ -1,0 +1,49 @@
+"""The pursuit env's compiled CPU observation against its torch code, bit for bit."""
+import itertools
+
+import pytest
+import torch
+
+from torchrl_falcon.envs import PursuitEnv
+from torchrl_falcon.envs.pursuit import SUCCESS
+
+
+def _rollout(compiled: bool, steps: int, **kw):
+    """Random masked play through ``step_and_maybe_reset``: the reset's output and every step's."""
+    env = PursuitEnv(batch_size=[5], seed=3, **kw)
+    assert env._compiled  # a CPU env runs the kernel
+    env._compiled = compiled
+    g = torch.Generator().manual_seed(4)
+    td = env.reset()
+    out = [td.clone()]
+    for _ in range(steps):
+        mask = td["agents", "action_mask"]
+        td.set(("agents", "action"), torch.where(mask, torch.rand(mask.shape, generator=g), -1.0).argmax(-1))
+        nxt, td = env.step_and_maybe_reset(td)
+        out.append(nxt.clone())
+        out.append(td.clone())
+    return out
+
+
+VARIANTS = [dict(state="non_cooperative", bearing_rule="octant", distance_bins=4),
+            dict(state="all_bearing", other_bearings=1, distance_bins=3, mask_occupied=True),
+            dict(state="all_bearing", vacated_prey_cell="free", prey_policy="random"),
+            dict(state="cat", cat_position="mean", prey_policy="stationary", prey_distance=True, capture_neighbours=1),
+            dict(state="cat", cat_position="rounded", bearing_rule="octant", mask_occupied=True, distance_bins=2)]
+
+
+@pytest.mark.parametrize("order, predators, variant",
+                         list(itertools.product(("simultaneous", "predators_first", "turns"), (2, 5),
+                                                range(len(VARIANTS)))))
+def test_compiled_observation_equals_the_torch_code(order, predators, variant):
+    kw = dict(VARIANTS[variant], move_order=order, num_predators=predators, size=6, max_steps=8)
+    a, b = _rollout(True, 80, **kw), _rollout(False, 80, **kw)
+    for x, y in zip(a, b):
+        assert list(x.keys(True, True)) == list(y.keys(True, True))
+        for key in x.keys(True, True):
+            u, v = x.get(key), y.get(key)
+            assert u.dtype == v.dtype and u.shape == v.shape and torch.equal(u, v), key
+    outcomes = torch.stack([x["next", "outcome"] for x in b[1::2]])
+    assert (outcomes != 0).any() and len(set(outcomes.flatten().tolist())) >= 2  # trials ended, more than one way
+    if variant == 3:  # a stationary prey is caught
+        assert (outcomes == SUCCESS).any()
