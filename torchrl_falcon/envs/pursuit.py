@@ -144,7 +144,7 @@ class PursuitEnv(BatchedGridEnv):
     holds the game and the generators; after ``load_state_dict`` the next full reset
     resumes the saved trials, as in ``MinefieldEnv``.
 
-    On the CPU the observation runs as a compiled loop
+    On the CPU the step (the prey policy aside) and the observation run as compiled loops
     (:mod:`~torchrl_falcon.envs.pursuit_kernels`); on other devices as batched torch code.
     Both give the same bits.
 
@@ -316,8 +316,8 @@ class PursuitEnv(BatchedGridEnv):
         self._t = torch.zeros(B, dtype=torch.long, device=dev)
         self._init_turns(move_order == "turns", K)
         self._init_runtime(num_predators, NUM_ACTIONS)
-        #: whether the observation runs as a compiled CPU loop (pursuit_kernels); a partial
-        #: reset then observes every field, which costs less than merging the reset ones in
+        #: whether the step and the observation run as compiled CPU loops (pursuit_kernels); a
+        #: partial reset then observes every field, which costs less than merging the reset ones in
         self._compiled = self.device.type == "cpu"
         self._kernel_tables: tuple | None = None
         self.set_seed(int(torch.empty((), dtype=torch.int64).random_().item()) if seed is None else seed)
@@ -428,6 +428,8 @@ class PursuitEnv(BatchedGridEnv):
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = self._check_action(tensordict.get(("agents", "action"), None))
+        if self._compiled:
+            return kernels.step(self, action.contiguous())
         alive = self._outcome == ACTIVE
         pos, prey, keep = self._pos, self._prey, alive[:, None, None]
         if self.move_order == "turns":

@@ -1,11 +1,13 @@
-"""The pursuit observation on the CPU, as one Numba loop over fields and predators.
+"""The pursuit step and observation on the CPU, as Numba loops over fields and predators.
 
-:meth:`PursuitEnv._observation` builds Table II's state (sonar, prey bearing, the other
-predators' or the CAT's bearing, the optional prey distance and distance bins), the action
-mask, the turn mask and the done flags from a few dozen small tensor operations per step; on
-the CPU :func:`observe` forms the same values in one pass, reading the same tables (the
-padded grid's occupancy, the bearing of every offset), and the torch code stays for other
-devices (``tests/envs/test_pursuit_kernels.py`` compares the two bit for bit).
+The torch code of :class:`~torchrl_falcon.envs.PursuitEnv` spends a few dozen small tensor
+operations on each step (the predators' moves, collisions, captures, escapes, time-outs and
+rewards) and on each observation (Table II's state, the action and turn masks, the done
+flags). On the CPU :func:`step` and :func:`observe` do the same in a few loops, reading the
+same tables (the padded grid's occupancy, the bearing of every offset); the prey policy, any
+callable, still runs as torch code on every field, where the torch code calls it. The torch
+code stays for other devices; ``tests/envs/test_pursuit_kernels.py`` compares the two bit for
+bit.
 """
 from __future__ import annotations
 
@@ -112,6 +114,109 @@ def observe(pos, prey, outcome, occ, t, turn, S, moves, wall, bearing, cat_beari
     return obs, amask, mask, code, terminated, truncated, t.copy()
 
 
+@njit(cache=True, nogil=True)
+def move(pos, action, movers, prey_old, prey_new, follow_prey, moves, S, occ):
+    """The predators ``movers`` ``[B, K]`` take ``action`` in place (a move off the field or onto
+    the prey's cell, old or, unless ``follow_prey``, new, is blocked), then ``occ`` ``[B, W²]``
+    counts the predators on each padded-grid cell again."""
+    B, K = pos.shape[0], pos.shape[1]
+    W = S + 2
+    for b in range(B):
+        for k in range(K):
+            if movers[b, k]:
+                r, c = pos[b, k, 0] + moves[action[b, k], 0], pos[b, k, 1] + moves[action[b, k], 1]
+                free = (r != prey_new[b, 0] or c != prey_new[b, 1]) and \
+                    (follow_prey or r != prey_old[b, 0] or c != prey_old[b, 1])
+                if 0 <= r < S and 0 <= c < S and free:
+                    pos[b, k, 0], pos[b, k, 1] = r, c
+        occ[b, :] = 0
+        for k in range(K):
+            occ[b, (pos[b, k, 0] + 1) * W + pos[b, k, 1] + 1] += 1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _held(occ, b, pr, pc, moves, W):  # how many of the prey's 8 neighbour cells hold a predator
+    n = 0
+    for m in range(8):
+        if occ[b, (pr + 1 + moves[m, 0]) * W + pc + 1 + moves[m, 1]] > 0:
+            n += 1
+    return n
+
+
+@njit(cache=True, nogil=True)
+def collided(pos, before, occ, swap, S):
+    """``[B]``: two predators share a cell (or, with ``swap``, two swapped cells)."""
+    B, K = pos.shape[0], pos.shape[1]
+    W = S + 2
+    crash = np.zeros(B, np.bool_)
+    for b in range(B):
+        for k in range(K):
+            if occ[b, (pos[b, k, 0] + 1) * W + pos[b, k, 1] + 1] > 1:
+                crash[b] = True
+        if swap and not crash[b]:
+            for i in range(K):
+                for j in range(K):
+                    if i != j and pos[b, i, 0] == before[b, j, 0] and pos[b, i, 1] == before[b, j, 1] and \
+                            before[b, i, 0] == pos[b, j, 0] and before[b, i, 1] == pos[b, j, 1]:
+                        crash[b] = True
+    return crash
+
+
+@njit(cache=True, nogil=True)
+def prey_due(alive, turn, crash, prey, occ, need, moves, S, K):
+    """``move_order="turns"``: ``[B]``, the fields whose round ends with a prey move (alive, the
+    last predator moved, no collision and no capture)."""
+    out = np.zeros(alive.shape[0], np.bool_)
+    for b in range(alive.shape[0]):
+        out[b] = alive[b] and turn[b] == K - 1 and not crash[b] and \
+            _held(occ, b, prey[b, 0], prey[b, 1], moves, S + 2) < need
+    return out
+
+
+@njit(cache=True, nogil=True)
+def settle(alive, movers, crash, prey_moved, turns, pos, prey, occ, outcome, t, turn, need, max_steps, hybrid,
+           rounded, timeout_running, moves, S):
+    """The end of a step, in place: the step counts (under ``turns`` once a round, and the turn
+    passed on), the outcomes (a collision, an escape of a prey that ``prey_moved``, a capture,
+    a time-out) and the rewards ``[B, K]`` of the ``movers``: 1 for a capture, else the running
+    reward ``1/(1+d^i)`` (divided by ``1+d^c`` where ``hybrid``) while the trial runs, else 0."""
+    B, K = pos.shape[0], pos.shape[1]
+    reward = np.zeros((B, K), np.float32)
+    one = np.float32(1.0)
+    for b in range(B):
+        if not alive[b]:
+            continue
+        pr, pc = prey[b, 0], prey[b, 1]
+        if not turns or turn[b] == K - 1:
+            t[b] += 1
+        if turns:
+            turn[b] = (turn[b] + 1) % K
+        escaped = prey_moved[b] and (pr == 0 or pr == S - 1 or pc == 0 or pc == S - 1)
+        caught = _held(occ, b, pr, pc, moves, S + 2) >= need
+        outcome[b] = COLLISION if crash[b] else ESCAPE if escaped else SUCCESS if caught else \
+            TIMEOUT if t[b] >= max_steps else ACTIVE
+        paid = outcome[b] == ACTIVE or (timeout_running and outcome[b] == TIMEOUT)
+        dc = np.float32(0.0)
+        if hybrid:
+            tr, tc = 0, 0
+            for k in range(K):
+                tr += pos[b, k, 0]
+                tc += pos[b, k, 1]
+            if rounded:
+                dc = np.float32(max(abs(pr - (2 * tr + K) // (2 * K)), abs(pc - (2 * tc + K) // (2 * K))))
+            else:
+                dc = np.float32(max(abs(K * pr - tr), abs(K * pc - tc))) / np.float32(K)
+        for k in range(K):
+            if not movers[b, k]:
+                continue
+            if outcome[b] == SUCCESS:
+                reward[b, k] = one
+            elif paid:
+                shaped = one / (one + np.float32(_cheb(pos[b, k, 0], pos[b, k, 1], pr, pc)))
+                reward[b, k] = shaped / (one + dc) if hybrid else shaped
+    return reward
+
+
 # ---------------------------------------------------------------------- from the env's tensors
 def tables(env) -> tuple:
     """``observe``'s tables for ``env`` (a :class:`~torchrl_falcon.envs.PursuitEnv`), built once."""
@@ -152,3 +257,36 @@ def observation(env) -> tuple[dict, dict]:
     root = dict(outcome=code, step_count=t[:, None], done=terminated | truncated, terminated=terminated,
                 truncated=truncated)
     return agents, root
+
+
+def step(env, action: torch.Tensor):
+    """``env._step`` through the kernels above; the prey policy (any callable) runs as in the
+    torch code, on every field, where a field's prey moves."""
+    moves, S, K = tables(env)[0], env.size, env.num_predators
+    a, pos, prey, occ = action.numpy(), env._pos.numpy(), env._prey.numpy(), env._occ.numpy()
+    outcome, t, turn = env._outcome.numpy(), env._t.numpy(), env._turn.numpy()
+    alive = outcome == ACTIVE
+    turns = env.move_order == "turns"
+    need = env.capture_neighbours
+    if turns:
+        movers = alive[:, None] & (np.arange(K) == turn[:, None])
+        move(pos, a, movers, prey, prey, env._follow_prey, moves, S, occ)
+        crash = collided(pos, pos, occ, False, S)
+        moved = prey_due(alive, turn, crash, prey, occ, need, moves, S, K)
+        if moved.any():
+            new = env._prey_step(env._prey, env._pos, env._occ).numpy()
+            prey[moved] = new[moved]
+    else:
+        before, movers = pos.copy(), np.repeat(alive[:, None], K, 1)
+        if env.move_order == "simultaneous":  # the prey chooses from the positions before the moves
+            new = env._prey_step(env._prey, env._pos, env._occ).numpy()
+            move(pos, a, movers, prey, new, env._follow_prey, moves, S, occ)
+        else:
+            move(pos, a, movers, prey, prey, env._follow_prey, moves, S, occ)
+            new = env._prey_step(env._prey, env._pos, env._occ).numpy()
+        prey[alive] = new[alive]
+        crash = collided(pos, before, occ, env.swap_collision, S)
+        moved = np.ones_like(alive)
+    reward = settle(alive, movers, crash, moved, turns, pos, prey, occ, outcome, t, turn, need, env.max_steps,
+                    env._hybrid, env.cat_position == "rounded", env.timeout_reward == "running", moves, S)
+    return env._observe(reward=torch.from_numpy(reward))
