@@ -97,8 +97,9 @@ def act(obs, nets, code_idx, lo, hi, w0, w1, w2, n0, n1, n2, t0, t1, t2, n, skip
 def learn(obs, nobs, action, reward, no_boot, nmask, nets, seen, seen_obs, seen_J, code_idx, lo, hi,
           w0, w1, w2, n0, n1, n2, t0, t1, t2, n, skip_at, alpha, gamma, use, union, pstart, pend, prho, P,
           action_vig, rho_a, fallback, keep_bits, readout_vig, rho_s, first, has_unc, unc,
-          read_next, as_target, bounded, rate, visits, learns, discount, overwrites, extra, error_at, rho, pstart_l,
-          pend_l, prho_l, tracking, step_, overwrite, ow, beta, fuzzy, x, xn, Jn, x1, x2, td, ones, won, new):
+          read_next, as_target, bounded, rate, visits, learns, discount, overwrites, extra, cap_l, error_at, alpha_l,
+          gamma_l, use_l, rho, ks, union_l, pstart_l, pend_l, prho_l, tracking, step_, overwrite, ow, beta, fuzzy,
+          x, xn, Jn, x1, x2, td, ones, won, new):
     """The inputs ``x`` (state code), ``x1`` (one-hot action) and ``x2`` (``(Q_new, 1 - Q_new)``)
     that the networks ``nets`` ``[S]`` learn from one step (per network ``[G, ·]``: raw
     observations ``obs`` and ``nobs``, ``action``, ``reward``, ``no_boot`` and the next action
@@ -180,7 +181,7 @@ def learn(obs, nobs, action, reward, no_boot, nmask, nets, seen, seen_obs, seen_
     for s in range(S):
         before += n[nets[s]]
     if not kernels.learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x, x1, x2, nets, ones, n, overwrites, extra,
-                              skip_at, error_at, alpha, gamma, use, rho, 0, union, pstart_l, pend_l, prho_l,
+                              cap_l, error_at, alpha_l, gamma_l, use_l, rho, ks, union_l, pstart_l, pend_l, prho_l,
                               tracking, step_, overwrite, ow, beta, fuzzy, won):
         return 3
     new[0] = -before
@@ -273,14 +274,12 @@ def learn_step(policy, obs, nobs, action, reward, no_boot, nmask, nets: np.ndarr
     xn = np.empty((S if read_next else 0, D), np.float32)
     Jn, td = np.empty((S if read_next else 0, 1, A), np.int64), np.empty(S, np.float32)
     won, new = np.empty(S, np.int64), np.zeros(1, np.int64)
-    ext, cap_skip, cap_error, *learn_rest = kernels.learn_settings(net)
-    rest = (learn_rest[3], *learn_rest[6:])  # rho, then the parts tested in learning .. fuzzy
     code = learn(obs.contiguous().numpy(), nobs.contiguous().numpy(), action.contiguous().numpy(),
                  reward.contiguous().numpy(), no_boot.contiguous().numpy(),
                  _NO_MASK if nmask is None else nmask.contiguous().numpy(), nets, *_seen(policy, obs.shape[1]),
                  code_idx, lo, hi, *arrays[:9], arrays[9], *settings, read_next, cfg.reward_as_target,
                  cfg.td_update == "bounded", np.float32(cfg.td_learning_rate), visits, learns,
-                 np.float32(cfg.td_discount), arrays[10], ext, cap_error, *rest, x, xn, Jn, x1, x2, td,
+                 np.float32(cfg.td_discount), arrays[10], *kernels.learn_settings(net), x, xn, Jn, x1, x2, td,
                  np.ones(S, np.bool_), won, new)
     if code == 3:
         raise full(net.max_nodes)
