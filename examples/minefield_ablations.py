@@ -50,8 +50,8 @@ LAB_ENV = ["env.initial_heading=target", "env.move_order=sequential", "env.beari
 LAB_VALUES = ["learner.td_learning_schedule=fixed", "learner.value_learning=fuzzy_and", "learner.td_learning_rate=0.5",
               "learner.reward_as_target=true", "learner.td_discount=0.5"]
 #: the switches that leave no part test on (rays_keep without its parts).
-NO_PARTS = ["learner.part_vigilance=none", "learner.readout_action_vigilance=false",
-            "learner.readout_part_fallback=false", "learner.readout_fallback_keep=none"]
+NO_PARTS = ["learner.readout.part_vigilance=none", "learner.readout.action_vigilance=false",
+            "learner.readout.part_fallback=false", "learner.readout.fallback_keep=none"]
 #: the bases a row can start from: learner sets, or a sweep.MINEFIELD_VARIANTS name.
 BASES = ("paper", "lab", "rays_keep")
 
@@ -92,7 +92,7 @@ ROWS = [
     ("lab+rho_reward=0.9+target_range", "lab", ["learner.rho=0.2,0.2,0.9", "env.target_range=true"],
      "reward vigilance 0.9 under Q = r, with the target range in the state (two switches): the step utility "
      "U = 1/(1 + r) the nodes are split by is then a function of the state the choice function sees"),
-    ("lab+tie_break=upper", "lab", ["learner.tie_break=upper"],
+    ("lab+tie_break=upper", "lab", ["learner.readout.tie_break=upper"],
      "equal highest Q (the all-zero ties of mechanism 2) goes to the action whose node's value interval reaches "
      "highest, i.e. that also absorbed better values, before the coin"),
     ("lab+rho_state=0.5", "lab", ["learner.rho=0.5,0.2,0.5"],
@@ -101,17 +101,17 @@ ROWS = [
     ("rays_keep", "rays_keep", [],
      "the best set: lab + turns + facing the target, a vigilance of its own per sonar ray and for the bearing, "
      "readouts from the move's nodes with a fallback that keeps the move's ray, sample-mean Q (base)"),
-    ("rays_keep-keep", "rays_keep", ["learner.readout_fallback_keep=none"],
+    ("rays_keep-keep", "rays_keep", ["learner.readout.fallback_keep=none"],
      "the fallback may read a node that fails the ray the move takes (this is `rays_mean`)"),
-    ("rays_keep-fallback", "rays_keep", ["learner.readout_part_fallback=false", "learner.readout_fallback_keep=none"],
+    ("rays_keep-fallback", "rays_keep", ["learner.readout.part_fallback=false", "learner.readout.fallback_keep=none"],
      "no fallback: a move with no node passing the parts reads the uncommitted node (two switches: keep needs it)"),
     ("rays_keep-parts", "rays_keep", NO_PARTS,
      "no part tests, only the whole-state vigilance (the parts, the move's own nodes, the fallback and keep go "
      "together)"),
-    ("rays_keep-vehicle_part", "rays_keep", ["learner.part_vigilance=mine_sonar[*]:0.6,target_bearing:1.0",
-                                             "learner.readout_fallback_keep=mine_sonar[@]"],
+    ("rays_keep-vehicle_part", "rays_keep", ["learner.readout.part_vigilance=mine_sonar[*]:0.6,target_bearing:1.0",
+                                             "learner.readout.fallback_keep=mine_sonar[@]"],
      "no vigilance of its own for the vehicle sonar rays (nor kept in the fallback)"),
-    ("rays_keep-bearing_part", "rays_keep", ["learner.part_vigilance=mine_sonar[*]:0.6,vehicle_sonar[*]:0.6"],
+    ("rays_keep-bearing_part", "rays_keep", ["learner.readout.part_vigilance=mine_sonar[*]:0.6,vehicle_sonar[*]:0.6"],
      "no vigilance of its own for the target bearing"),
     ("rays_keep-sample_mean", "rays_keep", LAB_VALUES,
      "the lab's `Q = r` learned by eq. (5) (a node's Q can only fall) instead of each node's sample mean"),

@@ -405,7 +405,7 @@ def test_bad_action_raises(action, match):
 
 @pytest.mark.parametrize("kwargs, name", [
     (dict(size=4, num_mines=12, num_agents=4), "num_mines"),
-    (dict(size=1), "size"),
+    (dict(size=1), "size"), (dict(size=1025), "size=1025 must be in \\[2, 1024\\]"),
     (dict(num_agents=0), "num_agents"),
     (dict(reward_scheme="sparse"), "reward_scheme"),
     (dict(preset="8x8"), "preset"),

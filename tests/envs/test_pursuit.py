@@ -539,7 +539,7 @@ def test_bad_action_raises(action, match):
 @pytest.mark.parametrize("kwargs, name", [
     (dict(state="centralized"), "state"),
     (dict(size=4, num_predators=13), "num_predators"),  # 12 edge cells
-    (dict(size=3, num_predators=2), "size"),
+    (dict(size=3, num_predators=2), "size"), (dict(size=539061), "size=539061 must be in \\[4, 1024\\]"),
     (dict(num_predators=0), "num_predators"),
     (dict(num_predators=1, state="all_bearing"), "all_bearing"),
     (dict(max_steps=0), "max_steps"),

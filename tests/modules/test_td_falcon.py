@@ -197,7 +197,10 @@ def test_named_configs():
     (dict(config="nope"), "config='nope'"), (dict(td_discount=1.5), "td_discount"), (dict(epsilon=-0.1), "epsilon"),
     (dict(td_rule="td_lambda"), "td_rule"), (dict(lr=0.1), "unknown"), (dict(gamma=(0.5, 0.5, 0.5)), "sum"),
     (dict(rho=(0.5, 0.5)), "triple"), (dict(epsilon=0.1, epsilon_min=0.2), "epsilon_min"),
-    (dict(value_learning="average"), "value_learning='average'"), (dict(tie_break="first"), "tie_break='first'"),
+    (dict(value_learning="average"), "value_learning='average'"),
+    (dict(readout=dict(tie_break="first")), "readout.tie_break='first'"),
+    (dict(part_vigilance=()), "readout.part_vigilance"), (dict(readout=dict(prefer_parts=())), "unknown readout option"),
+    (dict(readout="upper"), "must be a ReadoutConfig"), (dict(readout=dict(part_fallback=True)), "needs readout.part_vigilance"),
     (dict(td_learning_schedule="1/n"), "td_learning_schedule='1/n'"),
     (dict(initial_q=1.0), "initial_q=1.0 is a fixed point"),
 ])
@@ -355,8 +358,8 @@ def test_tie_break_upper_prefers_the_node_that_also_learned_better_values():
                                       batch_size=[1, 1]), batch_size=[1])
     picks = {}
     for rule in ("random", "upper"):
-        policy = TDFalconPolicy(18, A, 1, "paper", reward_as_target=True, rho=(0.5, 0.2, 0.5), tie_break=rule,
-                                seed=0)
+        policy = TDFalconPolicy(18, A, 1, "paper", reward_as_target=True, rho=(0.5, 0.2, 0.5), seed=0,
+                                readout=dict(tie_break=rule))
         for action, rewards in ((0, (0.0,)), (1, (0.4, 0.0))):
             for r in rewards:
                 policy.update(transition(obs, [[action]], r, obs))
@@ -389,35 +392,39 @@ def test_part_vigilance_names_env_parts():
     from torchrl_falcon.envs import PursuitEnv
 
     env = MinefieldEnv(num_agents=2, size=8, num_mines=4, batch_size=[2], seed=0)
-    policy = TDFalconPolicy.for_env(env, "lab", part_vigilance=(("vehicle_sonar", 0.8),), seed=0)
+    policy = TDFalconPolicy.for_env(env, "lab", seed=0, readout=dict(part_vigilance=(("vehicle_sonar", 0.8),)))
     assert policy.net.part_vigilance == ((tuple(i for d in range(5, 10) for i in (d, d + 10)), 0.8),)
     pursuit = PursuitEnv(num_predators=2, size=8, batch_size=[2], seed=0)
-    policy = TDFalconPolicy.for_env(pursuit, "pursuit", complement_dims=(), part_vigilance=[["sonar", 1]])
+    policy = TDFalconPolicy.for_env(pursuit, "pursuit", complement_dims=(),
+                                    readout=dict(part_vigilance=[["sonar", 1]]))
     assert policy.net.part_vigilance == ((tuple(range(2, 18)), 1.0),)  # after the 2 prey-distance dims
-    assert policy.config.part_vigilance == (("sonar", 1.0),)
-    each = TDFalconPolicy.for_env(env, "lab", part_vigilance=(("mine_sonar[*]", 0.75), ("vehicle_sonar[4]", 0.5)))
+    assert policy.config.readout.part_vigilance == (("sonar", 1.0),)
+    each = TDFalconPolicy.for_env(env, "lab",
+                                  readout=dict(part_vigilance=(("mine_sonar[*]", 0.75), ("vehicle_sonar[4]", 0.5))))
     assert each.net.part_vigilance == tuple(((d, d + 10), 0.75) for d in range(5)) + (((9, 19), 0.5),)
     for bad in ("mine_sonar[5]", "mine_sonar[x]", "mine_sonar[1"):
         with pytest.raises(ValueError, match="'name\\[i\\]'"):
-            TDFalconPolicy.for_env(env, "lab", part_vigilance=((bad, 0.8),))
+            TDFalconPolicy.for_env(env, "lab", readout=dict(part_vigilance=((bad, 0.8),)))
     with pytest.raises(ValueError, match="'radar'.*'mine_sonar'"):
-        TDFalconPolicy.for_env(env, "lab", part_vigilance=(("radar", 0.8),))
+        TDFalconPolicy.for_env(env, "lab", readout=dict(part_vigilance=(("radar", 0.8),)))
     with pytest.raises(ValueError, match="observation_parts"):
-        TDFalconPolicy(18, 5, 2, "lab", part_vigilance=(("mine_sonar", 0.8),))
+        TDFalconPolicy(18, 5, 2, "lab", readout=dict(part_vigilance=(("mine_sonar", 0.8),)))
     with pytest.raises(ValueError, match="sum to 17 dims"):
-        TDFalconPolicy(18, 5, 2, "lab", part_vigilance=(("a", 0.8),), observation_parts={"a": 9, "b": 8})
+        TDFalconPolicy(18, 5, 2, "lab", observation_parts={"a": 9, "b": 8},
+                       readout=dict(part_vigilance=(("a", 0.8),)))
     for bad in ((("mine_sonar", 1.2),), (("mine_sonar", 0.5), ("mine_sonar", 0.6)), ("mine_sonar",)):
         with pytest.raises(ValueError, match="part_vigilance"):
-            TDFalconPolicy.for_env(env, "lab", part_vigilance=bad)
+            TDFalconPolicy.for_env(env, "lab", readout=dict(part_vigilance=bad))
     # readout_prefer names parts the same way, and its errors name it
-    prefer = TDFalconPolicy.for_env(env, "lab", part_vigilance=(("mine_sonar[*]", 0.6),),
-                                    readout_prefer=(("target_bearing", 1.0),))
+    prefer = TDFalconPolicy.for_env(env, "lab",
+                                    readout=dict(part_vigilance=(("mine_sonar[*]", 0.6),),
+                                                 prefer=(("target_bearing", 1.0),)))
     assert prefer.net.readout_prefer == ((tuple(range(20, 28)), 1.0),)  # the bearing one-hot, after 20 sonar dims
     assert len(prefer.net.part_vigilance) == 5
-    with pytest.raises(ValueError, match="readout_prefer names the part 'radar'"):
-        TDFalconPolicy.for_env(env, "lab", readout_prefer=(("radar", 1.0),))
-    with pytest.raises(ValueError, match="readout_prefer"):
-        TDFalconPolicy.for_env(env, "lab", readout_prefer=(("target_bearing", 2.0),))
+    with pytest.raises(ValueError, match="readout.prefer names the part 'radar'"):
+        TDFalconPolicy.for_env(env, "lab", readout=dict(prefer=(("radar", 1.0),)))
+    with pytest.raises(ValueError, match="readout.prefer"):
+        TDFalconPolicy.for_env(env, "lab", readout=dict(prefer=(("target_bearing", 2.0),)))
 
 
 def test_complemented_parts_pair_each_sonar_bit_with_its_complement():
@@ -429,28 +436,29 @@ def test_complemented_parts_pair_each_sonar_bit_with_its_complement():
 
     env = PursuitEnv(num_predators=2, size=8, batch_size=[2], seed=0)  # prey distance (2 dims), then the sonar
     assert env.complemented_parts == ("sonar",)
-    policy = TDFalconPolicy.for_env(env, "pursuit", complement_dims=(), part_vigilance=(("sonar[*]", 1.0),
-                                                                                         ("sonar[3]", 0.5)))
+    policy = TDFalconPolicy.for_env(env, "pursuit", complement_dims=(),
+                                    readout=dict(part_vigilance=(("sonar[*]", 1.0), ("sonar[3]", 0.5))))
     assert policy.net.part_vigilance == tuple(((2 + j, 10 + j), 1.0) for j in range(8)) + (((5, 13), 0.5),)
-    whole = TDFalconPolicy.for_env(env, "pursuit", complement_dims=(), part_vigilance=(("sonar", 1.0),))
+    whole = TDFalconPolicy.for_env(env, "pursuit", complement_dims=(), readout=dict(part_vigilance=(("sonar", 1.0),)))
     assert whole.net.part_vigilance == ((tuple(range(2, 18)), 1.0),)  # the whole part is unchanged
     with pytest.raises(ValueError, match="one of its 8 inputs, with its complement"):
-        TDFalconPolicy.for_env(env, "pursuit", complement_dims=(), part_vigilance=(("sonar[8]", 1.0),))
+        TDFalconPolicy.for_env(env, "pursuit", complement_dims=(), readout=dict(part_vigilance=(("sonar[8]", 1.0),)))
     parts = (("sonar[*]", 1.0), ("prey_bearing", 1.0))
-    keep = TDFalconPolicy.for_env(env, "pursuit", complement_dims=(), part_vigilance=parts,
-                                  readout_part_fallback=True, readout_fallback_keep=("sonar[@?]", "prey_bearing"))
+    keep = TDFalconPolicy.for_env(env, "pursuit", complement_dims=(),
+                                  readout=dict(part_vigilance=parts, part_fallback=True,
+                                               fallback_keep=("sonar[@?]", "prey_bearing")))
     assert keep.net.readout_fallback_keep == tuple((j, 8) for j in range(8)) + ((8,),)  # the stay keeps the bearing
     assert len(keep.net.readout_fallback_keep) == STAY + 1
     assert keep(env.reset())["agents", "action"].shape == (2, 2)
     with pytest.raises(ValueError, match="'sonar\\[8\\]'"):  # [@] wants a part for every action, the stay too
-        TDFalconPolicy.for_env(env, "pursuit", complement_dims=(), part_vigilance=parts, readout_part_fallback=True,
-                               readout_fallback_keep=("sonar[@]",))
+        TDFalconPolicy.for_env(env, "pursuit", complement_dims=(),
+                               readout=dict(part_vigilance=parts, part_fallback=True, fallback_keep=("sonar[@]",)))
     with pytest.raises(ValueError, match="no action has a part of"):  # a misspelt optional part is not dropped
-        TDFalconPolicy.for_env(env, "pursuit", complement_dims=(), part_vigilance=parts, readout_part_fallback=True,
-                               readout_fallback_keep=("sonr[@?]",))
+        TDFalconPolicy.for_env(env, "pursuit", complement_dims=(),
+                               readout=dict(part_vigilance=parts, part_fallback=True, fallback_keep=("sonr[@?]",)))
     with pytest.raises(ValueError, match="complemented_parts"):
         TDFalconPolicy.for_env(env, "pursuit", complement_dims=(), complemented_parts=("radar",),
-                               part_vigilance=parts)
+                               readout=dict(part_vigilance=parts))
     with pytest.raises(ValueError, match="complemented_parts"):  # checked when no part is tested, too
         TDFalconPolicy.for_env(env, "pursuit", complement_dims=(), complemented_parts=("radar",))
     with pytest.raises(ValueError, match="complemented_parts=.*observation's parts are unknown"):
@@ -482,19 +490,22 @@ def test_readout_fallback_keep_names_the_part_of_each_move():
     and names that part_vigilance does not test, or a keep without the fallback, fail early."""
     env = MinefieldEnv(num_agents=2, batch_size=[2], seed=0)
     parts = (("mine_sonar[*]", 0.6), ("vehicle_sonar[*]", 0.6), ("target_bearing", 1.0))
-    policy = TDFalconPolicy.for_env(env, "lab", part_vigilance=parts, readout_part_fallback=True,
-                                    readout_fallback_keep=("mine_sonar[@]", "target_bearing"))
+    policy = TDFalconPolicy.for_env(env, "lab",
+                                    readout=dict(part_vigilance=parts, part_fallback=True,
+                                                 fallback_keep=("mine_sonar[@]", "target_bearing")))
     assert policy.net.readout_fallback_keep == tuple((a, 10) for a in range(5))  # ray a, then the bearing
     td = policy(env.reset())
     assert td["agents", "action"].shape == (2, 2)
     with pytest.raises(ValueError, match="'target_bearing\\[0\\]'"):
-        TDFalconPolicy.for_env(env, "lab", part_vigilance=parts, readout_part_fallback=True,
-                               readout_fallback_keep=("target_bearing[@]",))
-    with pytest.raises(ValueError, match="needs readout_part_fallback=True"):
-        TDFalconPolicy.for_env(env, "lab", part_vigilance=parts, readout_fallback_keep=("mine_sonar[@]",))
+        TDFalconPolicy.for_env(env, "lab",
+                               readout=dict(part_vigilance=parts, part_fallback=True,
+                                            fallback_keep=("target_bearing[@]",)))
+    with pytest.raises(ValueError, match="needs readout.part_fallback=True"):
+        TDFalconPolicy.for_env(env, "lab", readout=dict(part_vigilance=parts, fallback_keep=("mine_sonar[@]",)))
     with pytest.raises(ValueError, match="distinct part names"):
-        TDFalconPolicy.for_env(env, "lab", part_vigilance=parts, readout_part_fallback=True,
-                               readout_fallback_keep=("mine_sonar[@]", "mine_sonar[@]"))
+        TDFalconPolicy.for_env(env, "lab",
+                               readout=dict(part_vigilance=parts, part_fallback=True,
+                                            fallback_keep=("mine_sonar[@]", "mine_sonar[@]")))
 
 
 def test_initial_q_one_is_refused_because_the_bounded_rule_cannot_lower_it():

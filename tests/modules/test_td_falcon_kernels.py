@@ -11,16 +11,16 @@ from torchrl_falcon.modules import TDFalconPolicy
 OPTIONS = {
     "lab": ("lab", {}),
     "paper": ("paper", {}),  # reads Q(s', ·) for γ·max Q(s', ·)
-    "paper_center_upper": ("paper", dict(value_readout="center", tie_break="upper", initial_q=0.3)),
+    "paper_center_upper": ("paper", dict(initial_q=0.3, readout=dict(value="center", tie_break="upper"))),
     "visits": ("lab", dict(td_learning_schedule="visits", reward_as_target=False, td_learning_rate=0.1,
                            td_discount=0.5, bootstrap_truncated=True)),
     "plain_update": ("paper", dict(td_update="plain", td_discount=0.9)),
-    "readout_vigilance": ("lab", dict(readout_vigilance=True, rho=(0.6, 0.2, 0.5))),
-    "parts": ("lab", dict(part_vigilance=(("sonar", 0.9),), readout_prefer=(("bearing", 1.0),),
-                          readout_action_vigilance=True)),
-    "fallback_keep": ("lab", dict(readout_part_fallback=True, readout_action_vigilance=True,
-                                  part_vigilance=(("sonar[*]", 0.9), ("bearing", 0.9)),
-                                  readout_fallback_keep=("sonar[@?]",))),
+    "readout_vigilance": ("lab", dict(rho=(0.6, 0.2, 0.5), readout=dict(vigilance=True))),
+    "parts": ("lab", dict(readout=dict(part_vigilance=(("sonar", 0.9),), prefer=(("bearing", 1.0),),
+                                       action_vigilance=True))),
+    "fallback_keep": ("lab", dict(readout=dict(part_fallback=True, action_vigilance=True,
+                                               part_vigilance=(("sonar[*]", 0.9), ("bearing", 0.9)),
+                                               fallback_keep=("sonar[@?]",)))),
     "capped": ("lab", dict(max_nodes=6, on_full="skip")),
     "sarsa": ("paper", dict(td_rule="sarsa")),  # acts compiled over every network, learns in torch
 }
@@ -35,6 +35,8 @@ def _env(name: str, order: str):
 
 
 def _named(value, env_name):  # the option's part names in the env's words
+    if isinstance(value, dict):
+        return {k: _named(v, env_name) for k, v in value.items()}
     if isinstance(value, tuple):
         return tuple(_named(v, env_name) for v in value)
     if isinstance(value, str):

@@ -12,7 +12,8 @@ import torch
 
 from torchrl_falcon.cli import main
 from torchrl_falcon.trainers import ENVS, LEARNERS, ExperimentConfig, Trainer, apply_overrides, load_config
-from torchrl_falcon.trainers.config import CONFIG_DIR, read_config
+from torchrl_falcon.trainers.config import CONFIG_DIR, experiment_config, read_config
+from torchrl_falcon.modules import make_config
 
 
 def tiny(tmp_path, *extra, name="run"):
@@ -265,6 +266,44 @@ def test_named_configs_load_and_round_trip(tmp_path):
         load_config("no_such_config")
 
 
+def test_readout_options_are_a_section_of_their_own(tmp_path):
+    """TD-FALCON's readout options sit under ``learner.readout``: on the command line with one
+    more dot (or a bare ``readout.FIELD``), in a file as ``[learner.readout]``, whose fields an
+    ``extends`` changes one by one; they reach the policy's config, and the old flat names fail,
+    naming the section."""
+    cfg = apply_overrides(ExperimentConfig(), ["learner.readout.tie_break=upper", "readout.value=center"])
+    assert (cfg.learner_options.readout.tie_break, cfg.learner_options.readout.value) == ("upper", "center")
+    assert cfg.learner_options.readout.part_vigilance is None  # left to the parameter set
+    env = ENVS["minefield"].make(cfg.env_options, batch_size=1, seed=0, device="cpu")
+    policy = LEARNERS["td_falcon"].cls(env, cfg.learner_options, seed=0).policy
+    assert policy.config.readout.tie_break == "upper" and policy.net.value_readout == "center"
+    default = experiment_config(["learner.readout.fallback_keep=mine_sonar[@]"])  # the best set
+    best = LEARNERS["td_falcon"].cls(ENVS["minefield"].make(default.env_options, batch_size=1, seed=0, device="cpu"),
+                                     default.learner_options, seed=0).policy
+    assert best.config.readout == make_config("best", readout=dict(fallback_keep=("mine_sonar[@]",))).readout
+    child = tmp_path / "child.toml"
+    child.write_text('extends = "pursuit_cat_catchable"\n[learner.readout]\nfallback_keep = "prey_bearing"\n')
+    base, changed = load_config("pursuit_cat_catchable").learner_options, load_config(str(child)).learner_options
+    assert base.readout.part_fallback is True and base.readout.fallback_keep == "sonar[@?],prey_bearing,distance_bins"
+    assert changed.readout == dataclasses.replace(base.readout, fallback_keep="prey_bearing")
+    assert dataclasses.replace(changed, readout=base.readout) == base
+    path = tmp_path / "cfg.json"
+    path.write_text(json.dumps(cfg.to_dict()))
+    assert read_config(path) == cfg
+    for bad, match in ((["learner.part_vigilance=mine_sonar:0.9"], "learner.readout.part_vigilance"),
+                       (["tie_break=upper"], "learner.readout.tie_break"),
+                       (["learner.readout=upper"], "unknown option 'learner.readout'"),
+                       (["learner.readout.tiebreak=upper"], "valid learner options"),
+                       (["learner.readout.tie_break=first"], None)):
+        if match is None:  # the value is checked where the policy is built, naming the field
+            opts = apply_overrides(ExperimentConfig(), bad).learner_options
+            with pytest.raises(ValueError, match="readout.tie_break='first'"):
+                LEARNERS["td_falcon"].cls(env, opts, seed=0)
+            continue
+        with pytest.raises(ValueError, match=match):
+            apply_overrides(ExperimentConfig(), bad)
+
+
 def test_a_config_extends_another(tmp_path):
     """``extends`` starts from another config: listed options change, the rest stay; a learner
     section naming another learner replaces the base's; a cycle is refused."""
@@ -304,9 +343,9 @@ def test_cli_train_plot_and_errors(tmp_path, capsys):
 
     code, _, err = cli("train", f"resume={tmp_path / 'r'}", "agents=3")
     assert code == 2 and "beside it give only trials=N" in err
-    code, _, err = cli("train", "trials=4", "window=2", "learner.part_vigilance=mine_sonar")
+    code, _, err = cli("train", "trials=4", "window=2", "learner.readout.part_vigilance=mine_sonar")
     assert code == 2 and "'part:rho' items" in err
-    code, _, err = cli("train", "trials=4", "learner.part_vigilance=mine_sonar:0.9")
+    code, _, err = cli("train", "trials=4", "learner.readout.part_vigilance=mine_sonar:0.9")
     assert code == 2 and "trainer.trials=4 is below trainer.window=100" in err
     code, _, err = cli("train", "trialz=3")
     assert code == 2 and "unknown option 'trialz'" in err
@@ -357,14 +396,14 @@ def test_named_minefield_variants_run_and_carry_their_switches(tmp_path, reward)
         return cfg.env_options, LEARNERS["td_falcon"].cls(env, cfg.learner_options, seed=0).policy.config
 
     _, mean = resolved("rays_mean")
-    assert mean.readout_part_fallback is True and mean.value_learning == "replace"
+    assert mean.readout.part_fallback is True and mean.value_learning == "replace"
     assert mean.td_discount == (0.9 if reward == "delayed" else 0.0) and mean.reward_as_target is False
     _, keep = resolved("rays_keep")
-    assert keep.readout_fallback_keep == ("mine_sonar[@]", "vehicle_sonar[@]")
-    assert dataclasses.replace(keep, readout_fallback_keep=()) == mean  # rays_mean plus the kept rays
+    assert keep.readout.fallback_keep == ("mine_sonar[@]", "vehicle_sonar[@]")
+    assert make_config(keep, readout=dict(fallback_keep=())) == mean  # rays_mean plus the kept rays
     ranged_env, ranged = resolved("rays_range")
-    assert ranged_env.target_range is True and ranged.part_vigilance[-1] == ("target_range", 0.9)
-    assert dataclasses.replace(ranged, part_vigilance=keep.part_vigilance) == keep
+    assert ranged_env.target_range is True and ranged.readout.part_vigilance[-1] == ("target_range", 0.9)
+    assert make_config(ranged, readout=dict(part_vigilance=keep.readout.part_vigilance)) == keep
     near_env, near = resolved("rays_near")
     assert near_env.target_range_cap == 2 and near == ranged
     assert dataclasses.replace(near_env, target_range_cap=None) == ranged_env

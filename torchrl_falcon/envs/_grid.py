@@ -33,6 +33,10 @@ _SIGN_TO_DIR = torch.tensor([7, 0, 1, 6, 0, 2, 5, 4, 3], dtype=torch.long)
 BearingRule = Literal["round", "octant"]
 BEARING_RULES = ("round", "octant")
 
+#: the largest field side the envs accept: their grids hold ``size²`` cells per field, and
+#: ``size`` beyond this asks for more memory than a field of cells needs.
+MAX_SIZE = 1024
+
 
 def path_length(start: tuple[int, int], goals: Collection[tuple[int, int]], blocked: Collection[tuple[int, int]],
                 size: int) -> int | None:

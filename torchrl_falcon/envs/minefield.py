@@ -13,6 +13,7 @@ from ._base import BatchedGridEnv
 from ._grid import (
     BEARING_RULES,
     DIRECTIONS,
+    MAX_SIZE,
     OffsetTables,
     chebyshev,
     compass_bearing,
@@ -134,7 +135,7 @@ class MinefieldEnv(MinefieldDynamics, BatchedGridEnv):
 
     Args:
         num_agents: vehicles per field ``K >= 1``.
-        size: side of the square field, ``>= 2``. Ignored when ``preset`` is given.
+        size: side of the square field, 2 to 1,024. Ignored when ``preset`` is given.
         num_mines: mines per field. Ignored when ``preset`` is given.
         max_steps: sense-act cycles per trial before a time-out.
         reward_scheme: ``"immediate"`` or ``"delayed"``.
@@ -185,8 +186,8 @@ class MinefieldEnv(MinefieldDynamics, BatchedGridEnv):
                 raise ValueError(f"{name}={value!r} must be an int")
         if num_agents < 1:
             raise ValueError(f"num_agents={num_agents} must be >= 1")
-        if size < 2:
-            raise ValueError(f"size={size} must be >= 2")
+        if not 2 <= size <= MAX_SIZE:
+            raise ValueError(f"size={size} must be in [2, {MAX_SIZE}]")
         if num_mines < 0:
             raise ValueError(f"num_mines={num_mines} must be >= 0")
         if max_steps < 1:

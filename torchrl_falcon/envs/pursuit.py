@@ -9,7 +9,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite
 
 from ._base import BatchedGridEnv
-from ._grid import BEARING_RULES
+from ._grid import BEARING_RULES, MAX_SIZE
 from ._pursuit_board import Board, part_dims
 from .minefield import rollout_gif  # noqa: F401  (the GIF helper is generic; re-exported here)
 from . import pursuit_kernels as kernels
@@ -150,7 +150,7 @@ class PursuitEnv(BatchedGridEnv):
 
     Args:
         num_predators: predators per field ``K >= 1`` (``>= 2`` for ``"all_bearing"``).
-        size: side of the square field, ``>= 4``.
+        size: side of the square field, 4 to 1,024.
         max_steps: steps per trial before the time-out (paper: 30).
         state: ``"non_cooperative"``, ``"all_bearing"`` or ``"cat"`` (Table II).
         prey_policy: a name in :data:`~torchrl_falcon.envs.prey.PREY_POLICIES` or a callable
@@ -228,8 +228,8 @@ class PursuitEnv(BatchedGridEnv):
                 raise ValueError(f"{name}={value!r} must be an int")
         if num_predators < 1:
             raise ValueError(f"num_predators={num_predators} must be >= 1")
-        if size < 4:
-            raise ValueError(f"size={size} must be >= 4")
+        if not 4 <= size <= MAX_SIZE:
+            raise ValueError(f"size={size} must be in [4, {MAX_SIZE}]")
         if num_predators > 4 * (size - 1):
             raise ValueError(f"num_predators={num_predators} predators do not fit on the {4 * (size - 1)} "
                              f"edge cells of a {size}x{size} field; raise size or lower num_predators")

@@ -41,7 +41,7 @@ def bounded_q_target(q: torch.Tensor, reward: torch.Tensor, q_next: torch.Tensor
 
 
 def _expand_parts(part_vigilance, observation_parts: Mapping[str, int] | None,
-                  observation_dim: int, field: str = "part_vigilance",
+                  observation_dim: int, field: str = "readout.part_vigilance",
                   complemented_parts: Sequence[str] = ()) -> list[tuple[str, Sequence[int], float]]:
     """Each part ``part_vigilance`` (the config field ``field``) names, as ``(label, dims, ρ)``:
     ``"name"``, ``"name[i]"``, and ``"name[0]"``, ``"name[1]"``, ... for ``"name[*]"``.
@@ -90,7 +90,7 @@ def _expand_parts(part_vigilance, observation_parts: Mapping[str, int] | None,
 
 
 def _fallback_keep(keep, labels: list[str], num_actions: int) -> tuple[tuple[int, ...], ...]:
-    """``readout_fallback_keep`` names as, per action, indices into the expanded ``part_vigilance``
+    """``readout.fallback_keep`` names as, per action, indices into the expanded ``readout.part_vigilance``
     (whose part ``labels`` :func:`_expand_parts` gives)."""
     out, found = [], {spec: False for spec in keep}
     for a in range(num_actions if keep else 0):
@@ -102,12 +102,12 @@ def _fallback_keep(keep, labels: list[str], num_actions: int) -> tuple[tuple[int
                 idx.append(labels.index(label))
                 found[spec] = True
             elif not optional:
-                raise ValueError(f"readout_fallback_keep names {spec!r}, which for action {a} is the part "
-                                 f"{label!r}; part_vigilance tests the parts {labels}")
+                raise ValueError(f"readout.fallback_keep names {spec!r}, which for action {a} is the part "
+                                 f"{label!r}; readout.part_vigilance tests the parts {labels}")
         out.append(tuple(idx))
     missing = [spec for spec, hit in found.items() if not hit]
     if missing:
-        raise ValueError(f"readout_fallback_keep names {missing}, which no action has a part of; part_vigilance "
+        raise ValueError(f"readout.fallback_keep names {missing}, which no action has a part of; readout.part_vigilance "
                          f"tests the parts {labels}")
     return tuple(out)
 
@@ -163,7 +163,7 @@ class TDFalconPolicy(TensorDictModuleBase):
     (and target range) of a minefield observation and leaves the bearing one-hot as it
     is (see :class:`ComplementCoder`); pass indices for other tasks, or ``()`` for none.
     ``observation_parts`` (the env's ``part_dims``; :meth:`for_env` reads it) names the
-    parts the observation concatenates, for the config's ``part_vigilance``.
+    parts the observation concatenates, for the config's ``readout.part_vigilance``.
 
     Args:
         observation_dim: ``D`` of ``(group, "observation")``.
@@ -174,7 +174,7 @@ class TDFalconPolicy(TensorDictModuleBase):
         group: the TensorDict group key (``"agents"``).
         complement_dims: ``"minefield"`` or the observation dims to complement-code.
         observation_parts: ``{name: dims}`` of the observation's parts in their order (None:
-            unnamed; then ``part_vigilance`` must be empty). ``part_vigilance`` names a part
+            unnamed; then ``readout.part_vigilance`` must be empty). A part is named
             whole (``"sonar"``), one of its dims (``"sonar[2]"``) or each of them apart
             (``"sonar[*]"``, one test per dim).
         complemented_parts: the parts of ``observation_parts`` that hold ``n`` inputs and then
@@ -227,8 +227,8 @@ class TDFalconPolicy(TensorDictModuleBase):
         self.config, self.group, self.num_actions, self.num_networks = cfg, group, num_actions, num_networks
         self.encoder = ComplementCoder(observation_dim, complement_dims)
         expanded, preferred = (_expand_parts(spec, observation_parts, observation_dim, field, complemented_parts)
-                               for field, spec in (("part_vigilance", cfg.part_vigilance),
-                                                   ("readout_prefer", cfg.readout_prefer)))
+                               for field, spec in (("readout.part_vigilance", cfg.readout.part_vigilance),
+                                                   ("readout.prefer", cfg.readout.prefer)))
         parts, prefer = (tuple((self.encoder.encoded_dims(dims), rho) for _, dims, rho in e)
                          for e in (expanded, preferred))
         self.net = FusionART(
@@ -238,11 +238,11 @@ class TDFalconPolicy(TensorDictModuleBase):
             overwrite_on_state_match=cfg.overwrite_on_state_match,
             overwrite_channels=(0,) if cfg.overwrite_match == "state" else (0, 1),
             uncommitted_value=cfg.initial_q,
-            learning_rule=("fuzzy_and", "fuzzy_and", cfg.value_learning), value_readout=cfg.value_readout,
-            readout_vigilance=cfg.readout_vigilance, part_vigilance=parts,
-            readout_action_vigilance=cfg.readout_action_vigilance, readout_prefer=prefer,
-            readout_part_fallback=cfg.readout_part_fallback,
-            readout_fallback_keep=_fallback_keep(cfg.readout_fallback_keep, [label for label, _, _ in expanded],
+            learning_rule=("fuzzy_and", "fuzzy_and", cfg.value_learning), value_readout=cfg.readout.value,
+            readout_vigilance=cfg.readout.vigilance, part_vigilance=parts,
+            readout_action_vigilance=cfg.readout.action_vigilance, readout_prefer=prefer,
+            readout_part_fallback=cfg.readout.part_fallback,
+            readout_fallback_keep=_fallback_keep(cfg.readout.fallback_keep, [label for label, _, _ in expanded],
                                                  num_actions),
             dtype=dtype, device=device)
         self.register_buffer("epsilon", torch.full((num_networks,), float(cfg.epsilon), device=device))
@@ -272,7 +272,7 @@ class TDFalconPolicy(TensorDictModuleBase):
         with a discrete action an :class:`EnvAdapter` reads the observation, action, reward
         and done entries from the specs (``reward_key`` and ``reward_range`` go to it),
         ``config`` defaults to ``"generic"``, and the observation's leaves are its named
-        parts (for ``part_vigilance``).
+        parts (for ``readout.part_vigilance``).
 
         Examples:
             >>> from torchrl.envs import TicTacToeEnv
@@ -391,7 +391,7 @@ class TDFalconPolicy(TensorDictModuleBase):
                upper: torch.Tensor | None = None) -> torch.Tensor:
         """ε-greedy choice ``[G]`` from ``q`` ``[G, A]``; masked actions are never chosen.
 
-        ``upper`` ``[G, A]`` (``tie_break="upper"``) breaks ties of ``q`` before the coin does.
+        ``upper`` ``[G, A]`` (``readout.tie_break="upper"``) breaks ties of ``q`` before the coin does.
         """
         # no allowed action: allow all, as the env does
         return epsilon_greedy(q, mask, self.epsilon, self._generator(q.device), explore, secondary=upper)
@@ -412,7 +412,7 @@ class TDFalconPolicy(TensorDictModuleBase):
         flat = self._flat(obs, (g, "observation"), 1)
         active = tensordict.get((g, "mask"), None)
         nets = self._read_networks(None if active is None else self._flat(active, (g, "mask"), 0).bool())
-        want_upper = self.config.tie_break == "upper"
+        want_upper = self.config.readout.tie_break == "upper"
         out = None
         if self._compiled() and flat.dtype == torch.float32:
             read = np.arange(self.num_networks) if nets is None else nets.numpy()

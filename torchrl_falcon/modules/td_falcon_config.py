@@ -9,6 +9,99 @@ Triple = tuple[float, float, float]
 
 
 @dataclass(frozen=True)
+class ReadoutConfig:
+    """How a TD-FALCON network reads ``Q(s, a)`` and tests the parts of a state: the extensions
+    of the paper's readout, grouped. The defaults are the paper's (eq. 3 on one vigilance for
+    the whole state); :class:`TDFalconConfig` holds one as ``readout``, and the trainer's
+    overrides reach a field as ``learner.readout.FIELD=VALUE``.
+
+    Args:
+        value: the Q a winner node gives, from its value template ``(w0, w1)``: ``"first"``
+            (``w0``, the natural reading of eq. 3) or ``"center"`` (``(w0 + 1 - w1) / 2``, the
+            middle of the interval the node has absorbed).
+        tie_break: how acting picks among allowed actions of equal highest Q: ``"random"``
+            (uniformly) or ``"upper"``: the one whose winner node's value interval reaches
+            highest (``1 - w1``, the best value the node has absorbed), then uniformly. Under
+            eq. (5) with ``β = 1`` a node that once learned a 0 reads 0 for good; ``"upper"``
+            prefers, among such ties, a node that also learned better values over one that
+            only ever learned 0. Learning is unchanged.
+        vigilance: read ``Q(s, a)`` as ``initial_q`` when the node of highest choice for
+            ``(s, a)`` fails the state vigilance for ``s`` (a node of other states; the paper's
+            readout has no vigilance test). See :class:`~torchrl_falcon.modules.FusionART`.
+        part_vigilance: extra vigilances on named parts of the observation, as
+            ``((part, ρ_p), ...)`` (e.g. ``(("mine_sonar", 0.9),)``); the env names its parts
+            (``part_dims``). A node then learns an input only if it matches each part's dims at
+            ``ρ_p`` or better, and an action's Q is read from the best node that does (see
+            ``part_vigilance`` in :class:`~torchrl_falcon.modules.FusionART`). ``()`` (the
+            paper): one vigilance for the whole state.
+        action_vigilance: read ``Q(s, a)`` only from nodes whose action template passes the
+            action vigilance for ``a`` (a node of ``a``); False (the paper's readout) lets a
+            node of another action answer where it has the highest choice.
+        prefer: named parts of the observation as ``((part, ρ_p), ...)``, like
+            ``part_vigilance``, that only the readout tests: ``Q(s, a)`` is read from the best
+            committed node of ``a`` that passes them where one exists (e.g.
+            ``(("target_bearing", 1.0),)``: a node that holds the state's bearing, not one that
+            absorbed several), and as without them otherwise.
+        part_fallback: with ``part_vigilance``, read ``Q(s, a)`` from the action's node of
+            highest choice without the part tests where the part-tested readout would read the
+            uncommitted node (a state no node of ``a`` that passes the parts has learned in),
+            instead of ``initial_q``.
+        fallback_keep: with ``part_fallback``, the parts of ``part_vigilance`` that the
+            fallback still tests, as names: ``"name[@]"`` is the part ``name[a]`` for action
+            ``a`` (e.g. ``("mine_sonar[@]", "vehicle_sonar[@]")``: in
+            :class:`~torchrl_falcon.envs.MinefieldEnv` move ``a`` goes along sonar ray ``a``, so
+            a move borrows no value across the ray it takes), and a plain part name is tested
+            for every action. ``"name[@?]"`` is ``name[a]`` for the actions that have such a
+            part and nothing for the others (a pursuit stay move has no sonar cell of its own).
+
+    Examples:
+        >>> ReadoutConfig(part_vigilance=[("mine_sonar[*]", 0.6)], part_fallback=True).part_vigilance
+        (('mine_sonar[*]', 0.6),)
+        >>> make_config("best").readout.fallback_keep
+        ('mine_sonar[@]', 'vehicle_sonar[@]')
+    """
+
+    value: Literal["first", "center"] = "first"
+    tie_break: Literal["random", "upper"] = "random"
+    vigilance: bool = False
+    part_vigilance: tuple[tuple[str, float], ...] = ()
+    action_vigilance: bool = False
+    prefer: tuple[tuple[str, float], ...] = ()
+    part_fallback: bool = False
+    fallback_keep: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        if self.value not in ("first", "center"):
+            raise ValueError(f"readout.value={self.value!r} is not valid; expected 'first' or 'center'")
+        if self.tie_break not in ("random", "upper"):
+            raise ValueError(f"readout.tie_break={self.tie_break!r} is not valid; expected 'random' or 'upper'")
+        for name in ("vigilance", "action_vigilance", "part_fallback"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"readout.{name}={getattr(self, name)!r} must be a bool")
+        for field in ("part_vigilance", "prefer"):
+            parts = getattr(self, field)
+            if not isinstance(parts, (tuple, list)) or any(
+                    not isinstance(p, (tuple, list)) or len(p) != 2 or not isinstance(p[0], str) or not p[0]
+                    or isinstance(p[1], bool) or not isinstance(p[1], (int, float)) or not 0.0 <= p[1] <= 1.0
+                    for p in parts) or len({p[0] for p in parts}) != len(parts):
+                raise ValueError(f"readout.{field}={parts!r} must be a sequence of (part name, rho in [0, 1]) "
+                                 f"pairs with distinct names")
+            object.__setattr__(self, field, tuple((str(n), float(r)) for n, r in parts))
+        keep = self.fallback_keep
+        if not isinstance(keep, (tuple, list)) or any(not isinstance(k, str) or not k for k in keep) \
+                or len(set(keep)) != len(keep):
+            raise ValueError(f"readout.fallback_keep={keep!r} must be a sequence of distinct part names "
+                             f"('name', 'name[i]', 'name[@]' (the part of each action) or 'name[@?]' (of "
+                             f"the actions that have one))")
+        object.__setattr__(self, "fallback_keep", tuple(keep))
+        if keep and not self.part_fallback:
+            raise ValueError(f"readout.fallback_keep={tuple(keep)!r} needs readout.part_fallback=True")
+        if self.part_fallback and not self.part_vigilance:
+            raise ValueError("readout.part_fallback=True needs readout.part_vigilance: it changes what the readout "
+                             "does where the part tests leave only the uncommitted node")
+
+
+@dataclass(frozen=True)
 class TDFalconConfig:
     """All parameters of a TD-FALCON learner; the defaults are the paper's minefield set (V-C).
 
@@ -57,45 +150,9 @@ class TDFalconConfig:
             template becomes ``min(w, Q_new)``); ``"replace"`` stores ``Q_new`` (the
             ``w ← (1-β)w + βx`` rule of the lab library's non-fuzzy variant). The state and
             action channels always follow eq. (5).
-        value_readout: the Q a winner node gives, from its value template ``(w0, w1)``:
-            ``"first"`` (``w0``, the natural reading of eq. 3) or ``"center"``
-            (``(w0 + 1 - w1) / 2``, the middle of the interval the node has absorbed).
-        tie_break: how acting picks among allowed actions of equal highest Q: ``"random"``
-            (uniformly, the default) or ``"upper"``: the one whose winner node's value
-            interval reaches highest (``1 - w1``, the best value the node has absorbed),
-            then uniformly. Under eq. (5) with ``β = 1`` a node that once learned a 0 reads
-            0 for good; ``"upper"`` prefers, among such ties, a node that also learned
-            better values over one that only ever learned 0. Learning is unchanged.
-        readout_vigilance: read ``Q(s, a)`` as ``initial_q`` when the node of highest choice
-            for ``(s, a)`` fails the state vigilance for ``s`` (a node of other states; the
-            paper's readout has no vigilance test, the default False). See
-            :class:`~torchrl_falcon.modules.FusionART`.
-        part_vigilance: extra vigilances on named parts of the observation, as
-            ``((part, ρ_p), ...)`` (e.g. ``(("mine_sonar", 0.9),)``); the env names its parts
-            (``part_dims``). A node then learns an input only if it matches each part's dims at
-            ``ρ_p`` or better, and an action's Q is read from the best node that does (see
-            ``part_vigilance`` in :class:`~torchrl_falcon.modules.FusionART`). ``()`` (the
-            paper): one vigilance for the whole state.
-        readout_action_vigilance: read ``Q(s, a)`` only from nodes whose action template passes
-            the action vigilance for ``a`` (a node of ``a``); False (the paper's readout) lets
-            a node of another action answer where it has the highest choice.
-        readout_prefer: named parts of the observation as ``((part, ρ_p), ...)``, like
-            ``part_vigilance``, that only the readout tests: ``Q(s, a)`` is read from the best
-            committed node of ``a`` that passes them where one exists (e.g.
-            ``(("target_bearing", 1.0),)``: a node that holds the state's bearing, not one that
-            absorbed several), and as without them otherwise. ``()``: the paper's readout.
-        readout_part_fallback: with ``part_vigilance``, read ``Q(s, a)`` from the action's
-            node of highest choice without the part tests where the part-tested readout would
-            read the uncommitted node (a state no node of ``a`` that passes the parts has
-            learned in), instead of ``initial_q``. False: such actions read ``initial_q``.
-        readout_fallback_keep: with ``readout_part_fallback``, the parts of ``part_vigilance``
-            that the fallback still tests, as names: ``"name[@]"`` is the part ``name[a]``
-            for action ``a`` (e.g. ``("mine_sonar[@]", "vehicle_sonar[@]")``: in
-            :class:`~torchrl_falcon.envs.MinefieldEnv` move ``a`` goes along sonar ray ``a``,
-            so a move borrows no value across the ray it takes), and a plain part name is tested for every
-            action. ``"name[@?]"`` is ``name[a]`` for the actions that have such a part and
-            nothing for the others (a pursuit stay move has no sonar cell of its own).
-            ``()``: the fallback tests no part.
+        readout: the readout extensions, a :class:`ReadoutConfig` (the paper's readout by
+            default). In :func:`make_config` and the policy's overrides a dict of its fields
+            changes only those fields of the set's readout.
         max_nodes, on_full: optional hard cap on nodes per agent and what happens at it.
 
     Examples:
@@ -125,14 +182,7 @@ class TDFalconConfig:
     bootstrap_truncated: bool = False
     reward_as_target: bool = False
     value_learning: Literal["fuzzy_and", "replace"] = "fuzzy_and"
-    value_readout: Literal["first", "center"] = "first"
-    tie_break: Literal["random", "upper"] = "random"
-    readout_vigilance: bool = False
-    part_vigilance: tuple[tuple[str, float], ...] = ()
-    readout_action_vigilance: bool = False
-    readout_prefer: tuple[tuple[str, float], ...] = ()
-    readout_part_fallback: bool = False
-    readout_fallback_keep: tuple[str, ...] = ()
+    readout: ReadoutConfig = ReadoutConfig()
     max_nodes: int | None = None
     on_full: Literal["error", "skip"] = "error"
 
@@ -153,43 +203,58 @@ class TDFalconConfig:
         if self.overwrite_match not in ("state", "state_action"):
             raise ValueError(f"overwrite_match={self.overwrite_match!r} is not valid; expected 'state' or "
                              f"'state_action'")
-        if self.value_readout not in ("first", "center"):
-            raise ValueError(f"value_readout={self.value_readout!r} is not valid; expected 'first' or 'center'")
         if self.td_learning_schedule not in ("fixed", "visits"):
             raise ValueError(f"td_learning_schedule={self.td_learning_schedule!r} is not valid; expected 'fixed' or "
                              f"'visits'")
-        if self.tie_break not in ("random", "upper"):
-            raise ValueError(f"tie_break={self.tie_break!r} is not valid; expected 'random' or 'upper'")
-        for name in ("match_tracking", "overwrite_on_state_match", "bootstrap_truncated", "reward_as_target",
-                     "readout_vigilance", "readout_action_vigilance", "readout_part_fallback"):
+        for name in ("match_tracking", "overwrite_on_state_match", "bootstrap_truncated", "reward_as_target"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name}={getattr(self, name)!r} must be a bool")
         if self.initial_q == 1.0 and not self.reward_as_target:
             raise ValueError("initial_q=1.0 is a fixed point of the bounded rule (ΔQ = α·TD_err·(1 − Q) is 0 at "
                              "Q = 1), so a value first read from the uncommitted node could never fall; use "
                              "initial_q in [0, 1), or reward_as_target=True")
-        for field in ("part_vigilance", "readout_prefer"):
-            parts = getattr(self, field)
-            if not isinstance(parts, (tuple, list)) or any(
-                    not isinstance(p, (tuple, list)) or len(p) != 2 or not isinstance(p[0], str) or not p[0]
-                    or isinstance(p[1], bool) or not isinstance(p[1], (int, float)) or not 0.0 <= p[1] <= 1.0
-                    for p in parts) or len({p[0] for p in parts}) != len(parts):
-                raise ValueError(f"{field}={parts!r} must be a sequence of (part name, rho in [0, 1]) pairs with "
-                                 f"distinct names")
-            object.__setattr__(self, field, tuple((str(n), float(r)) for n, r in parts))
-        keep = self.readout_fallback_keep
-        if not isinstance(keep, (tuple, list)) or any(not isinstance(k, str) or not k for k in keep) \
-                or len(set(keep)) != len(keep):
-            raise ValueError(f"readout_fallback_keep={keep!r} must be a sequence of distinct part names "
-                             f"('name', 'name[i]', 'name[@]' (the part of each action) or 'name[@?]' (of "
-                             f"the actions that have one))")
-        object.__setattr__(self, "readout_fallback_keep", tuple(keep))
-        if keep and not self.readout_part_fallback:
-            raise ValueError(f"readout_fallback_keep={tuple(keep)!r} needs readout_part_fallback=True")
+        if not isinstance(self.readout, ReadoutConfig):
+            raise ValueError(f"readout={self.readout!r} must be a ReadoutConfig")
         for name in ("alpha", "beta", "gamma", "rho"):
             v = getattr(self, name)
             if not isinstance(v, (tuple, list)) or len(v) != 3:
                 raise ValueError(f"{name}={v!r} must be a (state, action, reward) triple")
+
+
+def make_config(config: str | TDFalconConfig = "paper", **overrides) -> TDFalconConfig:
+    """A named (or given) configuration with ``overrides`` applied; unknown names are rejected.
+
+    ``readout`` may be a :class:`ReadoutConfig` (it replaces the set's) or a dict of its fields
+    (they change only those fields of the set's readout).
+
+    >>> make_config("pursuit").rho
+    (0.9, 0.9, 0.9)
+    >>> make_config("best", readout=dict(tie_break="upper")).readout.part_fallback  # the rest of the best set's
+    True
+    """
+    if isinstance(config, str):
+        if config not in FALCON_CONFIGS:
+            raise ValueError(f"config={config!r} is not a known TD-FALCON configuration; "
+                             f"expected one of {sorted(FALCON_CONFIGS)}")
+        config = FALCON_CONFIGS[config]
+    elif not isinstance(config, TDFalconConfig):
+        raise ValueError(f"config must be a name or a TDFalconConfig; got {type(config).__name__}")
+    fields = {f.name for f in dataclasses.fields(TDFalconConfig)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        readout = {f.name for f in dataclasses.fields(ReadoutConfig)}
+        hint = [f"readout.{n.removeprefix('readout_').removesuffix('_readout')}" for n in unknown
+                if n.removeprefix("readout_").removesuffix("_readout") in readout]
+        raise ValueError(f"unknown TD-FALCON parameter(s) {unknown}; valid ones are {sorted(fields)}"
+                         + (f" (readout options are fields of readout: {hint})" if hint else ""))
+    readout = overrides.get("readout")
+    if isinstance(readout, dict):
+        names = {f.name for f in dataclasses.fields(ReadoutConfig)}
+        if set(readout) - names:
+            raise ValueError(f"unknown readout option(s) {sorted(set(readout) - names)}; valid ones are "
+                             f"{sorted(names)}")
+        overrides["readout"] = dataclasses.replace(config.readout, **readout)
+    return dataclasses.replace(config, **overrides)
 
 
 #: the options that the paper's equations and Section V-C set (eqs. 1-8, the initial Q and the
@@ -236,13 +301,14 @@ FALCON_CONFIGS["minefield"] = FALCON_CONFIGS["paper"]
 # They read the minefield's named parts.
 FALCON_CONFIGS["rays_mean"] = dataclasses.replace(
     FALCON_CONFIGS["lab"], initial_q=0.0, reward_as_target=False, td_discount=0.0,
-    part_vigilance=(("mine_sonar[*]", 0.6), ("vehicle_sonar[*]", 0.6), ("target_bearing", 1.0)),
-    readout_action_vigilance=True, readout_part_fallback=True,
+    readout=ReadoutConfig(part_vigilance=(("mine_sonar[*]", 0.6), ("vehicle_sonar[*]", 0.6), ("target_bearing", 1.0)),
+                          action_vigilance=True, part_fallback=True),
     td_learning_schedule="visits", value_learning="replace", td_learning_rate=0.05)
-FALCON_CONFIGS["rays_keep"] = dataclasses.replace(
-    FALCON_CONFIGS["rays_mean"], readout_fallback_keep=("mine_sonar[@]", "vehicle_sonar[@]"))
-FALCON_CONFIGS["rays_range"] = dataclasses.replace(
-    FALCON_CONFIGS["rays_keep"], part_vigilance=FALCON_CONFIGS["rays_keep"].part_vigilance + (("target_range", 0.9),))
+FALCON_CONFIGS["rays_keep"] = make_config(
+    FALCON_CONFIGS["rays_mean"], readout=dict(fallback_keep=("mine_sonar[@]", "vehicle_sonar[@]")))
+FALCON_CONFIGS["rays_range"] = make_config(
+    FALCON_CONFIGS["rays_keep"],
+    readout=dict(part_vigilance=FALCON_CONFIGS["rays_keep"].readout.part_vigilance + (("target_range", 0.9),)))
 FALCON_CONFIGS["best"] = dataclasses.replace(FALCON_CONFIGS["rays_range"], td_update="plain")
 
 # Any other TorchRL env (TDFalconPolicy.for_env through EnvAdapter): the lab set's choice and
@@ -253,7 +319,7 @@ FALCON_CONFIGS["best"] = dataclasses.replace(FALCON_CONFIGS["rays_range"], td_up
 FALCON_CONFIGS["generic"] = dataclasses.replace(
     FALCON_CONFIGS["lab"], rho=(0.9, 0.2, 0.9), initial_q=0.0, reward_as_target=False, td_discount=0.9,
     td_update="plain", td_learning_schedule="visits", value_learning="replace", td_learning_rate=0.05,
-    readout_action_vigilance=True)
+    readout=ReadoutConfig(action_vigilance=True))
 
 #: what a set changes under the delayed-reward scheme, where a step's reward is 0 until the
 #: trial ends: the TD target with the lab's γ 0.9 (the lab code learns ``Q = r`` only under
@@ -263,23 +329,3 @@ DELAYED_REWARD: dict[str, dict] = {
     "lab": dict(reward_as_target=False, td_discount=0.9),
     **dict.fromkeys(("vigilant", "rays_mean", "rays_keep", "rays_range", "best"), dict(td_discount=0.9)),
 }
-
-
-def make_config(config: str | TDFalconConfig = "paper", **overrides) -> TDFalconConfig:
-    """A named (or given) configuration with ``overrides`` applied; unknown names are rejected.
-
-    >>> make_config("pursuit").rho
-    (0.9, 0.9, 0.9)
-    """
-    if isinstance(config, str):
-        if config not in FALCON_CONFIGS:
-            raise ValueError(f"config={config!r} is not a known TD-FALCON configuration; "
-                             f"expected one of {sorted(FALCON_CONFIGS)}")
-        config = FALCON_CONFIGS[config]
-    elif not isinstance(config, TDFalconConfig):
-        raise ValueError(f"config must be a name or a TDFalconConfig; got {type(config).__name__}")
-    fields = {f.name for f in dataclasses.fields(TDFalconConfig)}
-    unknown = sorted(set(overrides) - fields)
-    if unknown:
-        raise ValueError(f"unknown TD-FALCON parameter(s) {unknown}; valid ones are {sorted(fields)}")
-    return dataclasses.replace(config, **overrides)

@@ -8,7 +8,9 @@ are derived from the constructors (:mod:`~torchrl_falcon.trainers.options`).
 
 Overrides are ``section.field=value`` (``env.size=32``, ``learner.alpha=0.1``,
 ``trainer.trials=500``) or a bare field name when it is unique across the sections
-(``trials=500``), plus the aliases of :data:`ALIASES` (``agents=4``, ``reward=delayed``).
+(``trials=500``), plus the aliases of :data:`ALIASES` (``agents=4``, ``reward=delayed``). A
+section may hold one of its own, reached with one more dot (``learner.readout.tie_break=upper``;
+``[learner.readout]`` in a TOML file).
 """
 from __future__ import annotations
 
@@ -157,7 +159,16 @@ def _build(cls, values: dict, section: str):
     if unknown:
         raise ValueError(f"unknown {section} option(s) {sorted(unknown)}; valid: {sorted(names)}")
     hints = typing.get_type_hints(cls)
-    return cls(**{k: _coerce(v, hints[k], f"{section}.{k}") for k, v in values.items()})
+    out = {}
+    for k, v in values.items():
+        if dataclasses.is_dataclass(hints[k]):  # a section of its own (e.g. learner.readout)
+            if not isinstance(v, (dict, hints[k])):
+                raise ValueError(f"{section}.{k}={v!r} is a section of options; set its fields, e.g. "
+                                 f"{section}.{k}.{dataclasses.fields(hints[k])[0].name}=...")
+            out[k] = _build(hints[k], v, f"{section}.{k}") if isinstance(v, dict) else v
+        else:
+            out[k] = _coerce(v, hints[k], f"{section}.{k}")
+    return cls(**out)
 
 
 def _coerce(value: Any, hint: Any, name: str) -> Any:
@@ -274,8 +285,17 @@ def _read_toml(name_or_path: str, seen: tuple) -> dict:
                 merged[section].get("name"):
             merged[section] = values
         else:
-            merged[section] = {**merged[section], **values}
+            merged[section] = _merge(merged[section], values)
     return merged
+
+
+def _merge(base: dict, values: dict) -> dict:
+    """``base`` with ``values`` applied; a nested table (``[learner.readout]``) changes only its
+    listed fields."""
+    out = dict(base)
+    for k, v in values.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
 
 
 def apply_overrides(cfg: ExperimentConfig, overrides: list[str]) -> ExperimentConfig:
@@ -308,23 +328,51 @@ def apply_overrides(cfg: ExperimentConfig, overrides: list[str]) -> ExperimentCo
     for key, value in pairs:
         if key in ("env", "learner"):
             continue
-        section, name = key.split(".", 1) if "." in key else (_find_section(data, key), key)
+        section, name = key.split(".", 1) if "." in key and key.split(".", 1)[0] in data else \
+            (_find_section(data, key), key)
         if section not in data:
             raise ValueError(f"unknown section {section!r} in {key!r}; expected env, learner, trainer or logging")
-        if name not in data[section] or name == "name":
-            valid = sorted(k for k in data[section] if k != "name")
-            raise ValueError(f"unknown option {key!r}; valid {section} options: {valid}")
-        data[section][name] = value
+        *path, leaf = name.split(".")
+        options = data[section]
+        for part in path:  # a nested section, e.g. learner.readout.tie_break
+            options = options.get(part) if isinstance(options, dict) else None
+        if not isinstance(options, dict) or leaf not in options or name == "name" or isinstance(options[leaf], dict):
+            valid = sorted(_flat_names(data[section]))
+            raise ValueError(f"unknown option {key!r}{_did_you_mean(leaf, [f'{section}.{v}' for v in valid])}; "
+                             f"valid {section} options: {valid}")
+        options[leaf] = value
     return ExperimentConfig.from_dict(data)
 
 
+def _flat_names(options: dict, prefix: str = "") -> list[str]:
+    """The option names of a section, a nested section's as ``sub.field``."""
+    out = []
+    for k, v in options.items():
+        if k == "name" and not prefix:
+            continue
+        out += _flat_names(v, f"{prefix}{k}.") if isinstance(v, dict) else [prefix + k]
+    return out
+
+
+def _did_you_mean(name: str, valid: list[str]) -> str:
+    """``" (did you mean ...?)"`` naming the options of a nested section that ``name`` spells
+    flat (``tie_break`` or ``readout_prefer`` for ``learner.readout.tie_break`` / ``.prefer``)."""
+    near = []
+    for option in valid:
+        *path, leaf = option.split(".")
+        sub = path[-1] if len(path) > 1 else None
+        if sub and name.split(".")[-1] in (leaf, f"{sub}_{leaf}", f"{leaf}_{sub}"):
+            near.append(option)
+    return f" (did you mean {' or '.join(near)}?)" if near else ""
+
+
 def _find_section(sections: dict, key: str) -> str:
-    owners = [name for name, opts in sections.items() if key in opts and key != "name"]
+    owners = [name for name, opts in sections.items() if key in _flat_names(opts)]
     if len(owners) == 1:
         return owners[0]
     if not owners:
-        valid = sorted(ALIASES) + [f"{s}.{k}" for s, opts in sections.items() for k in opts if k != "name"]
-        raise ValueError(f"unknown option {key!r}; valid options: {', '.join(valid)}")
+        valid = sorted(ALIASES) + [f"{s}.{k}" for s, opts in sections.items() for k in _flat_names(opts)]
+        raise ValueError(f"unknown option {key!r}{_did_you_mean(key, valid)}; valid options: {', '.join(valid)}")
     raise ValueError(f"option {key!r} is ambiguous; write it as one of {[f'{s}.{key}' for s in owners]}")
 
 

@@ -10,19 +10,33 @@ from torchrl.envs import EnvBase
 
 from ..modules import TDFalconPolicy
 from ..modules.env_adapter import EnvAdapter
-from ..modules.td_falcon_config import DELAYED_REWARD, TDFalconConfig
+from ..modules.td_falcon_config import DELAYED_REWARD, ReadoutConfig, TDFalconConfig
 from .options import option_type
 
 _HINTS = typing.get_type_hints(TDFalconConfig)
+_READOUT_HINTS = typing.get_type_hints(ReadoutConfig)
+ReadoutLearnerConfig = dataclasses.make_dataclass(
+    "ReadoutLearnerConfig",
+    [(f.name, option_type(_READOUT_HINTS[f.name]) | None, None) for f in dataclasses.fields(ReadoutConfig)])
+ReadoutLearnerConfig.__module__ = __name__
+ReadoutLearnerConfig.__doc__ = """The ``readout`` section of :class:`TDFalconLearnerConfig`: every field of
+    :class:`~torchrl_falcon.modules.td_falcon_config.ReadoutConfig` (declared there, with its meaning),
+    each None here: a field left at None keeps the parameter set's value."""
+
 TDFalconLearnerConfig = dataclasses.make_dataclass(
     "TDFalconLearnerConfig",
     [("params", str, "paper"), ("group", str, "agents"), ("complement_dims", str, "minefield"),
      ("initial_capacity", int, 64)]
-    + [(f.name, option_type(_HINTS[f.name]) | None, None) for f in dataclasses.fields(TDFalconConfig)])
+    + [(f.name, option_type(_HINTS[f.name]) | None, None) for f in dataclasses.fields(TDFalconConfig)
+       if f.name != "readout"]
+    + [("readout", ReadoutLearnerConfig, dataclasses.field(default_factory=ReadoutLearnerConfig))])
 TDFalconLearnerConfig.__module__ = __name__  # where pickle (spawned sweep workers) finds it
 TDFalconLearnerConfig.__doc__ = """Options of :class:`~torchrl_falcon.modules.TDFalconPolicy`: ``params``, ``group``,
     ``complement_dims``, ``initial_capacity``, then every field of
-    :class:`~torchrl_falcon.modules.TDFalconConfig` (declared there, with its meaning), each None here.
+    :class:`~torchrl_falcon.modules.TDFalconConfig` (declared there, with its meaning), each None here,
+    and its ``readout`` options as a section of their own (:class:`ReadoutLearnerConfig`:
+    ``learner.readout.part_vigilance=...`` on the command line, ``[learner.readout]`` in a
+    config file).
 
     ``params`` names a parameter set (``"paper"``, ``"pursuit"``, ``"lab"``, ``"best"``, see
     :data:`~torchrl_falcon.modules.FALCON_CONFIGS`); every other field left at None takes that
@@ -33,9 +47,9 @@ TDFalconLearnerConfig.__doc__ = """Options of :class:`~torchrl_falcon.modules.TD
     ``complement_dims`` is ``"minefield"`` (complement-code the minefield sonars; on any env
     other than the project's, the default leaves the choice to the env's adapter, which codes its scaled dims),
     ``"none"`` (the pursuit state of Table II is complement-coded by the env already) or
-    comma-separated observation indices. ``part_vigilance`` is ``"part:rho,part:rho"``
+    comma-separated observation indices. ``readout.part_vigilance`` is ``"part:rho,part:rho"``
     (e.g. ``"mine_sonar:0.9"``; a part may be ``name[i]``, one dim, or ``name[*]``, each dim
-    apart), or ``"none"``; ``readout_prefer`` is written the same way. ``readout_fallback_keep``
+    apart), or ``"none"``; ``readout.prefer`` is written the same way. ``readout.fallback_keep``
     is comma-separated part names (``"mine_sonar[@],vehicle_sonar[@]"``) or ``"none"``.
 
     Examples:
@@ -43,14 +57,16 @@ TDFalconLearnerConfig.__doc__ = """Options of :class:`~torchrl_falcon.modules.TD
         0.9
         >>> [f.name for f in dataclasses.fields(TDFalconLearnerConfig)][:6]
         ['params', 'group', 'complement_dims', 'initial_capacity', 'alpha', 'beta']
+        >>> TDFalconLearnerConfig(readout=ReadoutLearnerConfig(tie_break="upper")).readout.tie_break
+        'upper'
     """
 
 
-#: the fields of TDFalconLearnerConfig that override TDFalconConfig.
-OVERRIDES = tuple(f.name for f in dataclasses.fields(TDFalconConfig))
+#: the fields of TDFalconLearnerConfig that override TDFalconConfig (the readout apart).
+OVERRIDES = tuple(f.name for f in dataclasses.fields(TDFalconConfig) if f.name != "readout")
 
 
-def _part_vigilance(value: str, field: str = "part_vigilance") -> tuple[tuple[str, float], ...]:
+def _part_vigilance(value: str, field: str = "readout.part_vigilance") -> tuple[tuple[str, float], ...]:
     """``"mine_sonar:0.9,vehicle_sonar:0.9"`` -> ``(("mine_sonar", 0.9), ("vehicle_sonar", 0.9))``."""
     if value in ("none", ""):
         return ()
@@ -99,13 +115,17 @@ class TDFalconLearner:
         overrides = {name: getattr(config, name) for name in OVERRIDES if getattr(config, name) is not None}
         if getattr(env, "reward_scheme", None) == "delayed":  # the set's delayed-reward form
             overrides = {**DELAYED_REWARD.get(config.params, {}), **overrides}
-        for field in ("part_vigilance", "readout_prefer"):
-            if field in overrides:
-                overrides[field] = _part_vigilance(overrides[field], field)
-        if "readout_fallback_keep" in overrides:
-            value = overrides["readout_fallback_keep"]
-            overrides["readout_fallback_keep"] = () if value in ("none", "") else tuple(
-                v.strip() for v in value.split(","))
+        given = ReadoutLearnerConfig(**config.readout) if isinstance(config.readout, dict) else config.readout
+        readout = {f.name: getattr(given, f.name) for f in dataclasses.fields(ReadoutConfig)
+                   if getattr(given, f.name) is not None}
+        for field in ("part_vigilance", "prefer"):
+            if field in readout:
+                readout[field] = _part_vigilance(readout[field], f"readout.{field}")
+        if "fallback_keep" in readout:
+            value = readout["fallback_keep"]
+            readout["fallback_keep"] = () if value in ("none", "") else tuple(v.strip() for v in value.split(","))
+        if readout:
+            overrides["readout"] = readout
         if config.complement_dims != "minefield" or EnvAdapter.native(env, config.group):
             overrides["complement_dims"] = _complement_dims(config.complement_dims)
         self._policy = TDFalconPolicy.for_env(
