@@ -156,9 +156,12 @@ def validate_trainer(trainer: TrainerConfig, logging: LoggingConfig) -> None:
 def _build(cls, values: dict, section: str):
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = set(values) - names
-    if unknown:
-        raise ValueError(f"unknown {section} option(s) {sorted(unknown)}; valid: {sorted(names)}")
     hints = typing.get_type_hints(cls)
+    if unknown:
+        nested = [f"{section}.{k}.{f.name}" for k, t in hints.items() if dataclasses.is_dataclass(t)
+                  for f in dataclasses.fields(t)]
+        near = "".join(_did_you_mean(name, nested) for name in sorted(unknown))
+        raise ValueError(f"unknown {section} option(s) {sorted(unknown)}{near}; valid: {sorted(names)}")
     out = {}
     for k, v in values.items():
         if dataclasses.is_dataclass(hints[k]):  # a section of its own (e.g. learner.readout)
