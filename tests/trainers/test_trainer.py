@@ -13,6 +13,7 @@ import torch
 from torchrl_falcon.cli import main
 from torchrl_falcon.trainers import ENVS, LEARNERS, ExperimentConfig, Trainer, apply_overrides, load_config
 from torchrl_falcon.trainers.config import CONFIG_DIR, experiment_config, read_config
+from torchrl_falcon.trainers.sweep import _departures, minefield_params
 from torchrl_falcon.modules import make_config
 
 
@@ -290,6 +291,9 @@ def test_readout_options_are_a_section_of_their_own(tmp_path):
     path = tmp_path / "cfg.json"
     path.write_text(json.dumps(cfg.to_dict()))
     assert read_config(path) == cfg
+    upper = tmp_path / "upper.toml"  # a named set's departures from the paper's config name readout fields one by one
+    upper.write_text('extends = "minefield"\n[learner.readout]\ntie_break = "upper"\n')
+    assert _departures(str(upper)) == [*minefield_params("best", "immediate"), "learner.readout.tie_break=upper"]
     for bad, match in ((["learner.part_vigilance=mine_sonar:0.9"], "learner.readout.part_vigilance"),
                        (["tie_break=upper"], "learner.readout.tie_break"),
                        (["learner.readout=upper"], "unknown option 'learner.readout'"),

@@ -191,9 +191,20 @@ def _departures(name: str) -> list[str]:
     paper, named = load_config("minefield_immediate"), load_config(name)
     out = [f"learner.params={named.learner_options.params}"]
     for section, skip in (("env", ("reward_scheme", "num_agents")), ("learner", ("params",))):
-        a, b = getattr(paper, f"{section}_options"), getattr(named, f"{section}_options")
-        out += [f"{section}.{f.name}={_text(getattr(b, f.name))}" for f in dataclasses.fields(b)
-                if f.name not in skip and getattr(b, f.name) != getattr(a, f.name)]
+        out += _changed(section, getattr(paper, f"{section}_options"), getattr(named, f"{section}_options"), skip)
+    return out
+
+
+def _changed(prefix: str, a, b, skip=()) -> list[str]:
+    """``prefix.field=value`` for each field of options ``b`` that differs from ``a``; a nested
+    section (``learner.readout``) field by field."""
+    out = []
+    for f in dataclasses.fields(b):
+        va, vb = getattr(a, f.name), getattr(b, f.name)
+        if f.name in skip or va == vb:
+            continue
+        out += _changed(f"{prefix}.{f.name}", va, vb) if dataclasses.is_dataclass(vb) else \
+            [f"{prefix}.{f.name}={_text(vb)}"]
     return out
 
 
