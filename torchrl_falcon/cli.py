@@ -90,15 +90,19 @@ def _options_help() -> str:
                        [f for f in fields if f.name in PAPER_OPTIONS]),
                       ("extensions beyond the paper (None: the set's value; docs/deviations.md has those the "
                        "default set uses)",
-                       [f for f in fields if f.name not in own and f.name not in PAPER_OPTIONS])]
+                       [f for f in fields if f.name not in own and f.name not in PAPER_OPTIONS
+                        and f.name != "readout"]),
+                      ("the readout extensions, a section of their own (None: the set's value)",
+                       list(dataclasses.fields(next(f.type for f in fields if f.name == "readout"))))]
         else:
             groups = [("", fields)]
         for heading, group in groups:
             if heading:
                 lines.append(f"    {heading}:")
+            prefix = "readout." if heading.startswith("the readout") else ""
             for f in group:
                 default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-                lines.append(f"    {'  ' if heading else ''}{title.split()[0]}.{f.name}={default!r}")
+                lines.append(f"    {'  ' if heading else ''}{title.split()[0]}.{prefix}{f.name}={default!r}")
     return "\n".join(lines)
 
 

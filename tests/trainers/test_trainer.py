@@ -361,13 +361,19 @@ def test_cli_train_plot_and_errors(tmp_path, capsys):
     # TD-FALCON's options: each once, the paper's before the extensions
     import dataclasses
 
-    from torchrl_falcon.modules.td_falcon_config import PAPER_OPTIONS, TDFalconConfig
+    from torchrl_falcon.modules.td_falcon_config import PAPER_OPTIONS, ReadoutConfig, TDFalconConfig
     section = out[out.index("learner (td_falcon):"):].split("\n\n")[0]
     paper, extensions = section.index("the paper's options"), section.index("extensions beyond the paper")
+    readout = section.index("the readout extensions")
     for f in dataclasses.fields(TDFalconConfig):
+        if f.name == "readout":  # a section of its own, listed field by field after the other extensions
+            for g in dataclasses.fields(ReadoutConfig):
+                assert section.count(f"learner.readout.{g.name}=None") == 1 and \
+                    section.index(f"learner.readout.{g.name}=") > readout > extensions, g.name
+            continue
         at = section.index(f"learner.{f.name}=")
         assert section.count(f"learner.{f.name}=") == 1
-        assert (paper < at < extensions) if f.name in PAPER_OPTIONS else at > extensions, f.name
+        assert (paper < at < extensions) if f.name in PAPER_OPTIONS else extensions < at < readout, f.name
 
 def test_lookahead_aid_runs_for_the_learners_that_apply_it(tmp_path):
     for learner in sorted(LEARNERS):
