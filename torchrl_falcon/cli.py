@@ -130,12 +130,53 @@ def _train(args: argparse.Namespace) -> int:
         cfg = apply_overrides(ExperimentConfig(), resume)
     else:
         cfg = experiment_config(overrides)
+        done = _finished_run(cfg)
+        if done is not None:  # the same experiment, finished: nothing to run again
+            print(f"{cfg.trainer.out} holds this experiment, finished; its summary (a new run needs another out=):")
+            _print_summary(done, cfg.trainer.out)
+            return 0
     summary = Trainer(cfg, trials=trials).train()
+    _print_summary(summary, cfg.trainer.resume or cfg.trainer.out)
+    return 0
+
+
+def _finished_run(cfg):
+    """The summary of ``cfg.trainer.out`` where it holds this experiment, finished; None where
+    it holds nothing. A folder that holds another experiment, or this one unfinished, raises:
+    a new run would overwrite its records."""
+    import dataclasses
+    import json
+
+    from .trainers.checkpoints import has_checkpoint
+    from .trainers.config import read_config
+
+    out = Path(cfg.trainer.out)
+    if not (out / "config.json").exists() or not ((out / "metrics.csv").exists() or has_checkpoint(out)):
+        return None
+    try:
+        saved = read_config(out / "config.json")
+    except (ValueError, json.JSONDecodeError, OSError) as err:
+        raise ValueError(f"out={cfg.trainer.out} holds a run whose config.json cannot be read ({err}); give "
+                         f"another out= (or delete the folder) to start a new run there") from None
+    same = dataclasses.replace(saved, trainer=dataclasses.replace(saved.trainer, progress=cfg.trainer.progress)) == cfg
+    summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else None
+    if same and summary is not None and summary.get("trials") == cfg.trainer.trials:
+        return summary
+    if same or (has_checkpoint(out) and dataclasses.replace(
+            saved, trainer=dataclasses.replace(saved.trainer, trials=cfg.trainer.trials,
+                                               progress=cfg.trainer.progress)) == cfg):
+        raise ValueError(f"out={cfg.trainer.out} holds this experiment, unfinished or of another length; continue "
+                         f"it with `torchrl-falcon train resume={cfg.trainer.out} trials={cfg.trainer.trials}`, or "
+                         f"give another out= to start anew")
+    raise ValueError(f"out={cfg.trainer.out} holds another experiment's run; give another out= (or delete the "
+                     f"folder) so that its records are not overwritten")
+
+
+def _print_summary(summary: dict, folder) -> None:
     width = max(len(k) for k in summary)
     for key, value in summary.items():
         print(f"{key:<{width}}  {value:.4f}" if isinstance(value, float) else f"{key:<{width}}  {value}")
-    print(f"run folder: {cfg.trainer.resume or cfg.trainer.out}")
-    return 0
+    print(f"run folder: {folder}")
 
 
 def _plot(args: argparse.Namespace) -> int:

@@ -325,6 +325,26 @@ def test_a_config_extends_another(tmp_path):
         load_config(str(loop))
 
 
+def test_cli_train_keeps_the_run_an_out_folder_holds(tmp_path, capsys):
+    """``train`` into a folder that holds a run never overwrites it: the same experiment,
+    finished, prints its summary; unfinished or of another length, the error gives the resume
+    command; another experiment is refused."""
+    out = tmp_path / "r"
+    base = ["train", "learner=random", "agents=2", "trials=4", "seeds=2", "window=2", "progress=false",
+            "logging.figures=false", f"out={out}"]
+    assert main(base) == 0
+    metrics = (out / "metrics.csv").read_text()
+    capsys.readouterr()
+    assert main([*base[:-1], "progress=true", f"out={out}"]) == 0  # the bar is not part of the experiment
+    assert "holds this experiment, finished" in capsys.readouterr().out
+    for change, message in (("trials=6", f"resume={out} trials=6"), ("agents=3", "holds another experiment")):
+        assert main([*base, change]) == 2
+        assert message in capsys.readouterr().err
+    assert (out / "metrics.csv").read_text() == metrics
+    assert main(["train", f"resume={out}", "trials=6"]) == 0
+    assert len((out / "metrics.csv").read_text().splitlines()) == 4  # trials 2, 4, 6
+
+
 def test_cli_train_plot_and_errors(tmp_path, capsys):
     run = [sys.executable, "-m", "torchrl_falcon.cli"]
     out = subprocess.run(run + ["train", "learner=random", "agents=2", "trials=4", "seeds=2", "window=2",
