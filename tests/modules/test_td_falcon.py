@@ -415,7 +415,7 @@ def test_part_vigilance_names_env_parts():
     for bad in ((("mine_sonar", 1.2),), (("mine_sonar", 0.5), ("mine_sonar", 0.6)), ("mine_sonar",)):
         with pytest.raises(ValueError, match="part_vigilance"):
             TDFalconPolicy.for_env(env, "lab", readout=dict(part_vigilance=bad))
-    # readout_prefer names parts the same way, and its errors name it
+    # readout.prefer names parts the same way, and its errors name it
     prefer = TDFalconPolicy.for_env(env, "lab",
                                     readout=dict(part_vigilance=(("mine_sonar[*]", 0.6),),
                                                  prefer=(("target_bearing", 1.0),)))
