@@ -85,21 +85,21 @@ def _options_help() -> str:
             from .modules.td_falcon_config import PAPER_OPTIONS, TDFalconConfig
 
             own = {f.name for f in fields} - {f.name for f in dataclasses.fields(TDFalconConfig)}
-            groups = [("", [f for f in fields if f.name in own]),
-                      ("the paper's options (None: the value of learner.params' set)",
+            readout = next(f.type for f in fields if f.name == "readout")
+            groups = [("", "", [f for f in fields if f.name in own]),
+                      ("the paper's options (None: the value of learner.params' set)", "",
                        [f for f in fields if f.name in PAPER_OPTIONS]),
                       ("extensions beyond the paper (None: the set's value; docs/deviations.md has those the "
-                       "default set uses)",
+                       "default set uses)", "",
                        [f for f in fields if f.name not in own and f.name not in PAPER_OPTIONS
                         and f.name != "readout"]),
-                      ("the readout extensions, a section of their own (None: the set's value)",
-                       list(dataclasses.fields(next(f.type for f in fields if f.name == "readout"))))]
+                      ("the readout extensions, a section of their own (None: the set's value)", "readout.",
+                       list(dataclasses.fields(readout)))]
         else:
-            groups = [("", fields)]
-        for heading, group in groups:
+            groups = [("", "", fields)]
+        for heading, prefix, group in groups:
             if heading:
                 lines.append(f"    {heading}:")
-            prefix = "readout." if heading.startswith("the readout") else ""
             for f in group:
                 default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
                 lines.append(f"    {'  ' if heading else ''}{title.split()[0]}.{prefix}{f.name}={default!r}")
@@ -144,11 +144,11 @@ def _finished_run(cfg):
     """The summary of ``cfg.trainer.out`` where it holds this experiment, finished; None where
     it holds nothing. A folder that holds another experiment, or this one unfinished, raises:
     a new run would overwrite its records."""
-    import dataclasses
     import json
 
     from .trainers.checkpoints import has_checkpoint
     from .trainers.config import read_config
+    from .trainers.sweep import finished_summary, same_experiment
 
     out = Path(cfg.trainer.out)
     if not (out / "config.json").exists() or not ((out / "metrics.csv").exists() or has_checkpoint(out)):
@@ -158,13 +158,11 @@ def _finished_run(cfg):
     except (ValueError, json.JSONDecodeError, OSError) as err:
         raise ValueError(f"out={cfg.trainer.out} holds a run whose config.json cannot be read ({err}); give "
                          f"another out= (or delete the folder) to start a new run there") from None
-    same = dataclasses.replace(saved, trainer=dataclasses.replace(saved.trainer, progress=cfg.trainer.progress)) == cfg
-    summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else None
-    if same and summary is not None and summary.get("trials") == cfg.trainer.trials:
+    same = same_experiment(saved, cfg, "progress")  # the bar is not part of the experiment
+    summary = finished_summary(out, cfg.trainer.trials) if same else None
+    if summary is not None:
         return summary
-    if same or (has_checkpoint(out) and dataclasses.replace(
-            saved, trainer=dataclasses.replace(saved.trainer, trials=cfg.trainer.trials,
-                                               progress=cfg.trainer.progress)) == cfg):
+    if same or (has_checkpoint(out) and same_experiment(saved, cfg, "trials", "progress")):
         raise ValueError(f"out={cfg.trainer.out} holds this experiment, unfinished or of another length; continue "
                          f"it with `torchrl-falcon train resume={cfg.trainer.out} trials={cfg.trainer.trials}`, or "
                          f"give another out= to start anew")

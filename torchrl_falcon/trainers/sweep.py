@@ -28,6 +28,23 @@ def config_of(items: Sequence[str]) -> ExperimentConfig:
     return experiment_config(list(items))
 
 
+def same_experiment(saved: ExperimentConfig, cfg: ExperimentConfig, *ignore: str) -> bool:
+    """Whether ``saved`` (a run folder's config) is ``cfg``'s experiment, the trainer settings
+    named in ``ignore`` (e.g. ``"trials"``) aside."""
+    trainer = dataclasses.replace(saved.trainer, **{k: getattr(cfg.trainer, k) for k in ignore})
+    return dataclasses.replace(saved, trainer=trainer) == cfg
+
+
+def finished_summary(out: Path, trials: int) -> dict | None:
+    """The ``summary.json`` of run folder ``out`` where it finished ``trials`` trials, else None."""
+    if not (out / "summary.json").exists():
+        return None
+    summary = json.loads((out / "summary.json").read_text())
+    # a summary of fewer trials is stale: an extension to more trials was interrupted before
+    # the trainer removed it at its start (folders written before it did)
+    return summary if summary.get("trials") == trials else None
+
+
 def run_one(items: Sequence[str], verbose: bool = True) -> dict:
     """Run (or reuse, or resume) one experiment and return its summary."""
     from .trial_loop import Trainer
@@ -35,16 +52,12 @@ def run_one(items: Sequence[str], verbose: bool = True) -> dict:
     cfg = config_of(items)
     out = Path(cfg.trainer.out)
     saved = read_config(out / "config.json") if (out / "config.json").exists() else None
-    same = saved == cfg
-    if same and (out / "summary.json").exists():
-        summary = json.loads((out / "summary.json").read_text())
-        # a summary of fewer trials is stale: an extension to cfg's trials was interrupted
-        # before the trainer removed it at its start (folders written before it did)
-        if summary.get("trials") == cfg.trainer.trials:
+    if saved is not None and same_experiment(saved, cfg):
+        summary = finished_summary(out, cfg.trainer.trials)
+        if summary is not None:
             return summary
     trials = None
-    if saved is not None and has_checkpoint(out) and (
-            dataclasses.replace(saved, trainer=dataclasses.replace(saved.trainer, trials=cfg.trainer.trials)) == cfg):
+    if saved is not None and has_checkpoint(out) and same_experiment(saved, cfg, "trials"):
         # the same experiment, perhaps of another length: resume it to cfg's trials
         cfg.trainer.resume = str(out)
         trials = cfg.trainer.trials
