@@ -10,7 +10,7 @@ import torch
 from torchrl_falcon.modules import FusionART
 
 from ._streams import assert_same_on_stream, torch_ops, uncached
-from .test_fusion_art_streams import CONFIGS, A, binary_query, make, query
+from .test_fusion_art_streams import CONFIGS, RAYS, A, binary_query, make, query
 
 
 @pytest.mark.parametrize("name", list(CONFIGS))
@@ -90,3 +90,37 @@ def test_long_searches_equal_the_torch_code(name):
     gen = torch.Generator().manual_seed(11)
     compiled, plain = seeded(make(CONFIGS[name], G), 60, 5), uncached(seeded(make(CONFIGS[name], G), 60, 5))
     assert_same_on_stream(compiled, plain, query, gen, G, A, name, steps=40)
+
+
+def test_the_action_lists_follow_every_write():
+    """Under the readout's action vigilance the readout scores only each action's list of nodes
+    (fusion_art_lists), which the learn kernel keeps as it writes. With graded actions and slow
+    learning (β 0.5) nodes leave lists and join others; every readout still equals the torch
+    code's, and the kept lists those built afresh."""
+    from torchrl_falcon.modules import fusion_art_kernels as fk
+
+    cfg = dict(alpha=0.1, beta=0.5, rho=(0.6, 0.3, 0.5), readout_action_vigilance=True, part_vigilance=RAYS[:2],
+               readout_part_fallback=True, readout_fallback_keep=((0,),) * A)
+    G = 5
+    gen = torch.Generator().manual_seed(4)
+    compiled, plain = make(cfg, G), uncached(make(cfg, G))
+    changed = False
+    for t in range(60):
+        x, a, q = query(gen, G), torch.rand(G, A, generator=gen), torch.rand(G, 1, generator=gen)
+        before = compiled.weights_1 >= 0.3  # [G, capacity, A]: the lists each node is in
+        n = compiled.num_committed.clone()
+        assert torch.equal(*[net.learn([x, a, torch.cat((q, 1 - q), -1)]) for net in (compiled, plain)])
+        after = (compiled.weights_1 >= 0.3)[:, :before.shape[1]]
+        changed |= bool((after != before).any(-1)[torch.arange(before.shape[1]) < n[:, None]].any())
+        y = query(gen, G)
+        got = [net.q_values([y, None, None], upper=True, winners=True) for net in (compiled, plain)]
+        assert all(torch.equal(f, s) for f, s in zip(*got)), t
+    assert changed  # a committed node joined or left a list
+    arrays = fk._arrays(compiled)[2]
+    lists, count = arrays[12], arrays[13]
+    fresh_lists, fresh_count = lists.copy(), count.copy()
+    fk.lists_.build(arrays[7], arrays[9], arrays[14], fresh_lists, fresh_count)
+    assert (count == fresh_count).all() and count.sum() > 0
+    for g in range(G):
+        for b in range(A):
+            assert (lists[g, b, :count[g, b]] == fresh_lists[g, b, :count[g, b]]).all()

@@ -23,6 +23,7 @@ import torch
 from numba import njit
 from torch.autograd.graph import increment_version
 
+from . import fusion_art_lists as lists_
 from .fusion_art_checks import full
 from .fusion_art_readout import check_keep, weights_key
 
@@ -178,7 +179,8 @@ def _rows_of(n, nets, extra, cap):  # the rows read: the largest count among the
 
 @njit(cache=True, nogil=True)
 def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extra, cap_at, alpha, gamma, use, ka, ks,
-            union, pstart, pend, prho, P, action_vig, rho_a, fallback, keep_bits, readout_vig, rho_s, out):
+            union, pstart, pend, prho, P, action_vig, rho_a, fallback, keep_bits, readout_vig, rho_s, lists, count,
+            out):
     """The node that answers each action, ``out`` ``[S, M, A]`` (int64), for queries ``x_k``
     ``[S·M, D_k]`` (query ``m`` of network ``s`` at row ``s·M + m``) of the channels ``given``
     (the action channel ``ka`` is not), networks ``nets`` ``[S]``:
@@ -186,8 +188,10 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extr
     and ``n_k`` ``[G, cap]`` are the templates, the same dims first, and their norms; ``cap_at``:
     the node cap under ``on_full="skip"`` (-1: none); parts ``union[pstart[p]:pend[p]]`` of the
     state channel ``ks``, the first ``P`` vigilance parts and the rest preferred;
-    ``keep_bits[a]``: the parts the fallback keeps for action ``a``. Returns the rows read
-    (``extra`` past the largest count, as :meth:`FusionART._rows`)."""
+    ``keep_bits[a]``: the parts the fallback keeps for action ``a``; ``lists``, ``count``: the
+    nodes that pass the action vigilance of channel 1 (:mod:`~.fusion_art_lists`; empty: none
+    kept), which a readout of that channel under the action vigilance scores alone. Returns the
+    rows read (``extra`` past the largest count, as :meth:`FusionART._rows`)."""
     S, M, A = out.shape
     rows = _rows_of(n, nets, extra, w0.shape[1])
     Q = pstart.shape[0]
@@ -209,6 +213,7 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extr
     tst, tat = _pick(ks, t0, t1, t2), _pick(ka, t0, t1, t2)
     gs, ga, gv, al_s, al_a, al_v = gamma[ks], gamma[ka], gamma[kv], alpha[ks], alpha[ka], alpha[kv]
     neg = np.float32(NEG)
+    listed = action_vig and ka == 1 and count.shape[0] > 0 and not (parts and Q > P)  # no scores read back
     for s in range(S):
         g = nets[s]
         ng = n[g]
@@ -238,7 +243,10 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extr
                 base[j] = neg if fails[j] & vig_mask else loose[j]
             for a in range(A):
                 col = tat[g, a]
-                Ja = _best_action_node(base, recip, ga, col, rows, action_vig, rho_a, 0, fails, buf)
+                if listed:
+                    Ja = lists_.best(base, recip, ga, col, lists[g, a], count[g, a], ng, rows, rho_a, 0, fails)
+                else:
+                    Ja = _best_action_node(base, recip, ga, col, rows, action_vig, rho_a, 0, fails, buf)
                 if parts and Q > P:  # a committed node that passes the preferred parts, where one exists
                     Jp, bp = 0, neg
                     for j in range(min(rows, ng)):
@@ -247,7 +255,12 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extr
                     if bp > neg:
                         Ja = Jp
                 if fallback and parts and Ja == ng:  # the action's best node without the parts (but those kept)
-                    Jl = _best_action_node(loose, recip, ga, col, rows, action_vig, rho_a, keep_bits[a], fails, buf)
+                    if listed:
+                        Jl = lists_.best(loose, recip, ga, col, lists[g, a], count[g, a], ng, rows, rho_a,
+                                         keep_bits[a], fails)
+                    else:
+                        Jl = _best_action_node(loose, recip, ga, col, rows, action_vig, rho_a, keep_bits[a], fails,
+                                               buf)
                     if Jl != ng:
                         Ja = Jl
                 if readout_vig and given[ks]:
@@ -328,7 +341,8 @@ def _search(T, mks, ok, exact, rows, rho_s, tracking, step, overwrite, stop, sto
 
 @njit(cache=True, nogil=True)
 def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, overwrites, extra, cap_at, error_at,
-               alpha, gamma, use, rho, ks, union, pstart, pend, prho, tracking, step, overwrite, ow, beta, fuzzy, won):
+               alpha, gamma, use, rho, ks, union, pstart, pend, prho, tracking, step, overwrite, ow, beta, fuzzy,
+               lists, count, thr, won):
     """Present ``x_k`` ``[S, D_k]`` to networks ``nets`` ``[S]`` and learn where ``mask``: the
     resonance search (:func:`_search`) and eq. (5), writing the weights, their norms, ``n`` and
     ``overwrites`` in place. ``won`` ``[S]`` gets the node learned into (-1: masked, or no node
@@ -336,7 +350,9 @@ def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, ov
     :meth:`FusionART._rows`). ``cap_at``: the node cap under ``on_full="skip"``, ``error_at`` under
     ``"error"`` (-1: none); returns False, writing nothing, where a network needs a node past
     ``error_at``. Every node's choice (eq. 1), matches (eq. 4) and parts are formed from the
-    dims-first templates, one pass over the nodes per dim of the query's support."""
+    dims-first templates, one pass over the nodes per dim of the query's support; each node
+    written is kept in the action lists ``lists``, ``count`` at vigilance ``thr``
+    (:func:`~.fusion_art_lists.update`; empty: none kept)."""
     S = nets.shape[0]
     rows = _rows_of(n, nets, extra, w0.shape[1])
     T = np.empty(rows, np.float32)
@@ -405,6 +421,8 @@ def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, ov
             n[g] += 1
         if over[s]:
             overwrites[g] += 1
+        if count.shape[0]:
+            lists_.update(t1, g, J, n, thr, lists, count)
     return True
 
 
@@ -471,19 +489,28 @@ def _settings(net) -> dict:
 def _arrays(net) -> tuple:
     """``(weights, norm tensors, arrays)``: the arrays the kernels read and write (per channel
     the templates, their norms and the templates dims first ``[G, D_k, capacity]``; the counts,
-    the overwrites and every network's index), kept while the weights are the tensors and
+    the overwrites, every network's index, and the action lists, their counts and vigilance of
+    :mod:`~.fusion_art_lists`, empty without the readout's action vigilance), kept while the weights are the tensors and
     versions they were taken from (a compiled learn writes them all, then keeps them for the
     weights' new versions)."""
     w0, w1, w2 = net.weights_0, net.weights_1, net.weights_2
+    listed = net.readout_action_vigilance, float(net.rho[1])
     hit = net._dims_first
     if hit is not None and hit[0][0] is w0 and hit[0][1] is w1 and hit[0][2] is w2 and \
-            hit[1] == (w0._version, w1._version, w2._version):
+            hit[1] == (w0._version, w1._version, w2._version) and hit[3] == listed:
         return hit[2]
     weights, norms = [w0, w1, w2], [net._norms(i) for i in range(3)]
-    arrays = (*[w.numpy() for w in weights], *[t.numpy() for t in norms],
-              *[w.transpose(1, 2).contiguous().numpy() for w in weights], net.num_committed.numpy(),
-              net.overwrites.numpy(), np.arange(net.num_networks, dtype=np.int64))
-    net._dims_first = (weights, (w0._version, w1._version, w2._version), (weights, norms, arrays))
+    dims_first = [w.transpose(1, 2).contiguous().numpy() for w in weights]
+    G, A, cap = dims_first[1].shape
+    counts, thr = net.num_committed.numpy(), np.float32(net.rho[1])
+    if net.readout_action_vigilance:  # the action lists (fusion_art_lists), kept by the learn kernel
+        lists, count = np.empty((G, A, cap), np.int32), np.empty((G, A), np.int64)
+        lists_.build(dims_first[1], counts, thr, lists, count)
+    else:
+        lists, count = np.empty((0, 0, 0), np.int32), np.empty((0, 0), np.int64)
+    arrays = (*[w.numpy() for w in weights], *[t.numpy() for t in norms], *dims_first, counts,
+              net.overwrites.numpy(), np.arange(G, dtype=np.int64), lists, count, thr)
+    net._dims_first = (weights, (w0._version, w1._version, w2._version), (weights, norms, arrays), listed)
     return net._dims_first[2]
 
 
@@ -510,7 +537,7 @@ def winners(net, inputs: list, k: int, nets: torch.Tensor | None) -> tuple[torch
     rows = readout(*arrays[:9], *xs, given, arrays[11] if nets is None else nets.numpy(), arrays[9], 1, c["skip_at"],
                    c["alpha"], c["gamma"], c["use"], k, net.state_channel % 3, c["union"], c["pstart"], c["pend"],
                    c["prho"], c["P"], net.readout_action_vigilance, c["rho"][k], net.readout_part_fallback,
-                   keep_bits, net.readout_vigilance, c["rho_s"], out)
+                   keep_bits, net.readout_vigilance, c["rho_s"], arrays[12], arrays[13], out)
     J = torch.from_numpy(out)
     return (J if M else J[:, 0]), rows
 
@@ -529,7 +556,7 @@ def learned(net, weights: list, norms: list, arrays: tuple) -> None:
     increment_version([*weights, net.num_committed])
     for i, (w, t) in enumerate(zip(weights, norms)):  # the norms were written with the rows
         net._norm_cache[i] = (weights_key(w), t)
-    net._dims_first = (weights, tuple(w._version for w in weights), (weights, norms, arrays))
+    net._dims_first = (weights, tuple(w._version for w in weights), (weights, norms, arrays), net._dims_first[3])
 
 
 def learn(net, inputs: list, mask: torch.Tensor, nets: torch.Tensor | None) -> torch.Tensor:
@@ -538,7 +565,7 @@ def learn(net, inputs: list, mask: torch.Tensor, nets: torch.Tensor | None) -> t
     won = np.empty(net.num_networks if nets is None else nets.numel(), np.int64)
     ok = learn_rows(*arrays[:9], *[x.detach().contiguous().numpy() for x in inputs],
                     arrays[11] if nets is None else nets.numpy(), mask.numpy(), arrays[9], arrays[10],
-                    *learn_settings(net), won)
+                    *learn_settings(net), *arrays[12:15], won)
     if not ok:
         raise full(net.max_nodes)
     learned(net, weights, norms, arrays)
