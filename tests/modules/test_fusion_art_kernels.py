@@ -124,3 +124,15 @@ def test_the_action_lists_follow_every_write():
     for g in range(G):
         for b in range(A):
             assert (lists[g, b, :count[g, b]] == fresh_lists[g, b, :count[g, b]]).all()
+
+
+def test_the_action_lists_at_the_node_cap():
+    """At the node cap (``on_full="skip"``) the uncommitted node drops out of every action's
+    readout, lists or not: the same winners as the torch code."""
+    cfg = dict(alpha=0.1, rho=(0.8, 0.6, 0.5), readout_action_vigilance=True, max_nodes=7, on_full="skip",
+               part_vigilance=RAYS[:2], readout_part_fallback=True, readout_fallback_keep=((0,),) * A)
+    G = 6
+    gen = torch.Generator().manual_seed(9)
+    compiled, plain = make(cfg, G), uncached(make(cfg, G))
+    assert_same_on_stream(compiled, plain, query, gen, G, A, "cap", steps=30)
+    assert int(compiled.num_committed.min()) == 7  # every network at the cap
