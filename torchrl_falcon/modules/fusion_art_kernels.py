@@ -490,9 +490,9 @@ def _arrays(net) -> tuple:
     """``(weights, norm tensors, arrays)``: the arrays the kernels read and write (per channel
     the templates, their norms and the templates dims first ``[G, D_k, capacity]``; the counts,
     the overwrites, every network's index, and the action lists, their counts and vigilance of
-    :mod:`~.fusion_art_lists`, empty without the readout's action vigilance), kept while the weights are the tensors and
-    versions they were taken from (a compiled learn writes them all, then keeps them for the
-    weights' new versions)."""
+    :mod:`~.fusion_art_lists`, empty without the readout's action vigilance), kept while the
+    weights are the tensors and versions they were taken from (a compiled learn writes them all,
+    then keeps them for the weights' new versions)."""
     w0, w1, w2 = net.weights_0, net.weights_1, net.weights_2
     listed = net.readout_action_vigilance, float(net.rho[1])
     hit = net._dims_first
