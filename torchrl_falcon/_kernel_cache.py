@@ -14,7 +14,8 @@ from pathlib import Path
 
 #: the files whose functions are compiled with ``cache=True``, relative to the package
 FILES = ("envs/minefield_kernels.py", "envs/pursuit_kernels.py", "modules/exploration.py",
-         "modules/fusion_art_kernels.py", "modules/fusion_art_lists.py", "modules/td_falcon_kernels.py")
+         "modules/fusion_art_kernels.py", "modules/fusion_art_lists.py", "modules/fusion_art_masks.py",
+         "modules/fusion_art_search.py", "modules/td_falcon_kernels.py")
 STAMP = "modules/__pycache__/kernels.sha256"
 
 

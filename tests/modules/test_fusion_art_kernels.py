@@ -8,14 +8,21 @@ import pytest
 import torch
 
 from torchrl_falcon.modules import FusionART
+from torchrl_falcon.modules import fusion_art_kernels as fk
 
 from ._streams import assert_same_on_stream, torch_ops, uncached
 from .test_fusion_art_streams import CONFIGS, RAYS, A, binary_query, make, query
 
 
+@pytest.fixture
+def masks_always(monkeypatch):
+    """The part masks (fusion_art_masks) serve every query they can, however many nodes pass."""
+    monkeypatch.setattr(fk.masks_, "SPARSE", 0)
+
+
 @pytest.mark.parametrize("name", list(CONFIGS))
 @pytest.mark.parametrize("stream", [query, binary_query])
-def test_kernels_equal_the_torch_code_on_random_streams(name, stream):
+def test_kernels_equal_the_torch_code_on_random_streams(name, stream, masks_always):
     G = 6
     gen = torch.Generator().manual_seed(3)
     compiled, plain = make(CONFIGS[name], G), uncached(make(CONFIGS[name], G))
@@ -97,8 +104,6 @@ def test_the_action_lists_follow_every_write():
     (fusion_art_lists), which the learn kernel keeps as it writes. With graded actions and slow
     learning (β 0.5) nodes leave lists and join others; every readout still equals the torch
     code's, and the kept lists those built afresh."""
-    from torchrl_falcon.modules import fusion_art_kernels as fk
-
     cfg = dict(alpha=0.1, beta=0.5, rho=(0.6, 0.3, 0.5), readout_action_vigilance=True, part_vigilance=RAYS[:2],
                readout_part_fallback=True, readout_fallback_keep=((0,),) * A)
     G = 5
@@ -136,3 +141,68 @@ def test_the_action_lists_at_the_node_cap():
     compiled, plain = make(cfg, G), uncached(make(cfg, G))
     assert_same_on_stream(compiled, plain, query, gen, G, A, "cap", steps=30)
     assert int(compiled.num_committed.min()) == 7  # every network at the cap
+
+
+def near_one(net: FusionART, nodes: int, seed: int) -> FusionART:
+    """``net`` with ``nodes`` committed templates of :func:`binary_query` states whose 1s are,
+    at random, 1, the largest float32 below 1 (a part of several dims then rounds its match up
+    to 1) or ``1 - 2^-11`` (its match stays below 1)."""
+    gen = torch.Generator().manual_seed(seed)
+    G = net.num_networks
+    x = binary_query(gen, G, nodes)
+    r = torch.rand(x.shape, generator=gen)
+    x = torch.where((x == 1) & (r < 0.2), torch.tensor(1 - 2.0 ** -24), x)
+    x = torch.where((x == 1) & (r > 0.9), torch.tensor(1 - 2.0 ** -11), x)
+    q = torch.rand(G, nodes, generator=gen)
+    templates = (x, torch.nn.functional.one_hot(torch.randint(0, A, (G, nodes), generator=gen), A).float(),
+                 torch.stack((q, 1 - q), -1))
+    net._ensure_capacity(nodes + 2)
+    with torch.no_grad():
+        for k, t in enumerate(templates):
+            getattr(net, f"weights_{k}")[:, :nodes] = t
+    net.num_committed.fill_(nodes)
+    return net
+
+
+@pytest.mark.parametrize("beta", [1.0, 0.5])
+@pytest.mark.parametrize("sparse", [0, 64])
+def test_the_part_masks_on_templates_near_one(beta, sparse, monkeypatch):
+    """Under part vigilances of 1 the kernels score only the nodes whose part masks
+    (fusion_art_masks) cover a 0/1 query's (where few enough do: every query, or those at
+    most one node in 64 passes, the rest scanned in full). Templates a float32 step below 1
+    pass a part of several dims and fail one of one; those further below fail both: every
+    readout and learn still equals the torch code's, and the kept masks equal masks built
+    afresh."""
+    monkeypatch.setattr(fk.masks_, "SPARSE", sparse)
+    cfg = dict(CONFIGS["exact"], beta=beta)
+    G = 5
+    gen = torch.Generator().manual_seed(2)
+    compiled, plain = near_one(make(cfg, G), 80, 3), uncached(near_one(make(cfg, G), 80, 3))
+    assert_same_on_stream(compiled, plain, binary_query, gen, G, A, f"near one, beta {beta}", steps=30)
+    arrays = fk._arrays(compiled)[2]
+    masks, dims = arrays[15], arrays[16]
+    assert masks.shape[:2] == compiled.weights_0.shape[:2] and dims.tolist()[:2] == [0, 5]
+    fresh = masks.copy()
+    fk.masks_.build(arrays[0], dims, fresh)
+    assert (masks == fresh).all()
+
+
+def test_the_kernels_read_the_part_masks(masks_always):
+    """With every committed node's mask cleared, a readout of a learned state reads the
+    uncommitted node for every action and a learn commits a new node: the masks decide which
+    nodes the kernels score."""
+    G = 3
+    gen = torch.Generator().manual_seed(5)
+    net = make(CONFIGS["exact"], G)
+    x = binary_query(gen, G)
+    a = torch.nn.functional.one_hot(torch.arange(G) % A, A).float()
+    v = torch.tensor([[0.75, 0.25]]).expand(G, 2)
+    net.learn([x, a, v])
+    assert net.learn([x, a, v]).tolist() == [0] * G  # the node of x resonates again
+    J = net.q_values([x, None, None], winners=True)[-1]
+    assert (J[torch.arange(G), torch.arange(G) % A] == 0).all()
+    fk._arrays(net)[2][15][:, 0] = 0  # node 0 can pass no part now
+    net._winners = None  # the readout's cache of its last winners
+    J = net.q_values([x, None, None], winners=True)[-1]
+    assert (J == 1).all()  # the uncommitted node
+    assert net.learn([x, a, v]).tolist() == [1] * G

@@ -13,6 +13,7 @@ from ._streams import assert_same_on_stream, torch_ops, uncached
 
 D, A = 14, 5
 RAYS = tuple(((i, i + 5), 0.6) for i in range(5))  # five complement-coded pairs, as the minefield's sonar rays
+EXACT = tuple((d, 1.0) for d, _ in RAYS[:3]) + (((10, 11, 12, 13), 1.0), ((3, 4, 8, 9), 1.0))
 
 
 def query(gen, *lead, fraction=0.0):
@@ -39,6 +40,10 @@ CONFIGS = {
                    readout_vigilance=True, overwrite_on_state_match=True, overwrite_channels=(0, 1)),
     "cap": dict(alpha=0.1, rho=(0.7, 0.2, 0.5), match_tracking=True, max_nodes=6, on_full="skip",
                 part_vigilance=RAYS[:2]),
+    # pursuit's set: parts at 1 (three pairs, the one-hot, two pairs in one: the kernels' part masks)
+    "exact": dict(alpha=0.1, rho=(0.9, 0.9, 0.5), part_vigilance=EXACT, readout_action_vigilance=True,
+                  readout_part_fallback=True, readout_fallback_keep=((0, 3), (1, 3), (2, 3), (3,), (3, 4)),
+                  readout_vigilance=True, learning_rule=("fuzzy_and", "fuzzy_and", "replace")),
 }
 
 

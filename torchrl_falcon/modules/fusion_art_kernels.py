@@ -24,12 +24,12 @@ from numba import njit
 from torch.autograd.graph import increment_version
 
 from . import fusion_art_lists as lists_
+from . import fusion_art_masks as masks_
+from .fusion_art_search import search as _search
 from .fusion_art_checks import full
 from .fusion_art_readout import check_keep, weights_key
 
 NEG = -np.inf
-#: the stoppers a learn's search tries one pass at a time before it sorts them
-LAZY = 4
 #: the most parts (``part_vigilance`` and ``readout_prefer`` together) the kernels test: each
 #: row's failed parts are one bit mask.
 MAX_PARTS = 62
@@ -180,7 +180,7 @@ def _rows_of(n, nets, extra, cap):  # the rows read: the largest count among the
 @njit(cache=True, nogil=True)
 def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extra, cap_at, alpha, gamma, use, ka, ks,
             union, pstart, pend, prho, P, action_vig, rho_a, fallback, keep_bits, readout_vig, rho_s, lists, count,
-            out):
+            masks, mdims, sparse, out):
     """The node that answers each action, ``out`` ``[S, M, A]`` (int64), for queries ``x_k``
     ``[S·M, D_k]`` (query ``m`` of network ``s`` at row ``s·M + m``) of the channels ``given``
     (the action channel ``ka`` is not), networks ``nets`` ``[S]``:
@@ -190,8 +190,11 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extr
     state channel ``ks``, the first ``P`` vigilance parts and the rest preferred;
     ``keep_bits[a]``: the parts the fallback keeps for action ``a``; ``lists``, ``count``: the
     nodes that pass the action vigilance of channel 1 (:mod:`~.fusion_art_lists`; empty: none
-    kept), which a readout of that channel under the action vigilance scores alone. Returns the
-    rows read (``extra`` past the largest count, as :meth:`FusionART._rows`)."""
+    kept), which a readout of that channel under the action vigilance scores alone; ``masks``,
+    ``mdims``: the part masks of :mod:`~.fusion_art_masks` (empty: none kept), with which a query
+    of 0/1 parts under vigilances of 1 scores only the nodes that can pass them, where at most one
+    in ``sparse`` can. Returns the rows
+    read (``extra`` past the largest count, as :meth:`FusionART._rows`)."""
     S, M, A = out.shape
     rows = _rows_of(n, nets, extra, w0.shape[1])
     Q = pstart.shape[0]
@@ -214,11 +217,29 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extr
     gs, ga, gv, al_s, al_a, al_v = gamma[ks], gamma[ka], gamma[kv], alpha[ks], alpha[ka], alpha[kv]
     neg = np.float32(NEG)
     listed = action_vig and ka == 1 and count.shape[0] > 0 and not (parts and Q > P)  # no scores read back
+    indexed = masks.shape[0] > 0 and parts and Q == P and not given[kv] and al_a > 0
+    W = masks.shape[2] if indexed else 0
+    qm, km = np.empty(W, np.uint64), np.empty(W, np.uint64)
+    cand, cand2 = np.empty(rows if indexed else 0, np.int64), np.empty(rows if indexed else 0, np.int64)
+    stamp = np.full(rows if indexed else 0, -1, np.int64)
     for s in range(S):
         g = nets[s]
         ng = n[g]
         for m in range(M):
             q = s * M + m
+            if indexed and masks_.query(xs_, q, mdims, qm):  # only the nodes that can pass the parts
+                cs = _support(xs_, q, sd, sv)
+                _query_parts(xs_, q, union, pstart, pend, pd, pv, pa, pb, nxp)
+                done = masks_.readout_query(ws, ns, na, nv, tat, g, ng, rows, cap_at, sd, sv, cs, use[ks], use[kv],
+                                            gs, ga, gv, al_s, al_a, al_v, pd, pv, pa, pb, nxp, prho, pstart, pend,
+                                            action_vig, rho_a, fallback, keep_bits, listed, lists, count, masks, qm,
+                                            km, cand, cand2, stamp, q, loose, recip, fails, sparse, out[s, m])
+                if done and readout_vig:
+                    for a in range(A):
+                        if _overlap(sd, sv, cs, ws, g, out[s, m, a]) / max(_total(xs_, q), np.float32(1e-30)) < rho_s:
+                            out[s, m, a] = ng
+                if done:
+                    continue
             if given[ks]:
                 cs = _support(xs_, q, sd, sv)
                 _columns(sd, sv, cs, tst, g, rows, acc)
@@ -270,81 +291,12 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extr
     return rows
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _before(tc, c, tp, p):  # whether candidate c comes before p in the search: a larger T, or a tie and a lower index
-    return tc > tp or (tc == tp and c < p)
-
-
-@njit(cache=True, nogil=True)
-def _search(T, mks, ok, exact, rows, rho_s, tracking, step, overwrite, stop, stop_t, bmax):
-    """:meth:`FusionART._search` over the nodes ``j < rows``: ``(J, accepted)``, ``J = -1`` where
-    no node resonates. ``T``: each node's choice (``-inf``: not a candidate); ``mks``: its state
-    match; ``ok``: whether it passes the other channels and the parts; ``exact``: whether it
-    matches perfectly (the overwrite rule's test).
-
-    The candidates come in descending ``T`` order (ties: the lower index), and the search stops at
-    the first that resonates at the vigilance reached (match tracking raises it past each
-    candidate to ``min(m + step, 1)``) or, under the overwrite rule, matches perfectly. Only a
-    *stopper*, a candidate that resonates at ``ρ`` or matches perfectly, can end it: the first
-    :data:`LAZY` stoppers are tried in turn, each against the candidates before it in one pass;
-    past them the stoppers are sorted and one pass over the nodes finds the vigilance before
-    each."""
-    neg, one = np.float32(NEG), np.float32(1.0)
-    nst = 0
-    for j in range(rows):
-        if T[j] > neg and ((ok[j] and mks[j] >= rho_s) or (overwrite and exact[j])):
-            stop[nst], stop_t[nst] = j, T[j]
-            nst += 1
-    prev_t, prev = np.float32(np.inf), -1
-    for _ in range(min(LAZY, nst)):
-        q = -1
-        for i in range(nst):  # the next stopper after the last one tried
-            if _before(prev_t, prev, stop_t[i], stop[i]) and (q < 0 or _before(stop_t[i], stop[i], stop_t[q], stop[q])):
-                q = i
-        c, tc = stop[q], stop_t[q]
-        vig = rho_s
-        if tracking:
-            for j in range(rows):
-                if _before(T[j], j, tc, c):
-                    vig = max(vig, min(mks[j] + step, one))
-        accepted = ok[c] and mks[c] >= vig
-        if accepted or (overwrite and exact[c]):
-            return c, accepted
-        prev_t, prev = tc, c
-    if nst <= LAZY:
-        return -1, False
-    order = np.argsort(-stop_t[:nst], kind="mergesort")  # the search's order: ties stay by index
-    if tracking:  # bmax[b]: the largest min(m + step, 1) of the candidates with b stoppers before them or them
-        bmax[:nst + 1] = neg
-        for j in range(rows):
-            if T[j] == neg:
-                continue
-            lo, hi = 0, nst  # a binary search over the sorted stoppers
-            while lo < hi:
-                mid = (lo + hi) >> 1
-                c = stop[order[mid]]
-                if c == j or _before(stop_t[order[mid]], c, T[j], j):
-                    lo = mid + 1
-                else:
-                    hi = mid
-            bmax[lo] = max(bmax[lo], min(mks[j] + step, one))
-    vig = rho_s
-    for q in range(nst):
-        c = stop[order[q]]
-        if tracking:
-            vig = max(vig, bmax[q])
-        accepted = ok[c] and mks[c] >= vig
-        if accepted or (overwrite and exact[c]):
-            return c, accepted
-    return -1, False
-
-
 @njit(cache=True, nogil=True)
 def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, overwrites, extra, cap_at, error_at,
                alpha, gamma, use, rho, ks, union, pstart, pend, prho, tracking, step, overwrite, ow, beta, fuzzy,
-               lists, count, thr, won):
+               lists, count, thr, masks, mdims, sparse, won):
     """Present ``x_k`` ``[S, D_k]`` to networks ``nets`` ``[S]`` and learn where ``mask``: the
-    resonance search (:func:`_search`) and eq. (5), writing the weights, their norms, ``n`` and
+    resonance search (:func:`~.fusion_art_search.search`) and eq. (5), writing the weights, their norms, ``n`` and
     ``overwrites`` in place. ``won`` ``[S]`` gets the node learned into (-1: masked, or no node
     resonated); the rows searched reach ``extra`` past the largest count (as
     :meth:`FusionART._rows`). ``cap_at``: the node cap under ``on_full="skip"``, ``error_at`` under
@@ -352,7 +304,10 @@ def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, ov
     ``error_at``. Every node's choice (eq. 1), matches (eq. 4) and parts are formed from the
     dims-first templates, one pass over the nodes per dim of the query's support; each node
     written is kept in the action lists ``lists``, ``count`` at vigilance ``thr``
-    (:func:`~.fusion_art_lists.update`; empty: none kept)."""
+    (:func:`~.fusion_art_lists.update`; empty: none kept) and the part masks ``masks``, ``mdims``
+    (:mod:`~.fusion_art_masks`), with which a search without match tracking or the overwrite
+    rule, of a query of 0/1 parts under vigilances of 1, scores only the nodes that can pass them
+    where at most one in ``sparse`` can."""
     S = nets.shape[0]
     rows = _rows_of(n, nets, extra, w0.shape[1])
     T = np.empty(rows, np.float32)
@@ -370,7 +325,10 @@ def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, ov
     zero, one, exact_at, neg = np.float32(0.0), np.float32(1.0), np.float32(1.0 - 1e-6), np.float32(NEG)
     rk = np.where(np.arange(3) == ks, zero, rho)  # the vigilances a node must pass outside the state channel
     ek = np.where(ow, exact_at, zero)  # the perfect match's, on the overwrite channels
-    tst = _pick(ks, t0, t1, t2)
+    tst, xs = _pick(ks, t0, t1, t2), _pick(ks, x0, x1, x2)
+    indexed = masks.shape[0] > 0 and P > 0 and not tracking and not overwrite
+    qm = np.empty(masks.shape[2] if indexed else 0, np.uint64)
+    cand = np.empty(rows if indexed else 0, np.int64)
     for s in range(S):
         won[s] = -1
         if not mask[s]:
@@ -379,6 +337,16 @@ def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, ov
         ng = n[g]
         nx = (_total(x0, s), _total(x1, s), _total(x2, s))
         c0, c1, c2 = _support(x0, s, d0, v0), _support(x1, s, d1, v1), _support(x2, s, d2, v2)
+        if indexed and masks_.query(xs, s, mdims, qm):  # only the nodes that can pass the parts
+            _query_parts(xs, s, union, pstart, pend, pd, pv, pa, pb, nxp)
+            J = masks_.learn_search(w0, w1, w2, n0, n1, n2, g, ng, rows, cap_at, d0, v0, c0, d1, v1, c1, d2, v2, c2,
+                                    nx, use, gamma, alpha, rk, rho[ks], ks, pd, pv, pa, pb, nxp, prho, masks, qm, cand,
+                                    sparse)
+            if J >= 0 and error_at >= 0 and J == ng and ng >= error_at:
+                return False
+            if J != -2:
+                won[s] = J
+                continue
         T[:] = 0.0
         for k in range(3):  # every channel's |x ∧ w_j| and match; eq. (1): the terms of the channels with γ > 0
             ovk, mk = ov[k], mm[k]
@@ -401,7 +369,7 @@ def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, ov
             ok[j] = (a0[j] >= rk[0]) & (a1[j] >= rk[1]) & (a2[j] >= rk[2])
             exact[j] = (a0[j] >= ek[0]) & (a1[j] >= ek[1]) & (a2[j] >= ek[2]) & (j < ng)
         if P > 0:  # the parts of the state channel
-            _query_parts(_pick(ks, x0, x1, x2), s, union, pstart, pend, pd, pv, pa, pb, nxp)
+            _query_parts(xs, s, union, pstart, pend, pd, pv, pa, pb, nxp)
             _part_fails(pd, pv, pa, pb, nxp, prho, tst, g, rows, acc, fails)
             for j in range(rows):
                 ok[j] = ok[j] & (fails[j] == 0)
@@ -423,6 +391,8 @@ def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, ov
             overwrites[g] += 1
         if count.shape[0]:
             lists_.update(t1, g, J, n, thr, lists, count)
+        if masks.shape[0]:
+            masks_.update(_pick(ks, w0, w1, w2), g, J, mdims, masks)
     return True
 
 
@@ -489,12 +459,14 @@ def _settings(net) -> dict:
 def _arrays(net) -> tuple:
     """``(weights, norm tensors, arrays)``: the arrays the kernels read and write (per channel
     the templates, their norms and the templates dims first ``[G, D_k, capacity]``; the counts,
-    the overwrites, every network's index, and the action lists, their counts and vigilance of
-    :mod:`~.fusion_art_lists`, empty without the readout's action vigilance), kept while the
+    the overwrites, every network's index, the action lists, their counts and vigilance of
+    :mod:`~.fusion_art_lists`, empty without the readout's action vigilance, and the part masks
+    and their dims of :mod:`~.fusion_art_masks`, empty unless every part vigilance is 1, and its
+    ``SPARSE``), kept while the
     weights are the tensors and versions they were taken from (a compiled learn writes them all,
     then keeps them for the weights' new versions)."""
     w0, w1, w2 = net.weights_0, net.weights_1, net.weights_2
-    listed = net.readout_action_vigilance, float(net.rho[1])
+    listed = net.readout_action_vigilance, float(net.rho[1]), net.part_vigilance, net.state_channel
     hit = net._dims_first
     if hit is not None and hit[0][0] is w0 and hit[0][1] is w1 and hit[0][2] is w2 and \
             hit[1] == (w0._version, w1._version, w2._version) and hit[3] == listed:
@@ -508,8 +480,16 @@ def _arrays(net) -> tuple:
         lists_.build(dims_first[1], counts, thr, lists, count)
     else:
         lists, count = np.empty((0, 0, 0), np.int32), np.empty((0, 0), np.int64)
+    P = len(net.part_vigilance)
+    if P and all(r == 1.0 for _, r in net.part_vigilance):  # the part masks (fusion_art_masks), kept likewise
+        union, slices = net._part_layout
+        mdims = union[:slices[P - 1][1]].cpu().numpy().astype(np.int64)
+        masks = np.empty((G, cap, (mdims.shape[0] + 63) // 64), np.uint64)
+        masks_.build(weights[net.state_channel % 3].numpy(), mdims, masks)
+    else:
+        masks, mdims = np.empty((0, 0, 0), np.uint64), np.empty(0, np.int64)
     arrays = (*[w.numpy() for w in weights], *[t.numpy() for t in norms], *dims_first, counts,
-              net.overwrites.numpy(), np.arange(G, dtype=np.int64), lists, count, thr)
+              net.overwrites.numpy(), np.arange(G, dtype=np.int64), lists, count, thr, masks, mdims, masks_.SPARSE)
     net._dims_first = (weights, (w0._version, w1._version, w2._version), (weights, norms, arrays), listed)
     return net._dims_first[2]
 
@@ -537,7 +517,7 @@ def winners(net, inputs: list, k: int, nets: torch.Tensor | None) -> tuple[torch
     rows = readout(*arrays[:9], *xs, given, arrays[11] if nets is None else nets.numpy(), arrays[9], 1, c["skip_at"],
                    c["alpha"], c["gamma"], c["use"], k, net.state_channel % 3, c["union"], c["pstart"], c["pend"],
                    c["prho"], c["P"], net.readout_action_vigilance, c["rho"][k], net.readout_part_fallback,
-                   keep_bits, net.readout_vigilance, c["rho_s"], arrays[12], arrays[13], out)
+                   keep_bits, net.readout_vigilance, c["rho_s"], arrays[12], arrays[13], *arrays[15:18], out)
     J = torch.from_numpy(out)
     return (J if M else J[:, 0]), rows
 
@@ -565,7 +545,7 @@ def learn(net, inputs: list, mask: torch.Tensor, nets: torch.Tensor | None) -> t
     won = np.empty(net.num_networks if nets is None else nets.numel(), np.int64)
     ok = learn_rows(*arrays[:9], *[x.detach().contiguous().numpy() for x in inputs],
                     arrays[11] if nets is None else nets.numpy(), mask.numpy(), arrays[9], arrays[10],
-                    *learn_settings(net), *arrays[12:15], won)
+                    *learn_settings(net), *arrays[12:18], won)
     if not ok:
         raise full(net.max_nodes)
     learned(net, weights, norms, arrays)

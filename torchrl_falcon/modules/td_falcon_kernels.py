@@ -61,9 +61,9 @@ def _value(w2, n, g, j, first, has_unc, unc):  # the value node j of network g r
 
 
 @njit(cache=True, nogil=True)
-def act(obs, nets, code_idx, lo, hi, w0, w1, w2, n0, n1, n2, t0, t1, t2, n, lists, count, skip_at, alpha, gamma,
-        use, union, pstart, pend, prho, P, action_vig, rho_a, fallback, keep_bits, readout_vig, rho_s, first, has_unc,
-        unc, x, J, q, upper, seen, seen_obs, seen_J):
+def act(obs, nets, code_idx, lo, hi, w0, w1, w2, n0, n1, n2, t0, t1, t2, n, lists, count, masks, mdims, sparse,
+        skip_at, alpha, gamma, use, union, pstart, pend, prho, P, action_vig, rho_a, fallback, keep_bits, readout_vig,
+        rho_s, first, has_unc, unc, x, J, q, upper, seen, seen_obs, seen_J):
     """Read ``Q(s, ·)`` ``q`` ``[G, A]`` (and the winners' upper ends ``upper``) of the networks
     ``nets`` ``[S]`` from raw observations ``obs`` ``[G, D]``, coded into ``x`` ``[S, D']``; the
     winners go to ``J`` ``[S, 1, A]``, and each network read keeps its observation and winners
@@ -77,7 +77,7 @@ def act(obs, nets, code_idx, lo, hi, w0, w1, w2, n0, n1, n2, t0, t1, t2, n, list
         _code(obs, nets[s], code_idx, lo, hi, x, s)
     kernels.readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x, _EMPTY, _EMPTY, _STATE_ONLY, nets, n, 1, skip_at, alpha,
                     gamma, use, 1, 0, union, pstart, pend, prho, P, action_vig, rho_a, fallback, keep_bits,
-                    readout_vig, rho_s, lists, count, J)
+                    readout_vig, rho_s, lists, count, masks, mdims, sparse, J)
     one = np.float32(1.0)
     seen[:] = False
     for s in range(S):
@@ -95,8 +95,8 @@ def act(obs, nets, code_idx, lo, hi, w0, w1, w2, n0, n1, n2, t0, t1, t2, n, list
 
 @njit(cache=True, nogil=True)
 def learn(obs, nobs, action, reward, no_boot, nmask, nets, seen, seen_obs, seen_J, code_idx, lo, hi,
-          w0, w1, w2, n0, n1, n2, t0, t1, t2, n, lists, count, thr, skip_at, alpha, gamma, use, union, pstart, pend,
-          prho, P, action_vig, rho_a, fallback, keep_bits, readout_vig, rho_s, first, has_unc, unc,
+          w0, w1, w2, n0, n1, n2, t0, t1, t2, n, lists, count, thr, masks, mdims, sparse, skip_at, alpha, gamma, use,
+          union, pstart, pend, prho, P, action_vig, rho_a, fallback, keep_bits, readout_vig, rho_s, first, has_unc, unc,
           read_next, as_target, bounded, rate, visits, learns, discount, overwrites, extra, cap_l, error_at, alpha_l,
           gamma_l, use_l, rho, ks, union_l, pstart_l, pend_l, prho_l, tracking, step_, overwrite, ow, beta, fuzzy,
           x, xn, Jn, x1, x2, td, ones, won, new):
@@ -133,7 +133,7 @@ def learn(obs, nobs, action, reward, no_boot, nmask, nets, seen, seen_obs, seen_
     if read_next:
         kernels.readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, xn, _EMPTY, _EMPTY, _STATE_ONLY, nets, n, 1, skip_at,
                         alpha, gamma, use, 1, 0, union, pstart, pend, prho, P, action_vig, rho_a, fallback,
-                        keep_bits, readout_vig, rho_s, lists, count, Jn)
+                        keep_bits, readout_vig, rho_s, lists, count, masks, mdims, sparse, Jn)
     zero, one = np.float32(0.0), np.float32(1.0)
     for s in range(S):
         g = nets[s]
@@ -182,7 +182,8 @@ def learn(obs, nobs, action, reward, no_boot, nmask, nets, seen, seen_obs, seen_
         before += n[nets[s]]
     if not kernels.learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x, x1, x2, nets, ones, n, overwrites, extra,
                               cap_l, error_at, alpha_l, gamma_l, use_l, rho, ks, union_l, pstart_l, pend_l, prho_l,
-                              tracking, step_, overwrite, ow, beta, fuzzy, lists, count, thr, won):
+                              tracking, step_, overwrite, ow, beta, fuzzy, lists, count, thr, masks, mdims, sparse,
+                              won):
         return 3
     new[0] = -before
     for s in range(S):
@@ -250,7 +251,8 @@ def act_values(policy, obs: torch.Tensor, nets: np.ndarray) -> tuple[torch.Tenso
     q, up = np.full((G, A), np.nan, np.float32), np.zeros((G, A), np.float32)
     seen = _seen(policy, o.shape[1])
     policy._kernel_stamp = None
-    if not act(o, nets, code_idx, lo, hi, *arrays[:10], arrays[12], arrays[13], *settings, x, J, q, up, *seen):
+    if not act(o, nets, code_idx, lo, hi, *arrays[:10], arrays[12], arrays[13], *arrays[15:18], *settings, x, J,
+               q, up, *seen):
         return None
     policy._kernel_stamp = _stamp(net)
     return torch.from_numpy(q), torch.from_numpy(up)
@@ -277,7 +279,7 @@ def learn_step(policy, obs, nobs, action, reward, no_boot, nmask, nets: np.ndarr
     code = learn(obs.contiguous().numpy(), nobs.contiguous().numpy(), action.contiguous().numpy(),
                  reward.contiguous().numpy(), no_boot.contiguous().numpy(),
                  _NO_MASK if nmask is None else nmask.contiguous().numpy(), nets, *_seen(policy, obs.shape[1]),
-                 code_idx, lo, hi, *arrays[:10], *arrays[12:15], *settings, read_next, cfg.reward_as_target,
+                 code_idx, lo, hi, *arrays[:10], *arrays[12:18], *settings, read_next, cfg.reward_as_target,
                  cfg.td_update == "bounded", np.float32(cfg.td_learning_rate), visits, learns,
                  np.float32(cfg.td_discount), arrays[10], *kernels.learn_settings(net), x, xn, Jn, x1, x2, td,
                  np.ones(S, np.bool_), won, new)
