@@ -72,13 +72,14 @@ def test_a_query_that_requires_grad_reads_as_any_other():
     assert net.q_values([x, None, None]).tolist() == [[0.25, 1.0]]
 
 
-def seeded(net: FusionART, nodes: int, seed: int) -> FusionART:
-    """``net`` with ``nodes`` committed random templates per network (states of :func:`query`,
-    random actions and values), as a network that has learned for a while holds."""
+def seeded(net: FusionART, nodes: int, seed: int, states=lambda gen, *lead: query(gen, *lead, fraction=0.3)):
+    """``net`` with ``nodes`` committed random templates per network (states of ``states``,
+    :func:`query` by default, random actions and values), as a network that has learned for a
+    while holds."""
     gen = torch.Generator().manual_seed(seed)
     G = net.num_networks
     q = torch.rand(G, nodes, generator=gen)
-    templates = (query(gen, G, nodes, fraction=0.3),
+    templates = (states(gen, G, nodes),
                  torch.nn.functional.one_hot(torch.randint(0, A, (G, nodes), generator=gen), A).float(),
                  torch.stack((q, 1 - q), -1))
     net._ensure_capacity(nodes + 2)
@@ -143,25 +144,13 @@ def test_the_action_lists_at_the_node_cap():
     assert int(compiled.num_committed.min()) == 7  # every network at the cap
 
 
-def near_one(net: FusionART, nodes: int, seed: int) -> FusionART:
-    """``net`` with ``nodes`` committed templates of :func:`binary_query` states whose 1s are,
-    at random, 1, the largest float32 below 1 (a part of several dims then rounds its match up
-    to 1) or ``1 - 2^-11`` (its match stays below 1)."""
-    gen = torch.Generator().manual_seed(seed)
-    G = net.num_networks
-    x = binary_query(gen, G, nodes)
+def near_one(gen, *lead):
+    """States of :func:`binary_query` whose 1s are, at random, 1, the largest float32 below 1 (a
+    part of several dims then rounds its match up to 1) or ``1 - 2^-11`` (its match stays below 1)."""
+    x = binary_query(gen, *lead)
     r = torch.rand(x.shape, generator=gen)
     x = torch.where((x == 1) & (r < 0.2), torch.tensor(1 - 2.0 ** -24), x)
-    x = torch.where((x == 1) & (r > 0.9), torch.tensor(1 - 2.0 ** -11), x)
-    q = torch.rand(G, nodes, generator=gen)
-    templates = (x, torch.nn.functional.one_hot(torch.randint(0, A, (G, nodes), generator=gen), A).float(),
-                 torch.stack((q, 1 - q), -1))
-    net._ensure_capacity(nodes + 2)
-    with torch.no_grad():
-        for k, t in enumerate(templates):
-            getattr(net, f"weights_{k}")[:, :nodes] = t
-    net.num_committed.fill_(nodes)
-    return net
+    return torch.where((x == 1) & (r > 0.9), torch.tensor(1 - 2.0 ** -11), x)
 
 
 @pytest.mark.parametrize("beta", [1.0, 0.5])
@@ -177,7 +166,7 @@ def test_the_part_masks_on_templates_near_one(beta, sparse, monkeypatch):
     cfg = dict(CONFIGS["exact"], beta=beta)
     G = 5
     gen = torch.Generator().manual_seed(2)
-    compiled, plain = near_one(make(cfg, G), 80, 3), uncached(near_one(make(cfg, G), 80, 3))
+    compiled, plain = seeded(make(cfg, G), 80, 3, near_one), uncached(seeded(make(cfg, G), 80, 3, near_one))
     assert_same_on_stream(compiled, plain, binary_query, gen, G, A, f"near one, beta {beta}", steps=30)
     arrays = fk._arrays(compiled)[2]
     masks, dims = arrays[15], arrays[16]

@@ -27,21 +27,13 @@ from . import fusion_art_lists as lists_
 from . import fusion_art_masks as masks_
 from .fusion_art_search import search as _search
 from .fusion_art_checks import full
+from .fusion_art_masks import pick as _pick
 from .fusion_art_readout import check_keep, weights_key
 
 NEG = -np.inf
 #: the most parts (``part_vigilance`` and ``readout_prefer`` together) the kernels test: each
 #: row's failed parts are one bit mask.
 MAX_PARTS = 62
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _pick(k, a0, a1, a2):  # channel k's array of a network's three (outside the row loops: no views inside)
-    if k == 0:
-        return a0
-    if k == 1:
-        return a1
-    return a2
 
 
 @njit(cache=True, nogil=True)

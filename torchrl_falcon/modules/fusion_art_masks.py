@@ -227,7 +227,7 @@ def readout_query(ws, ns, na, nv, tat, g, ng, rows, cap_at, sd, sv, cs, use_s, u
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _of(k, a0, a1, a2):
+def pick(k, a0, a1, a2):  # channel k's array of a network's three (outside the row loops: no views inside)
     if k == 0:
         return a0
     if k == 1:
@@ -257,10 +257,10 @@ def learn_search(w0, w1, w2, n0, n1, n2, g, ng, rows, cap_at, d0, v0, c0, d1, v1
         ok = True
         ms = one
         for k in range(3):
-            ov = np.float32(_overlap(_of(k, d0, d1, d2), _of(k, v0, v1, v2), _of(k, c0, c1, c2),
-                                     _of(k, w0, w1, w2), g, j))
+            ov = np.float32(_overlap(pick(k, d0, d1, d2), pick(k, v0, v1, v2), pick(k, c0, c1, c2),
+                                     pick(k, w0, w1, w2), g, j))
             if use[k]:
-                T += (gamma[k] * ov) / (alpha[k] + _of(k, n0, n1, n2)[g, j])
+                T += (gamma[k] * ov) / (alpha[k] + pick(k, n0, n1, n2)[g, j])
             m = ov / max(nx[k], np.float32(1e-30)) if nx[k] > 0 else one
             ok = ok and m >= rk[k]
             if k == ks:
@@ -269,6 +269,6 @@ def learn_search(w0, w1, w2, n0, n1, n2, g, ng, rows, cap_at, d0, v0, c0, d1, v1
             continue
         if J >= 0 and not T > bt:
             continue
-        if part_fails(_of(ks, w0, w1, w2), g, j, pd, pv, pa, pb, nxp, prho) == 0:
+        if part_fails(pick(ks, w0, w1, w2), g, j, pd, pv, pa, pb, nxp, prho) == 0:
             J, bt = j, T
     return J
