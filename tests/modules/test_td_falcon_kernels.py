@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from torchrl_falcon.envs import MinefieldEnv, PursuitEnv
-from torchrl_falcon.modules import TDFalconPolicy
+from torchrl_falcon.modules import TDFalconPolicy, fusion_art_masks
 
 OPTIONS = {
     "lab": ("lab", {}),
@@ -21,6 +21,10 @@ OPTIONS = {
     "fallback_keep": ("lab", dict(readout=dict(part_fallback=True, action_vigilance=True,
                                                part_vigilance=(("sonar[*]", 0.9), ("bearing", 0.9)),
                                                fallback_keep=("sonar[@?]",)))),
+    "exact_parts": ("pursuit", dict(rho=(0.95, 0.9, 0.9), value_learning="replace",  # the pursuit stand-in's
+                                    readout=dict(part_vigilance=(("sonar[*]", 1.0), ("bearing", 1.0)),
+                                                 action_vigilance=True, part_fallback=True,
+                                                 fallback_keep=("sonar[@?]", "bearing")))),
     "capped": ("lab", dict(max_nodes=6, on_full="skip")),
     "sarsa": ("paper", dict(td_rule="sarsa")),  # acts compiled over every network, learns in torch
 }
@@ -74,7 +78,8 @@ def _run(env_name, order, option, compiled, steps=100):
 @pytest.mark.parametrize("option", list(OPTIONS))
 @pytest.mark.parametrize("order", ["simultaneous", "turns"])
 @pytest.mark.parametrize("env_name", ["minefield", "pursuit"])
-def test_compiled_step_equals_the_torch_code(env_name, order, option):
+def test_compiled_step_equals_the_torch_code(env_name, order, option, monkeypatch):
+    monkeypatch.setattr(fusion_art_masks, "SPARSE", 0)  # the part masks serve every 0/1 query, however small the net
     fast, slow = _run(env_name, order, option, True), _run(env_name, order, option, False)
     for (a, q, mask), (a2, q2, mask2) in zip(fast[0], slow[0]):
         assert torch.equal(mask, mask2) and torch.equal(a[mask], a2[mask])

@@ -25,10 +25,10 @@ from torch.autograd.graph import increment_version
 
 from . import fusion_art_lists as lists_
 from . import fusion_art_masks as masks_
-from .fusion_art_search import search as _search
 from .fusion_art_checks import full
 from .fusion_art_masks import pick as _pick
 from .fusion_art_readout import check_keep, weights_key
+from .fusion_art_search import search as _search
 
 NEG = -np.inf
 #: the most parts (``part_vigilance`` and ``readout_prefer`` together) the kernels test: each
@@ -185,8 +185,8 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extr
     kept), which a readout of that channel under the action vigilance scores alone; ``masks``,
     ``mdims``: the part masks of :mod:`~.fusion_art_masks` (empty: none kept), with which a query
     of 0/1 parts under vigilances of 1 scores only the nodes that can pass them, where at most one
-    in ``sparse`` can. Returns the rows
-    read (``extra`` past the largest count, as :meth:`FusionART._rows`)."""
+    in ``sparse`` can. Returns the rows read (``extra`` past the largest count, as
+    :meth:`FusionART._rows`)."""
     S, M, A = out.shape
     rows = _rows_of(n, nets, extra, w0.shape[1])
     Q = pstart.shape[0]
@@ -288,8 +288,8 @@ def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, ov
                alpha, gamma, use, rho, ks, union, pstart, pend, prho, tracking, step, overwrite, ow, beta, fuzzy,
                lists, count, thr, masks, mdims, sparse, won):
     """Present ``x_k`` ``[S, D_k]`` to networks ``nets`` ``[S]`` and learn where ``mask``: the
-    resonance search (:func:`~.fusion_art_search.search`) and eq. (5), writing the weights, their norms, ``n`` and
-    ``overwrites`` in place. ``won`` ``[S]`` gets the node learned into (-1: masked, or no node
+    resonance search (:func:`~.fusion_art_search.search`) and eq. (5), writing the weights, their
+    norms, ``n`` and ``overwrites`` in place. ``won`` ``[S]`` gets the node learned into (-1: masked, or no node
     resonated); the rows searched reach ``extra`` past the largest count (as
     :meth:`FusionART._rows`). ``cap_at``: the node cap under ``on_full="skip"``, ``error_at`` under
     ``"error"`` (-1: none); returns False, writing nothing, where a network needs a node past
@@ -454,9 +454,8 @@ def _arrays(net) -> tuple:
     the overwrites, every network's index, the action lists, their counts and vigilance of
     :mod:`~.fusion_art_lists`, empty without the readout's action vigilance, and the part masks
     and their dims of :mod:`~.fusion_art_masks`, empty unless every part vigilance is 1, and its
-    ``SPARSE``), kept while the
-    weights are the tensors and versions they were taken from (a compiled learn writes them all,
-    then keeps them for the weights' new versions)."""
+    ``SPARSE``), kept while the weights are the tensors and versions they were taken from (a
+    compiled learn writes them all, then keeps them for the weights' new versions)."""
     w0, w1, w2 = net.weights_0, net.weights_1, net.weights_2
     listed = net.readout_action_vigilance, float(net.rho[1]), net.part_vigilance, net.state_channel
     hit = net._dims_first
