@@ -188,7 +188,8 @@ def readout_query(ws, ns, na, nv, tat, g, ng, rows, cap_at, sd, sv, cs, use_s, u
     part vigilances of 1 and no preferred parts. The fallback, where the action's pick is the
     uncommitted node, scores the nodes whose masks cover the kept parts' bits: those of the
     action's list where ``listed`` (:mod:`~.fusion_art_lists`), and the uncommitted node.
-    Returns False, writing nothing, where more than one node in ``sparse`` can pass the parts."""
+    Returns False, its picks incomplete, where more than one node in ``sparse`` can pass the
+    parts, or the kept parts of an action's fallback."""
     lim = min(rows, ng + 1)
     nc = candidates(masks, g, lim, qm, cand)
     if nc * sparse > lim:
@@ -216,6 +217,8 @@ def readout_query(ws, ns, na, nv, tat, g, ng, rows, cap_at, sd, sv, cs, use_s, u
                     nk += 1
             else:
                 nk = candidates(masks, g, lim, km, cand2)
+            if nk * sparse > lim:  # as many as a full scan costs: leave the query to it
+                return False
             for i in range(nk):
                 _score(cand2[i], q, stamp, ws, ns, na, nv, g, ng, cap_at, sd, sv, cs, use_s, use_v, gs, gv, al_s,
                        al_a, al_v, pd, pv, pa, pb, nxp, prho, loose, recip, fails)
