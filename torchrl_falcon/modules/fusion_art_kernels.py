@@ -27,6 +27,7 @@ from . import fusion_art_lists as lists_
 from . import fusion_art_masks as masks_
 from .fusion_art_checks import full
 from .fusion_art_masks import pick as _pick
+from .fusion_art_masks import valid as _valid
 from .fusion_art_readout import check_keep, weights_key
 from .fusion_art_search import search as _search
 
@@ -137,11 +138,6 @@ def _part_fails(pd, pv, pa, pb, nxp, prho, wT, g, rows, acc, fails):
                     fails[j] |= bit
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _valid(j, ng, cap_at):  # a committed node or the uncommitted one, unless the cap takes it out (on_full="skip")
-    return j <= ng and not (cap_at >= 0 and j == ng and ng >= cap_at)
-
-
 @njit(cache=True, nogil=True)
 def _best_action_node(base, recip, ga, col, rows, action_vig, rho_a, keep, fails, v):
     """The first ``j < rows`` of the largest score ``v[j]``, ``base[j]`` plus the action term
@@ -201,6 +197,7 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extr
     sd, sv = np.empty(xs_.shape[1], np.int64), np.empty(xs_.shape[1], np.float32)
     vd, vv = np.empty(xv_.shape[1], np.int64), np.empty(xv_.shape[1], np.float32)
     cs = cv = 0
+    nq = np.float32(1.0)
     base, loose, recip = np.empty(rows, np.float32), np.empty(rows, np.float32), np.empty(rows, np.float32)
     buf = np.empty(rows, np.float32)
     fails = np.zeros(rows, np.int64)
@@ -219,26 +216,26 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extr
         ng = n[g]
         for m in range(M):
             q = s * M + m
-            if indexed and masks_.query(xs_, q, mdims, qm):  # only the nodes that can pass the parts
+            if given[ks]:
                 cs = _support(xs_, q, sd, sv)
+                nq = max(_total(xs_, q), np.float32(1e-30))  # |x| for the readout vigilance
+            if parts:
                 _query_parts(xs_, q, union, pstart, pend, pd, pv, pa, pb, nxp)
+            if indexed and masks_.query(xs_, q, mdims, qm):  # only the nodes that can pass the parts
                 done = masks_.readout_query(ws, ns, na, nv, tat, g, ng, rows, cap_at, sd, sv, cs, use[ks], use[kv],
                                             gs, ga, gv, al_s, al_a, al_v, pd, pv, pa, pb, nxp, prho, pstart, pend,
                                             action_vig, rho_a, fallback, keep_bits, listed, lists, count, masks, qm,
                                             km, cand, cand2, stamp, q, loose, recip, fails, sparse, out[s, m])
-                if done and readout_vig:
-                    for a in range(A):
-                        if _overlap(sd, sv, cs, ws, g, out[s, m, a]) / max(_total(xs_, q), np.float32(1e-30)) < rho_s:
-                            out[s, m, a] = ng
                 if done:
+                    if readout_vig:
+                        for a in range(A):
+                            if _overlap(sd, sv, cs, ws, g, out[s, m, a]) / nq < rho_s:
+                                out[s, m, a] = ng
                     continue
             if given[ks]:
-                cs = _support(xs_, q, sd, sv)
                 _columns(sd, sv, cs, tst, g, rows, acc)
             if given[kv]:
                 cv = _support(xv_, q, vd, vv)
-            if parts:
-                _query_parts(xs_, q, union, pstart, pend, pd, pv, pa, pb, nxp)
             for j in range(rows):  # each node's choice without the action term
                 T = np.float32(0.0)
                 if use[ks]:
@@ -277,7 +274,7 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extr
                     if Jl != ng:
                         Ja = Jl
                 if readout_vig and given[ks]:
-                    if _overlap(sd, sv, cs, ws, g, Ja) / max(_total(xs_, q), np.float32(1e-30)) < rho_s:
+                    if _overlap(sd, sv, cs, ws, g, Ja) / nq < rho_s:
                         Ja = ng
                 out[s, m, a] = Ja
     return rows
@@ -329,43 +326,40 @@ def learn_rows(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, nets, mask, n, ov
         ng = n[g]
         nx = (_total(x0, s), _total(x1, s), _total(x2, s))
         c0, c1, c2 = _support(x0, s, d0, v0), _support(x1, s, d1, v1), _support(x2, s, d2, v2)
-        if indexed and masks_.query(xs, s, mdims, qm):  # only the nodes that can pass the parts
+        if P > 0:  # the parts of the state channel
             _query_parts(xs, s, union, pstart, pend, pd, pv, pa, pb, nxp)
+        J, accepted = -2, True
+        if indexed and masks_.query(xs, s, mdims, qm):  # only the nodes that can pass the parts
             J = masks_.learn_search(w0, w1, w2, n0, n1, n2, g, ng, rows, cap_at, d0, v0, c0, d1, v1, c1, d2, v2, c2,
                                     nx, use, gamma, alpha, rk, rho[ks], ks, pd, pv, pa, pb, nxp, prho, masks, qm, cand,
                                     sparse)
-            if J >= 0 and error_at >= 0 and J == ng and ng >= error_at:
-                return False
-            if J != -2:
-                won[s] = J
-                continue
-        T[:] = 0.0
-        for k in range(3):  # every channel's |x ∧ w_j| and match; eq. (1): the terms of the channels with γ > 0
-            ovk, mk = ov[k], mm[k]
-            _columns(_pick(k, d0, d1, d2), _pick(k, v0, v1, v2), _pick(k, c0, c1, c2), _pick(k, t0, t1, t2), g, rows,
-                     ovk)
-            if use[k]:
-                nk, gk, ak = _pick(k, n0, n1, n2), gamma[k], alpha[k]
-                for j in range(rows):
-                    T[j] += (gk * np.float32(ovk[j])) / (ak + nk[g, j])
-            if nx[k] > 0:
-                den = max(nx[k], np.float32(1e-30))
-                for j in range(rows):
-                    mk[j] = np.float32(ovk[j]) / den
-            else:  # an empty input matches 1
-                mk[:] = one
-        a0, a1, a2 = mm[0], mm[1], mm[2]
-        for j in range(rows):
-            if not _valid(j, ng, cap_at):
-                T[j] = neg
-            ok[j] = (a0[j] >= rk[0]) & (a1[j] >= rk[1]) & (a2[j] >= rk[2])
-            exact[j] = (a0[j] >= ek[0]) & (a1[j] >= ek[1]) & (a2[j] >= ek[2]) & (j < ng)
-        if P > 0:  # the parts of the state channel
-            _query_parts(xs, s, union, pstart, pend, pd, pv, pa, pb, nxp)
-            _part_fails(pd, pv, pa, pb, nxp, prho, tst, g, rows, acc, fails)
+        if J == -2:  # every node
+            T[:] = 0.0
+            for k in range(3):  # every channel's |x ∧ w_j| and match; eq. (1): the terms of the channels with γ > 0
+                ovk, mk = ov[k], mm[k]
+                _columns(_pick(k, d0, d1, d2), _pick(k, v0, v1, v2), _pick(k, c0, c1, c2), _pick(k, t0, t1, t2), g,
+                         rows, ovk)
+                if use[k]:
+                    nk, gk, ak = _pick(k, n0, n1, n2), gamma[k], alpha[k]
+                    for j in range(rows):
+                        T[j] += (gk * np.float32(ovk[j])) / (ak + nk[g, j])
+                if nx[k] > 0:
+                    den = max(nx[k], np.float32(1e-30))
+                    for j in range(rows):
+                        mk[j] = np.float32(ovk[j]) / den
+                else:  # an empty input matches 1
+                    mk[:] = one
+            a0, a1, a2 = mm[0], mm[1], mm[2]
             for j in range(rows):
-                ok[j] = ok[j] & (fails[j] == 0)
-        J, accepted = _search(T, mm[ks], ok, exact, rows, rho[ks], tracking, step, overwrite, stop, stop_t, bmax)
+                if not _valid(j, ng, cap_at):
+                    T[j] = neg
+                ok[j] = (a0[j] >= rk[0]) & (a1[j] >= rk[1]) & (a2[j] >= rk[2])
+                exact[j] = (a0[j] >= ek[0]) & (a1[j] >= ek[1]) & (a2[j] >= ek[2]) & (j < ng)
+            if P > 0:  # each node's failed parts
+                _part_fails(pd, pv, pa, pb, nxp, prho, tst, g, rows, acc, fails)
+                for j in range(rows):
+                    ok[j] = ok[j] & (fails[j] == 0)
+            J, accepted = _search(T, mm[ks], ok, exact, rows, rho[ks], tracking, step, overwrite, stop, stop_t, bmax)
         if J >= 0 and error_at >= 0 and J == ng and ng >= error_at:
             return False
         won[s], over[s] = J, not accepted

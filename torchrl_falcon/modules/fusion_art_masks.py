@@ -74,26 +74,22 @@ def _keep_mask(qm, keep, pstart, pend, km):  # the bits of qm that lie in the pa
                 km[i >> 6] |= qm[i >> 6] & bit
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _covers(m, qm):  # whether mask m covers qm
+    for k in range(qm.shape[0]):
+        if (qm[k] & ~m[k]) != 0:
+            return False
+    return True
+
+
 @njit(cache=True, nogil=True)
 def candidates(masks, g, lim, qm, out):
     """The nodes ``j < lim`` of network ``g`` whose mask covers ``qm``, in increasing order, into
     ``out``; their count."""
     c = 0
     m = masks[g]
-    if qm.shape[0] == 1:
-        q0 = qm[0]
-        for j in range(lim):
-            if (q0 & ~m[j, 0]) == 0:
-                out[c] = j
-                c += 1
-        return c
     for j in range(lim):
-        ok = True
-        for k in range(qm.shape[0]):
-            if (qm[k] & ~m[j, k]) != 0:
-                ok = False
-                break
-        if ok:
+        if _covers(m[j], qm):
             out[c] = j
             c += 1
     return c
@@ -130,16 +126,8 @@ def part_fails(w, g, j, pd, pv, pa, pb, nxp, prho):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _valid(j, ng, cap_at):  # fusion_art_kernels._valid
+def valid(j, ng, cap_at):  # a committed node or the uncommitted one, unless the cap takes it out (on_full="skip")
     return j <= ng and not (cap_at >= 0 and j == ng and ng >= cap_at)
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _covers(m, qm):  # whether mask m covers qm
-    for k in range(qm.shape[0]):
-        if (qm[k] & ~m[k]) != 0:
-            return False
-    return True
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -156,7 +144,7 @@ def _score(j, q, stamp, ws, ns, na, nv, g, ng, cap_at, sd, sv, cs, use_s, use_v,
     if use_v:  # the third channel, not given: its overlap is its norm
         tv = (gv * nv[g, j]) / (al_v + nv[g, j])
         T = T + tv if use_s else tv
-    loose[j] = T if _valid(j, ng, cap_at) else np.float32(NEG)
+    loose[j] = T if valid(j, ng, cap_at) else np.float32(NEG)
     recip[j] = np.float32(1.0) / (al_a + na[g, j])
     fails[j] = part_fails(ws, g, j, pd, pv, pa, pb, nxp, prho)
 
@@ -254,7 +242,7 @@ def learn_search(w0, w1, w2, n0, n1, n2, g, ng, rows, cap_at, d0, v0, c0, d1, v1
         return -2
     for i in range(nc):
         j = cand[i]
-        if not _valid(j, ng, cap_at):
+        if not valid(j, ng, cap_at):
             continue
         T = np.float32(0.0)
         ok = True
