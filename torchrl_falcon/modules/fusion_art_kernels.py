@@ -218,7 +218,8 @@ def readout(w0, w1, w2, n0, n1, n2, t0, t1, t2, x0, x1, x2, given, nets, n, extr
             q = s * M + m
             if given[ks]:
                 cs = _support(xs_, q, sd, sv)
-                nq = max(_total(xs_, q), np.float32(1e-30))  # |x| for the readout vigilance
+                if readout_vig:
+                    nq = max(_total(xs_, q), np.float32(1e-30))  # |x| for the readout vigilance
             if parts:
                 _query_parts(xs_, q, union, pstart, pend, pd, pv, pa, pb, nxp)
             if indexed and masks_.query(xs_, q, mdims, qm):  # only the nodes that can pass the parts
